@@ -1,0 +1,1 @@
+"""Vectorised pendulum dynamics (pure) and the lockstep simulator node."""
