@@ -1,0 +1,40 @@
+# balance2: 2-link balancing after a push (paper section 5.2).
+# One ROS 2 parameter file read by every node (--ros-args --params-file).
+# Change values here or per run: python scripts/run_graph.py balance2 --set NAME=VALUE
+
+/**:
+  ros__parameters:
+    task: balance2
+    seed: 0                      # [-] seed of the whole run
+    robot: balancer2               # robot model the simulator runs (mt_sim.robots)
+    flat: false                    # flat RL baseline: one constant-torque template of flat_dt instead of the motion templates
+    control_period: 0.01           # [s] control tick: one state and one torque command per period
+    beta: 0.2                      # [1/s] continuous-time discount rate
+    c1: 1.0                        # [1/rad^2/s] weight of |q - q_G|^2 in the reward rate
+    c2: 1.0e-05                    # [1/(N m)^2/s] weight of |u|^2 in the reward rate
+    torque_limit: [70.0, 500.0]    # [N m] symmetric torque limit per joint (executor and simulator)
+    episodes: 20                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
+    flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
+    flat_horizon: 5.0              # [s] episode length of the flat baseline
+    divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
+    balance_duration: 5.0          # [s] how long m0 runs before the episode ends
+    fall_penalty: -10000.0         # [-] reward when a joint limit is left (the episode ends)
+    pushes: [10.0, 15.0, 20.0, 25.0]# [N s] one start condition F<value> per push
+
+mt_sim:
+  ros__parameters:
+    num_envs: 51                 # [-] B; run_graph.py sets it to (L + 1) x start conditions
+    mode: lockstep               # lockstep (advance on each command) or free_running (real time)
+
+mt_executor:
+  ros__parameters:
+    max_batches: 30              # [-] learning iterations: batches of L exploration + 1 greedy episode
+
+mt_learner:
+  ros__parameters:
+    kernel: tree
+    lam: 0.025
+    eta_exp: 25.0
+    n_trees: 80
+    k_splits: 20
+    n_min: 8

@@ -1,0 +1,39 @@
+# swingup2: 2-link pendulum swing-up (paper section 5.1.2).
+# One ROS 2 parameter file read by every node (--ros-args --params-file).
+# Change values here or per run: python scripts/run_graph.py swingup2 --set NAME=VALUE
+
+/**:
+  ros__parameters:
+    task: swingup2
+    seed: 0                      # [-] seed of the whole run
+    robot: pendulum2               # robot model the simulator runs (mt_sim.robots)
+    flat: false                    # flat RL baseline: one constant-torque template of flat_dt instead of the motion templates
+    control_period: 0.01           # [s] control tick: one state and one torque command per period
+    beta: 0.2                      # [1/s] continuous-time discount rate
+    c1: 1.0                        # [1/rad^2/s] weight of |q - q_G|^2 in the reward rate
+    c2: 0.025                      # [1/(N m)^2/s] weight of |u|^2 in the reward rate
+    torque_limit: [10.0, 5.0]      # [N m] symmetric torque limit per joint (executor and simulator)
+    episodes: 50                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
+    flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
+    flat_horizon: 10.0             # [s] episode length of the flat baseline
+    divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
+    balance_duration: 20.0         # [s] how long the balancer m5 runs before the episode ends
+    max_peaks: 5                   # [-] torque peaks allowed after m0; then only m5
+
+mt_sim:
+  ros__parameters:
+    num_envs: 51                 # [-] B; run_graph.py sets it to (L + 1) x start conditions
+    mode: lockstep               # lockstep (advance on each command) or free_running (real time)
+
+mt_executor:
+  ros__parameters:
+    max_batches: 50              # [-] learning iterations: batches of L exploration + 1 greedy episode
+
+mt_learner:
+  ros__parameters:
+    kernel: tree
+    lam: 0.025
+    eta_exp: 25.0
+    n_trees: 80
+    k_splits: 20
+    n_min: 8

@@ -1,0 +1,215 @@
+"""The learner node: SMDP transitions in, a new policy after every complete batch out.
+
+Subscribes /mt/transitions and /mt/episodes; keeps one data set H^p per motion template
+(everything received is logged to the run folder at once, see `run_store`); when all
+episodes of a batch and all their transitions have arrived, runs optimized LAWER
+(`mt_learner.learn`) and publishes the next policy version on /mt/policy (reliable,
+transient local: a late executor still gets it) plus /mt/learner_progress. Each policy is
+also written to run_dir/policy/policy_NNNN.npz and the learning curve to
+run_dir/learning_curve.csv. Started in an existing run folder it resumes: it reloads the
+logged transitions and re-publishes the newest policy.
+
+The task definitions (template state spaces, parameter boxes, initial Gaussians) come from
+mt_executor.tasks, the same code the executor runs.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from mt_msgs.msg import EpisodeSummary, LearnerProgress, Transition, Policy as PolicyMsg
+
+from mt_learner import policy_msg
+from mt_learner.config import LearnerConfig
+from mt_learner.learning import learn
+from mt_learner.policy import Policy
+from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
+                                  message_to_record)
+
+POLICY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                        history=HistoryPolicy.KEEP_LAST)
+DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+#: LearnerConfig fields that the parameter file may set (see mt_learner/config.py).
+LEARNER_PARAMETERS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
+                      'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
+                      'softmax_temperature', 'weighting', 'tau', 'max_samples')
+CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
+
+
+class LearnerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('mt_learner', **kwargs)
+        from mt_executor.tasks import make_task, task_parameters
+        read_only = ParameterDescriptor(read_only=True)
+        task_name = self.declare_parameter('task', 'swingup2', read_only).value
+        self.seed = self.declare_parameter('seed', 0, read_only).value
+        run_dir = self.declare_parameter('run_dir', '', ParameterDescriptor(
+            read_only=True, description='run folder for data, policies and the curve')).value
+        overrides = {name: self.declare_parameter(name, default, read_only).value
+                     for name, default in task_parameters(task_name).items()}
+        self.task = make_task(task_name, **overrides)
+        self.config = self._declare_learner_config()
+        self.specs = self.task.template_specs()
+        self.run_dir = pathlib.Path(run_dir or f'runs/{task_name}-learner').resolve()
+        (self.run_dir / 'policy').mkdir(parents=True, exist_ok=True)
+        self.store = RunStore(self.run_dir, log=self.get_logger().warning)
+        self.curve_path = self.run_dir / 'learning_curve.csv'
+        self.learned = self._read_curve()
+        self.version = len(self.learned)
+        self.wall_offset = float(self.learned[-1]['wall_s']) if self.learned else 0.0
+        self.started = time.monotonic()
+        self.policy: Policy | None = None
+        self.rejected = 0
+
+        self.policy_pub = self.create_publisher(PolicyMsg, '/mt/policy', POLICY_QOS)
+        self.progress_pub = self.create_publisher(LearnerProgress, '/mt/learner_progress', 10)
+        self.create_subscription(Transition, '/mt/transitions', self.on_transition, DATA_QOS)
+        self.create_subscription(EpisodeSummary, '/mt/episodes', self.on_episode, DATA_QOS)
+        if self.version:
+            self._republish_latest()
+        self.get_logger().info(
+            f'learner ready: task {task_name}, kernel {self.config.kernel}, '
+            f'{len(self.store.transitions)} transitions on disk, policy version {self.version}')
+
+    def _declare_learner_config(self) -> LearnerConfig:
+        """The LearnerConfig fields as read-only parameters (defaults: mt_learner.config)."""
+        base = LearnerConfig.flat() if self.task.flat else LearnerConfig()
+        values = {}
+        for name in LEARNER_PARAMETERS:
+            default = getattr(base, name)
+            values[name] = self.declare_parameter(
+                name, default, ParameterDescriptor(read_only=True)).value
+        try:
+            return base.replace(beta=self.task.beta, **values)
+        except ValueError as error:
+            raise SystemExit(f'bad learner parameter: {error}') from None
+
+    # -- persistence -------------------------------------------------------------------
+    def _read_curve(self) -> list[dict]:
+        if not self.curve_path.exists():
+            with open(self.curve_path, 'w', newline='') as f:
+                csv.writer(f).writerow(CURVE_HEADER)
+            return []
+        with open(self.curve_path, newline='') as f:
+            return [r for r in csv.DictReader(f) if r.get('wall_s')]
+
+    def _republish_latest(self) -> None:
+        path = self.run_dir / 'policy' / f'policy_{self.version:04d}.npz'
+        try:
+            meta, arrays, _ = policy_msg.load(path)
+            self.policy = Policy.from_arrays(meta, arrays)
+        except ValueError as error:
+            self.get_logger().error(f'cannot resume policy {path}: {error}; starting from the '
+                                    'initial distributions')
+            return
+        self.policy_pub.publish(policy_msg.to_msg(meta, arrays, self.version, self.task.name))
+        self.get_logger().info(f'resumed: re-published policy version {self.version}')
+
+    # -- callbacks ---------------------------------------------------------------------
+    def on_transition(self, msg: Transition) -> None:
+        problem = self._check_transition(msg)
+        if problem:
+            self.rejected += 1
+            self.get_logger().warning(f'rejected transition (episode {msg.episode_id}, decision '
+                                      f'{msg.decision_index}): {problem} [{self.rejected} so far]')
+            return
+        self.store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
+        self._maybe_learn(msg.batch_id)
+
+    def on_episode(self, msg: EpisodeSummary) -> None:
+        self.store.add_episode(message_to_record(msg, EPISODE_FIELDS))
+        self._maybe_learn(msg.batch_id)
+
+    def _check_transition(self, msg: Transition) -> str:
+        templates = self.task.templates
+        if msg.template_id >= len(templates):
+            return f'template_id {msg.template_id} but the task has {len(templates)} templates'
+        template = templates[msg.template_id]
+        n = template.num_joints
+        sizes = {'state': (len(msg.state), template.state_dim),
+                 'params': (len(msg.params), template.num_params),
+                 'next_position': (len(msg.next_position), n),
+                 'next_velocity': (len(msg.next_velocity), n),
+                 'next_last_effort': (len(msg.next_last_effort), n)}
+        for name, (got, want) in sizes.items():
+            if got != want:
+                return f'{name} has {got} values, template {template.name} needs {want}'
+        if any(p >= len(templates) for p in msg.next_allowed):
+            return f'next_allowed {list(msg.next_allowed)} names an unknown template'
+        values = np.concatenate([msg.state, msg.params, msg.next_position, msg.next_velocity,
+                                 msg.next_last_effort, [msg.reward, msg.duration]])
+        if not msg.diverged and not np.all(np.isfinite(values)):
+            return 'non-finite values in a transition not marked diverged'
+        if msg.duration < 0:
+            return f'negative duration {msg.duration}'
+        return ''
+
+    # -- learning ----------------------------------------------------------------------
+    def _maybe_learn(self, batch_id: int) -> None:
+        if batch_id < self.version or not self.store.batch_complete(batch_id):
+            return  # an old batch (already learned) or data still in flight
+        if batch_id > self.version:
+            self.get_logger().warning(f'batch {batch_id} complete but batch {self.version} '
+                                      'never was; learning from what is there')
+        started = time.monotonic()
+        datasets = build_datasets(self.store, self.task.templates)
+        self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
+                            previous=self.policy)
+        seconds = time.monotonic() - started
+        self.version = batch_id + 1
+        meta, arrays = self.policy.to_arrays()
+        policy_msg.save(self.run_dir / 'policy' / f'policy_{self.version:04d}.npz', meta, arrays,
+                        version=self.version, task=self.task.name)
+        msg = policy_msg.to_msg(meta, arrays, self.version, self.task.name)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.policy_pub.publish(msg)
+
+        greedy, mean = self.store.batch_returns(batch_id)
+        wall = self.wall_offset + time.monotonic() - self.started
+        row = [self.version, self.store.num_episodes(), f'{greedy:.6g}', f'{mean:.6g}',
+               f'{wall:.2f}']
+        with open(self.curve_path, 'a', newline='') as f:
+            csv.writer(f).writerow(row)
+        sizes = [len(d.rewards) for d in datasets]
+        progress = LearnerProgress(iteration=self.version, episodes=self.store.num_episodes(),
+                                   dataset_sizes=sizes, greedy_return=greedy,
+                                   mean_return=mean, update_seconds=seconds)
+        progress.header.stamp = msg.header.stamp
+        self.progress_pub.publish(progress)
+        (self.run_dir / 'timing.jsonl').open('a').write(json.dumps(
+            {'iteration': self.version, 'update_s': round(seconds, 3), 'sizes': sizes}) + '\n')
+        self.get_logger().info(f'policy {self.version}: greedy return {greedy:.2f}, exploration '
+                               f'mean {mean:.2f}, data {sizes}, update {seconds:.1f} s')
+
+    def destroy_node(self):
+        self.store.close()
+        return super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = LearnerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,77 @@
+"""Policy <-> mt_msgs/Policy and <-> .npz file, with validation (no rclpy).
+
+A policy travels as (meta, arrays): a JSON-able dict of scalars and a dict of named numpy
+arrays (`mt_learner.policy.Policy.to_arrays`). Integer arrays travel as float64 and come back
+as int64 when the meta lists them under 'int_arrays' (exact below 2**53).
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from mt_msgs.msg import NamedArray, Policy as PolicyMsg
+
+
+def _int_names(arrays: dict[str, np.ndarray]) -> list[str]:
+    return sorted(k for k, v in arrays.items() if np.issubdtype(np.asarray(v).dtype, np.integer))
+
+
+def to_msg(meta: dict, arrays: dict[str, np.ndarray], version: int, task: str) -> PolicyMsg:
+    msg = PolicyMsg(version=int(version), task=task)
+    msg.meta_json = json.dumps({**meta, 'int_arrays': _int_names(arrays)})
+    for name, value in arrays.items():
+        value = np.asarray(value)
+        msg.arrays.append(NamedArray(name=name, shape=[int(d) for d in value.shape],
+                                     data=value.astype(np.float64).ravel().tolist()))
+    return msg
+
+
+def from_msg(msg: PolicyMsg) -> tuple[dict, dict[str, np.ndarray]]:
+    """(meta, arrays) of a Policy message; ValueError saying what is wrong if malformed."""
+    try:
+        meta = json.loads(msg.meta_json)
+    except json.JSONDecodeError as error:
+        raise ValueError(f'meta_json is not valid JSON ({error})') from None
+    if not isinstance(meta, dict):
+        raise ValueError('meta_json must hold a JSON object')
+    int_arrays = set(meta.pop('int_arrays', []))
+    arrays = {}
+    for item in msg.arrays:
+        if item.name in arrays:
+            raise ValueError(f'array {item.name!r} appears twice')
+        shape = tuple(int(d) for d in item.shape)
+        data = np.asarray(item.data, dtype=np.float64)
+        if data.size != int(np.prod(shape)):
+            raise ValueError(f'array {item.name!r} has {data.size} values for shape {shape}')
+        if not np.all(np.isfinite(data)):
+            raise ValueError(f'array {item.name!r} holds NaN or infinite values')
+        data = data.reshape(shape)
+        arrays[item.name] = data.astype(np.int64) if item.name in int_arrays else data
+    return meta, arrays
+
+
+def save(path: pathlib.Path, meta: dict, arrays: dict[str, np.ndarray], **info) -> None:
+    """Write a policy file (atomic: a crash never leaves half a file)."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + '.tmp')
+    with open(tmp, 'wb') as f:
+        np.savez_compressed(f, __meta__=np.array(json.dumps({**meta, **{'_info': info}})),
+                            **arrays)
+    tmp.replace(path)
+
+
+def load(path: pathlib.Path) -> tuple[dict, dict[str, np.ndarray], dict]:
+    """(meta, arrays, info) of a policy file written by `save`."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f'policy file {path} does not exist')
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data['__meta__']))
+            arrays = {k: data[k] for k in data.files if k != '__meta__'}
+    except (OSError, KeyError, ValueError) as error:
+        raise ValueError(f'{path} is not a policy file written by the learner ({error})') from None
+    info = meta.pop('_info', {})
+    return meta, arrays, info

@@ -1,0 +1,162 @@
+"""The learner's memory: every transition and episode it received, on disk as it arrives.
+
+`data/transitions.jsonl` and `data/episodes.jsonl` in the run folder are append-only logs,
+one JSON object per line, flushed per message, so a stopped or crashed learner loses
+nothing it had received; `RunStore(run_dir)` reads them back (`--resume`). A transition is
+keyed by (episode_id, decision_index): when a resumed executor replays an unfinished batch,
+its transitions replace the earlier copies instead of counting twice.
+A torn last line (crash mid-write) is dropped with a warning. No rclpy here.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TRANSITION_FIELDS = (
+    'batch_id', 'episode_id', 'env_index', 'decision_index', 'policy_version', 'template_id',
+    'greedy', 'state', 'params', 'reward', 'duration', 'start_time', 'next_position',
+    'next_velocity', 'next_last_effort', 'next_allowed', 'terminal', 'fallen', 'diverged')
+EPISODE_FIELDS = (
+    'batch_id', 'episodes_in_batch', 'episode_id', 'env_index', 'policy_version', 'greedy',
+    'condition', 'episode_return', 'duration', 'template_sequence', 'params', 'params_offsets',
+    'num_transitions', 'fallen', 'diverged')
+
+
+def message_to_record(msg, fields) -> dict:
+    """A ROS message as a plain JSON-able dict (arrays become lists)."""
+    record = {}
+    for name in fields:
+        value = getattr(msg, name)
+        if hasattr(value, 'tolist'):
+            value = value.tolist()
+        elif isinstance(value, (list, tuple)):
+            value = list(value)
+        record[name] = value
+    return record
+
+
+@dataclass
+class BatchStatus:
+    expected_episodes: int = 0
+    episodes: dict = field(default_factory=dict)  # episode_id -> summary record
+
+    def complete(self, transitions_per_episode: dict) -> bool:
+        return (self.expected_episodes > 0 and len(self.episodes) >= self.expected_episodes and
+                all(transitions_per_episode.get(e, 0) >= s['num_transitions']
+                    for e, s in self.episodes.items()))
+
+
+class RunStore:
+    def __init__(self, run_dir: pathlib.Path, log=print):
+        self.dir = pathlib.Path(run_dir) / 'data'
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.log = log
+        self.transitions: dict[tuple[int, int], dict] = {}
+        self.episodes: dict[int, dict] = {}
+        self.batches: dict[int, BatchStatus] = {}
+        self._per_episode: dict[int, int] = {}
+        for record in self._read('transitions.jsonl'):
+            self._add_transition(record)
+        for record in self._read('episodes.jsonl'):
+            self._add_episode(record)
+        self._t_file = open(self.dir / 'transitions.jsonl', 'a')
+        self._e_file = open(self.dir / 'episodes.jsonl', 'a')
+
+    def _read(self, name: str):
+        path = self.dir / name
+        if not path.exists():
+            return
+        text = path.read_text()
+        if text and not text.endswith('\n'):  # torn last write: drop it so appends stay whole
+            text = text[:text.rfind('\n') + 1]
+            path.write_text(text)
+            self.log(f'{path}: dropped an incomplete last line (torn write)')
+        for number, line in enumerate(text.splitlines(), 1):
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError:
+                self.log(f'{path}:{number}: skipping an unreadable line (torn write?)')
+
+    def _add_transition(self, record: dict) -> None:
+        key = (record['episode_id'], record['decision_index'])
+        if key not in self.transitions:
+            self._per_episode[record['episode_id']] = \
+                self._per_episode.get(record['episode_id'], 0) + 1
+        self.transitions[key] = record
+
+    def _add_episode(self, record: dict) -> None:
+        self.episodes[record['episode_id']] = record
+        batch = self.batches.setdefault(record['batch_id'], BatchStatus())
+        batch.expected_episodes = record['episodes_in_batch']
+        batch.episodes[record['episode_id']] = record
+
+    def add_transition(self, record: dict) -> None:
+        self._t_file.write(json.dumps(record) + '\n')
+        self._t_file.flush()
+        self._add_transition(record)
+
+    def add_episode(self, record: dict) -> None:
+        self._e_file.write(json.dumps(record) + '\n')
+        self._e_file.flush()
+        self._add_episode(record)
+
+    def batch_complete(self, batch_id: int) -> bool:
+        batch = self.batches.get(batch_id)
+        return batch is not None and batch.complete(self._per_episode)
+
+    def batch_returns(self, batch_id: int) -> tuple[float, float]:
+        """(greedy return, mean exploration return) of a batch."""
+        episodes = self.batches[batch_id].episodes.values()
+        greedy = [e['episode_return'] for e in episodes if e['greedy']]
+        explore = [e['episode_return'] for e in episodes if not e['greedy']]
+        return (float(np.mean(greedy)) if greedy else float('nan'),
+                float(np.mean(explore)) if explore else float('nan'))
+
+    def num_episodes(self) -> int:
+        return len(self.episodes)
+
+    def records_for(self, template_id: int) -> list[dict]:
+        return [r for _, r in sorted(self.transitions.items())
+                if r['template_id'] == template_id and not r['diverged']]
+
+    def close(self) -> None:
+        for f in (self._t_file, self._e_file):
+            f.flush()
+            f.close()
+
+
+def build_datasets(store: RunStore, templates) -> list:
+    """One `TemplateData` per template from the logged transitions.
+
+    ``templates`` are the task's motion templates (`mt_executor.templates.MotionTemplate`):
+    their ``state(q, dq, u_last)`` maps the logged next joint state into each template's own
+    state space, so the log itself stays task-independent.
+    """
+    from mt_learner.data import TemplateData
+
+    n_templates = len(templates)
+    datasets = []
+    for p, template in enumerate(templates):
+        rows = store.records_for(p)
+        if not rows:
+            datasets.append(TemplateData(
+                np.zeros((0, template.state_dim)), np.zeros((0, template.num_params)),
+                np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros((0, n_templates), bool)))
+            continue
+        column = lambda name: np.array([r[name] for r in rows], dtype=float)  # noqa: E731
+        allowed = np.zeros((len(rows), n_templates), dtype=bool)
+        for i, r in enumerate(rows):
+            allowed[i, r['next_allowed']] = True
+        terminal = np.array([r['terminal'] for r in rows], dtype=bool)
+        allowed[terminal] = False
+        q, dq, u_last = column('next_position'), column('next_velocity'), \
+            column('next_last_effort')
+        next_states = {k: templates[k].state(q, dq, u_last)
+                       for k in np.flatnonzero(allowed.any(axis=0))}
+        datasets.append(TemplateData(column('state'), column('params'), column('reward'),
+                                     column('duration'), terminal, allowed,
+                                     {int(k): v for k, v in next_states.items()}))
+    return datasets

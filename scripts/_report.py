@@ -1,0 +1,146 @@
+"""Run-folder reports: the learning curve, summary.json and the PNG plots.
+
+Reads only files of the run folder (no ROS), so `python scripts/plot_run.py DIR` can redraw
+the plots of any run, finished or not.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pathlib
+
+CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
+
+
+def read_curve(run_dir: pathlib.Path) -> list[dict]:
+    path = pathlib.Path(run_dir) / 'learning_curve.csv'
+    if not path.exists():
+        return []
+    with open(path, newline='') as f:
+        return [row for row in csv.DictReader(f) if row.get('wall_s')]
+
+
+def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:
+    """{condition: {column: values}} of every greedy_rollout*.csv ('' = single condition)."""
+    rollouts = {}
+    for path in sorted(pathlib.Path(run_dir).glob('greedy_rollout*.csv')):
+        condition = path.stem[len('greedy_rollout'):].lstrip('_')
+        with open(path, newline='') as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            rollouts[condition] = {k: [float(r[k]) for r in rows] for k in rows[0]}
+    return rollouts
+
+
+def read_evaluation(run_dir: pathlib.Path) -> dict:
+    path = pathlib.Path(run_dir) / 'evaluation.json'
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: float,
+                  replay: str | None = None) -> dict:
+    run_dir = pathlib.Path(run_dir)
+    curve = read_curve(run_dir)
+    greedy = [float(r['greedy_return']) for r in curve]
+    evaluation = read_evaluation(run_dir)
+    final = evaluation.get('mean_return', greedy[-1] if greedy else None)
+    summary = {
+        'task': task,
+        'seed': parameters.get('seed'),
+        'kernel': parameters.get('kernel'),
+        'flat': bool(parameters.get('flat', False)),
+        'replayed_policy': replay,
+        'iterations': len(curve),
+        'episodes': int(curve[-1]['episodes']) if curve else 0,
+        'final_greedy_return': final,
+        'final_evaluation': evaluation,
+        'best_greedy_return': max(greedy + ([final] if final is not None else []), default=None),
+        'wall_s': round(wall_s, 2),
+        'parameters': parameters,
+    }
+    (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+    return summary
+
+
+def _template_spans(t: list[float], template: list[float]):
+    """(start, end, template id) of each run of equal template ids."""
+    spans, start = [], 0
+    for i in range(1, len(t) + 1):
+        if i == len(t) or template[i] != template[start]:
+            spans.append((t[start], t[i - 1], int(template[start])))
+            start = i
+    return spans
+
+
+def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
+    """learning_curve.png, torques.png (template segments marked) and angles.png."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    run_dir = pathlib.Path(run_dir)
+    written = []
+    curve = read_curve(run_dir)
+    if curve:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        episodes = [int(r['episodes']) for r in curve]
+        ax.plot(episodes, [float(r['greedy_return']) for r in curve], 'o-', label='greedy')
+        ax.plot(episodes, [float(r['mean_return']) for r in curve], '.--', alpha=0.7,
+                label='exploration mean')
+        ax.set_xlabel('episodes')
+        ax.set_ylabel('return')
+        ax.set_title(f'learning curve ({run_dir.name})')
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        written.append(run_dir / 'learning_curve.png')
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+
+    rollouts = read_rollouts(run_dir)
+    if not rollouts:
+        return written
+    names = _template_names(run_dir)
+    for kind, prefix, unit in (('torques', 'u', 'torque [N m]'), ('angles', 'q', 'angle [rad]')):
+        fig, axes = plt.subplots(len(rollouts), 1, figsize=(8, 2.8 * len(rollouts)),
+                                 squeeze=False, sharex=True)
+        for ax, (condition, data) in zip(axes[:, 0], rollouts.items()):
+            t = data['t']
+            channels = sorted(k for k in data if k[0] == prefix and k[1:].isdigit())
+            for k in channels:
+                ax.plot(t, data[k], label=k)
+            if kind == 'torques':
+                colours = plt.get_cmap('tab10')
+                for start, end, p in _template_spans(t, data['template']):
+                    ax.axvspan(start, end, color=colours(p % 10), alpha=0.12)
+                    label = names[p] if p < len(names) else f'm{p}'
+                    ax.text((start + end) / 2, 1.0, label, transform=ax.get_xaxis_transform(),
+                            ha='center', va='bottom', fontsize=8)
+            ax.set_ylabel(unit)
+            ax.grid(alpha=0.3)
+            ax.legend(loc='upper right', fontsize=8)
+            if condition:
+                ax.set_title(condition, loc='left', fontsize=9)
+        axes[-1, 0].set_xlabel('time [s]')
+        fig.suptitle(f'greedy policy: {"torques and templates" if kind == "torques" else "joint angles"}'
+                     f' ({run_dir.name})', fontsize=10)
+        fig.tight_layout()
+        written.append(run_dir / f'{kind}.png')
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+    return written
+
+
+def _template_names(run_dir: pathlib.Path) -> list[str]:
+    evaluation = read_evaluation(run_dir)
+    return list(evaluation.get('template_names', []))
+
+
+def final_state_ok(data: dict[str, list[float]], q_tol: float = 0.1, dq_tol: float = 0.5) -> bool:
+    """The issue's success test: at the end |q| < q_tol and |dq| < dq_tol for every joint."""
+    qs = [k for k in data if k[0] == 'q' and k[1:].isdigit()]
+    dqs = [k for k in data if k.startswith('dq')]
+    wrap = lambda a: (a + math.pi) % (2 * math.pi) - math.pi  # noqa: E731
+    return all(abs(wrap(data[k][-1])) < q_tol for k in qs) and \
+        all(abs(data[k][-1]) < dq_tol for k in dqs)

@@ -1,0 +1,316 @@
+"""Learn a task with the motion-template graph: `python scripts/run_graph.py swingup2`.
+
+Starts the three ROS 2 nodes (simulator, template executor, learner) as separate processes
+with the task's parameter file, shows a progress bar with the latest greedy return, stops the
+nodes cleanly at the end or on Ctrl-C, and leaves a run folder (default runs/TASK-<time>/):
+
+    learning_curve.csv   iteration,episodes,greedy_return,mean_return,wall_s (one row a batch)
+    greedy_rollout*.csv  the final greedy policy, one row per control tick
+    summary.json         task, seed, kernel, flat, all parameters, returns, wall time
+    params.yaml          the exact ROS 2 parameter file the nodes were started with
+    policy/, data/       every published policy and the transition log (for --resume)
+    logs/                one log file per node
+    *.png                learning curve, torque trajectory with template segments, angles
+
+First use sets everything up (see scripts/_env.py). `--help` lists the options.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import _env
+
+_env.ensure()
+
+import yaml  # noqa: E402  (importable once the environment is set up)
+
+import _report  # noqa: E402
+from mt_executor.tasks import make_task, task_parameters  # noqa: E402
+
+ROOT = _env.ROOT
+CONFIG = ROOT / 'config'
+NODES = {  # node name -> module with main()
+    'mt_sim': 'mt_sim.sim_node',
+    'mt_executor': 'mt_executor.executor_node',
+    'mt_learner': 'mt_learner.learner_node',
+}
+
+
+def tasks() -> list[str]:
+    return sorted(p.stem for p in CONFIG.glob('*.yaml'))
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description='Learn a task by sequencing motion templates (optimized LAWER) '
+                    'on a ROS 2 graph of simulator, executor and learner nodes.')
+    parser.add_argument('task', choices=tasks(), help='task (a parameter file in config/)')
+    parser.add_argument('--iterations', type=int, help='learner updates (batches) to run')
+    parser.add_argument('--episodes', type=int,
+                        help='exploration episodes L per batch (per start condition)')
+    parser.add_argument('--seed', type=int, help='seed of the whole run (default 0)')
+    parser.add_argument('--kernel', choices=('tree', 'gauss'), help='state-similarity kernel')
+    parser.add_argument('--flat', action='store_true',
+                        help='the flat LAWER baseline (one torque every 50 ms) on the same task')
+    parser.add_argument('--out', type=pathlib.Path, help='run folder (default runs/TASK-<time>)')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='any node parameter of the task file, e.g. --set c2=0.075')
+    parser.add_argument('--resume', type=pathlib.Path, metavar='DIR',
+                        help='continue the run in DIR (stopped or crashed)')
+    parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
+                        help='replay a saved policy (greedy, no learning)')
+    parser.add_argument('--domain-id', type=int,
+                        help='ROS_DOMAIN_ID for the nodes (default: the shell\'s, else 0)')
+    args = parser.parse_args(argv)
+    if args.resume and (args.out or args.policy):
+        parser.error('--resume continues an existing run folder; do not combine it with '
+                     '--out or --policy')
+    for name, value in (('--iterations', args.iterations), ('--episodes', args.episodes)):
+        if value is not None and value < (0 if name == '--iterations' else 1):
+            parser.error(f'{name} must be positive, got {value}')
+    return args
+
+
+# --- parameters ---------------------------------------------------------------------------
+
+def _parse_value(text: str):
+    """A --set value as YAML would read it (numbers, booleans, lists)."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
+    """The task's parameter file with the command-line choices applied."""
+    params = yaml.safe_load((CONFIG / f'{args.task}.yaml').read_text())
+    common = params['/**']['ros__parameters']
+    nodes = {name: params[name]['ros__parameters'] for name in NODES}
+    explicit = {'seed': args.seed, 'episodes': args.episodes, 'kernel': args.kernel,
+                'max_batches': args.iterations, 'flat': True if args.flat else None}
+    for name, value in explicit.items():
+        if value is not None:
+            _set(params, name, value)
+    for item in args.set:
+        name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise SystemExit(f'--set expects NAME=VALUE, got {item!r}')
+        _set(params, name.strip(), _parse_value(text.strip()))
+    # Validate the task parameters now (a clear error before any node starts) and size the
+    # simulator's batch: L exploration + 1 greedy episode per start condition.
+    task_values = {k: v for k, v in common.items() if k in task_parameters(args.task)}
+    try:
+        task = make_task(args.task, **task_values)
+    except ValueError as error:
+        raise SystemExit(f'bad task parameter: {error}') from None
+    nodes['mt_sim']['num_envs'] = task.batch_size()
+    run_folder = str(run_dir.resolve())
+    nodes['mt_learner']['run_dir'] = run_folder
+    nodes['mt_executor']['rollout_dir'] = run_folder
+    if args.policy:
+        nodes['mt_executor']['policy_file'] = str(args.policy.resolve())
+        nodes['mt_executor']['max_batches'] = 0
+        nodes['mt_executor']['wait_for_policy'] = False
+    return params
+
+
+def _set(params: dict, name: str, value) -> None:
+    """Set `name` wherever the task file declares it; refuse names no node knows."""
+    found = False
+    for section in params.values():
+        values = section['ros__parameters']
+        if name in values:
+            old = values[name]
+            if isinstance(old, float) and isinstance(value, int):
+                value = float(value)  # ROS parameters are typed: 1 would not set a double
+            if isinstance(old, list) and isinstance(value, list):
+                value = [float(v) for v in value]
+            values[name] = value
+            found = True
+    if not found:
+        known = sorted({k for s in params.values() for k in s['ros__parameters']})
+        raise SystemExit(f'unknown parameter {name!r} for this task; known: {", ".join(known)}')
+
+
+def _flat_parameters(params: dict) -> dict:
+    flat = {}
+    for section in params.values():
+        flat.update(section['ros__parameters'])
+    return flat
+
+
+# --- processes ----------------------------------------------------------------------------
+
+def _die_with_parent() -> None:
+    """Child processes get SIGTERM if the launcher dies, even by SIGKILL: no orphans."""
+    try:
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+    os.setpgrp()  # Ctrl-C reaches the launcher only; it stops the nodes in order
+
+
+class Graph:
+    """The node processes of one run, each logging to run_dir/logs/<node>.log."""
+
+    def __init__(self, run_dir: pathlib.Path, params_file: pathlib.Path, env: dict):
+        self.run_dir, self.params_file, self.env = run_dir, params_file, env
+        self.procs: dict[str, subprocess.Popen] = {}
+        (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str) -> None:
+        log = open(self.run_dir / 'logs' / f'{name}.log', 'ab')
+        cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file',
+               str(self.params_file), '-r', f'__node:={name}']
+        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                            env=self.env, cwd=ROOT, preexec_fn=_die_with_parent)
+
+    def failed(self) -> tuple[str, int] | None:
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None and (code != 0 or name != 'mt_executor'):
+                return name, code
+        return None
+
+    def log_tail(self, name: str, lines: int = 25) -> str:
+        text = (self.run_dir / 'logs' / f'{name}.log').read_text(errors='replace')
+        return '\n'.join(text.splitlines()[-lines:])
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """SIGINT every node (rclpy shuts down cleanly), then escalate if one hangs."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for proc in self.procs.values():
+                try:
+                    proc.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(sig)
+            deadline = time.monotonic() + 3.0
+        for proc in self.procs.values():
+            proc.wait()
+
+
+class Progress:
+    """A one-line progress bar fed from the learning curve the learner writes."""
+
+    def __init__(self, total: int, stream=sys.stderr):
+        self.total, self.stream, self.start = max(total, 1), stream, time.monotonic()
+        self.tty = stream.isatty()
+        self.shown = -1
+
+    def update(self, rows: list[dict], phase: str) -> None:
+        done = len(rows)
+        if not self.tty and done == self.shown:
+            return
+        self.shown = done
+        width = 30
+        filled = int(width * min(done, self.total) / self.total)
+        greedy = f'greedy {float(rows[-1]["greedy_return"]):9.2f}' if rows else 'greedy       --'
+        best = max((float(r['greedy_return']) for r in rows), default=float('nan'))
+        line = (f'[{"#" * filled}{"." * (width - filled)}] {done}/{self.total} '
+                f'{greedy}  best {best:9.2f}  {time.monotonic() - self.start:6.0f} s  {phase}')
+        if self.tty:
+            self.stream.write('\r' + line[:150].ljust(150))
+        else:
+            self.stream.write(line + '\n')
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write('\n')
+
+
+# --- the run ------------------------------------------------------------------------------
+
+def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
+    if args.resume:
+        run_dir = args.resume
+        if not (run_dir / 'params.yaml').exists():
+            raise SystemExit(f'{run_dir} is not a run folder (no params.yaml); '
+                             'give the folder a previous run_graph.py created')
+        return run_dir
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    run_dir = args.out or ROOT / 'runs' / f'{args.task}{"-flat" if args.flat else ""}-{stamp}'
+    if (run_dir / 'params.yaml').exists():
+        raise SystemExit(f'{run_dir} already holds a run; use --resume {run_dir} to continue '
+                         'it, or another --out')
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_dir
+
+
+def run(args: argparse.Namespace) -> int:
+    run_dir = prepare_run_dir(args)
+    params_file = run_dir / 'params.yaml'
+    if args.resume:
+        params = yaml.safe_load(params_file.read_text())
+        done = len(_report.read_curve(run_dir))
+        params['mt_executor']['ros__parameters']['first_batch'] = done
+        print(f'resuming {run_dir}: {done} batches done', file=sys.stderr)
+    else:
+        params = build_parameters(args, run_dir)
+    params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+    flat_params = _flat_parameters(params)
+    iterations = int(flat_params.get('max_batches', 0))
+
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
+    graph = Graph(run_dir, params_file, env)
+    names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
+    print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} '
+          f'(logs in {run_dir / "logs"}; inspect with ros2 topic list / '
+          f'python scripts/topics.py list)', file=sys.stderr)
+    started = time.monotonic()
+    progress = Progress(iterations if not args.policy else 1)
+    code = 0
+    try:
+        for name in names:
+            graph.start(name)
+        while True:
+            failure = graph.failed()
+            if failure:
+                name, status = failure
+                progress.close()
+                print(f'\nerror: node {name} exited with status {status}; last lines of its '
+                      f'log ({run_dir / "logs" / (name + ".log")}):\n{graph.log_tail(name)}',
+                      file=sys.stderr)
+                code = 1
+                break
+            rows = _report.read_curve(run_dir)
+            phase = 'evaluating' if len(rows) >= iterations else 'learning'
+            progress.update(rows, 'replaying' if args.policy else phase)
+            if graph.procs['mt_executor'].poll() == 0:
+                break
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        progress.close()
+        print(f'\ninterrupted: stopping the nodes; continue with --resume {run_dir}',
+              file=sys.stderr)
+        code = 130
+    finally:
+        graph.stop()
+    progress.close()
+    wall = time.monotonic() - started
+    summary = _report.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
+                                    parameters=flat_params, wall_s=wall,
+                                    replay=str(args.policy) if args.policy else None)
+    for path in _report.write_plots(run_dir):
+        print(f'plot: {path}', file=sys.stderr)
+    print(json.dumps({k: summary[k] for k in ('task', 'iterations', 'final_greedy_return',
+                                              'best_greedy_return', 'wall_s')}), flush=True)
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(run(parse_args()))

@@ -1,0 +1,105 @@
+"""A small stand-in for the `ros2` CLI, which PyPI does not ship (see README).
+
+    python scripts/topics.py list            topics with their types
+    python scripts/topics.py nodes           nodes of the graph
+    python scripts/topics.py echo TOPIC [-n N]   print N messages (default: until Ctrl-C)
+    python scripts/topics.py hz TOPIC        message rate, printed every second
+
+With a system ROS 2 the real `ros2 topic list/echo/hz` and `ros2 node list` do the same.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+
+import _env
+
+_env.ensure()
+
+import rclpy  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+
+
+def message_class(type_name: str):
+    package, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{package}.{kind}'), name)
+
+
+def to_plain(msg, depth: int = 0, max_items: int = 12):
+    """A message as nested dicts/lists, long arrays shortened so one message stays readable."""
+    if hasattr(msg, 'get_fields_and_field_types'):
+        return {f: to_plain(getattr(msg, f), depth + 1) for f in msg.get_fields_and_field_types()}
+    if isinstance(msg, (list, tuple)) or hasattr(msg, 'tolist'):
+        items = list(msg)
+        shown = [to_plain(v, depth + 1) for v in items[:max_items]]
+        return shown + ([f'... ({len(items)} in all)'] if len(items) > max_items else [])
+    return msg
+
+
+def wait_for_type(node: Node, topic: str, timeout: float = 5.0) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        types = dict(node.get_topic_names_and_types())
+        if topic in types:
+            return types[topic][0]
+        rclpy.spin_once(node, timeout_sec=0.1)
+    raise SystemExit(f'topic {topic} not found within {timeout:.0f} s; is the graph running '
+                     'in this ROS_DOMAIN_ID? (python scripts/topics.py list)')
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('command', choices=('list', 'nodes', 'echo', 'hz'))
+    parser.add_argument('topic', nargs='?')
+    parser.add_argument('-n', type=int, default=0, help='echo: stop after N messages')
+    args = parser.parse_args()
+    if args.command in ('echo', 'hz') and not args.topic:
+        parser.error(f'{args.command} needs a TOPIC, e.g. /joint_states')
+    rclpy.init()
+    node = Node('mt_topics_cli')
+    try:
+        if args.command in ('list', 'nodes'):
+            end = time.monotonic() + 1.0  # let discovery complete
+            while time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.1)
+            if args.command == 'list':
+                for name, types in sorted(node.get_topic_names_and_types()):
+                    print(f'{name} [{", ".join(types)}]')
+            else:
+                for name, ns in sorted(node.get_node_names_and_namespaces()):
+                    print(f'{ns.rstrip("/")}/{name}')
+            return 0
+        cls = message_class(wait_for_type(node, args.topic))
+        count, stamps = [0], []
+
+        def on_message(msg):
+            count[0] += 1
+            if args.command == 'echo':
+                print(to_plain(msg), flush=True)
+                print('---', flush=True)
+            else:
+                stamps.append(time.monotonic())
+
+        node.create_subscription(cls, args.topic, on_message, qos_profile_sensor_data)
+        last = time.monotonic()
+        while rclpy.ok() and not (args.n and count[0] >= args.n):
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if args.command == 'hz' and time.monotonic() - last >= 1.0:
+                last = time.monotonic()
+                recent = [s for s in stamps if s > last - 5.0]
+                rate = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 else 0.0
+                print(f'average rate: {rate:.1f} Hz ({len(recent)} messages in the last 5 s)',
+                      flush=True)
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""The learner's transition/episode log: nothing received is lost, replays do not double-count."""
+import json
+
+from mt_learner.run_store import RunStore
+
+
+def transition(episode, k, batch=0, template=0, **extra):
+    record = dict(batch_id=batch, episode_id=episode, env_index=episode, decision_index=k,
+                  policy_version=0, template_id=template, greedy=False, state=[0.0, 1.0],
+                  params=[0.5], reward=-1.0, duration=0.5, start_time=0.5 * k,
+                  next_position=[0.1], next_velocity=[0.2], next_last_effort=[0.0],
+                  next_allowed=[0], terminal=False, fallen=False, diverged=False)
+    record.update(extra)
+    return record
+
+
+def episode(episode_id, n_transitions, batch=0, in_batch=2, greedy=False, ret=-5.0):
+    return dict(batch_id=batch, episodes_in_batch=in_batch, episode_id=episode_id,
+                env_index=episode_id, policy_version=0, greedy=greedy, condition='start',
+                episode_return=ret, duration=1.0, template_sequence=[0] * n_transitions,
+                params=[], params_offsets=[], num_transitions=n_transitions, fallen=False,
+                diverged=False)
+
+
+def test_batch_completes_only_when_all_episodes_and_their_transitions_arrived(tmp_path):
+    store = RunStore(tmp_path)
+    store.add_transition(transition(0, 0))
+    store.add_episode(episode(0, 1))
+    assert not store.batch_complete(0), 'one of two episodes is still missing'
+    store.add_episode(episode(1, 2, greedy=True, ret=-3.0))
+    assert not store.batch_complete(0), 'episode 1 announced 2 transitions, none arrived'
+    store.add_transition(transition(1, 0))
+    store.add_transition(transition(1, 1))
+    assert store.batch_complete(0)
+    assert store.batch_returns(0) == (-3.0, -5.0)
+
+
+def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
+    store = RunStore(tmp_path)
+    for k in range(3):
+        store.add_transition(transition(0, k))
+    store.add_transition(transition(1, 0, template=1, diverged=True))
+    store.close()
+    with open(tmp_path / 'data' / 'transitions.jsonl', 'a') as f:
+        f.write('{"torn": ')  # a crash in the middle of a write
+
+    messages = []
+    again = RunStore(tmp_path, log=messages.append)
+    assert len(again.transitions) == 4
+    assert any('torn write' in m for m in messages)
+    again.add_transition(transition(0, 1, reward=-2.0))  # the replayed batch sends it again
+    assert len(again.transitions) == 4
+    assert [r['reward'] for r in again.records_for(0)] == [-1.0, -2.0, -1.0]
+    assert again.records_for(1) == [], 'diverged transitions are kept on disk, not learned'
+    lines = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
+    assert json.loads(lines[-1])['reward'] == -2.0
