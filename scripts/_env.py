@@ -128,30 +128,45 @@ def _workspace_inputs() -> list[pathlib.Path]:
         p.name in names or p.suffix in ('.msg', '.srv') or p.parent.name in ('resource', 'config'))]
 
 
+def _dsv_entries(prefix: pathlib.Path, dsv: pathlib.Path, seen: set):
+    """(variable, value) pairs of a colcon .dsv hook file, following its `source` lines."""
+    if dsv in seen or not dsv.is_file():
+        return
+    seen.add(dsv)
+    for line in dsv.read_text().splitlines():
+        kind, _, rest = line.partition(';')
+        if kind == 'source' and rest.endswith('.dsv'):
+            yield from _dsv_entries(prefix, (prefix / rest).resolve(), seen)
+        elif kind.startswith('prepend') or kind.startswith('append'):
+            variable, _, subpath = rest.partition(';')
+            for part in subpath.split(';') if subpath else ['']:
+                target = prefix / part if part else prefix
+                if target.exists():
+                    yield variable, str(target)
+
+
 def overlay_env(base: dict[str, str]) -> dict[str, str]:
-    """The environment of `source ros_ws/install/setup.bash`, computed without a shell."""
+    """The environment of `source ros_ws/install/setup.bash`, computed without a shell.
+
+    Reads the same colcon hook files (share/<pkg>/package.dsv) that setup.bash sources, so
+    symlink-installed Python packages resolve to their sources in ros_ws/src.
+    """
     env = dict(base)
     install = WS / 'install'
-    py = f'python{sys.version_info.major}.{sys.version_info.minor}'
-    prefixes, libs, pythonpath = [], [], []
-    for pkg in sorted(install.iterdir()) if install.is_dir() else []:
-        if not (pkg / 'share' / pkg.name).is_dir():
-            continue
-        prefixes.append(str(pkg))
-        if (pkg / 'lib').is_dir():
-            libs.append(str(pkg / 'lib'))
-        if (pkg / 'lib' / py / 'site-packages').is_dir():
-            pythonpath.append(str(pkg / 'lib' / py / 'site-packages'))
-    if not system_ros():
-        prefixes.append(str(VENV))  # rosidl finds its type supports through the ament index
-
-    def prepend(name: str, parts: list[str]) -> None:
-        old = [p for p in env.get(name, '').split(os.pathsep) if p]
-        env[name] = os.pathsep.join(parts + [p for p in old if p not in parts])
-
-    prepend('AMENT_PREFIX_PATH', prefixes)
-    prepend('LD_LIBRARY_PATH', libs)
-    prepend('PYTHONPATH', pythonpath)
+    added: dict[str, list[str]] = {}
+    seen: set = set()
+    packages = sorted(p for p in install.iterdir() if (p / 'share' / p.name).is_dir()) \
+        if install.is_dir() else []
+    for pkg in packages:
+        for variable, value in _dsv_entries(pkg, pkg / 'share' / pkg.name / 'package.dsv', seen):
+            added.setdefault(variable, [])
+            if value not in added[variable]:
+                added[variable].append(value)
+    if not system_ros():  # rosidl finds its type supports through the ament index
+        added.setdefault('AMENT_PREFIX_PATH', []).append(str(VENV))
+    for variable, parts in added.items():
+        old = [p for p in env.get(variable, '').split(os.pathsep) if p]
+        env[variable] = os.pathsep.join(parts + [p for p in old if p not in parts])
     return env
 
 
@@ -211,7 +226,7 @@ def ensure() -> None:
     env = overlay_env(env)
     env[_READY] = str(ROOT)
     env.setdefault('PYTHONUNBUFFERED', '1')
-    os.execve(python, [python, *sys.argv], env)
+    os.execve(python, [python, *sys.orig_argv[1:]], env)
 
 
 def _importable(module: str) -> bool:

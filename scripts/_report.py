@@ -103,33 +103,47 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         return written
     names = _template_names(run_dir)
     for kind, prefix, unit in (('torques', 'u', 'torque [N m]'), ('angles', 'q', 'angle [rad]')):
-        fig, axes = plt.subplots(len(rollouts), 1, figsize=(8, 2.8 * len(rollouts)),
+        fig, axes = plt.subplots(len(rollouts), 1, figsize=(8, 1.0 + 2.8 * len(rollouts)),
                                  squeeze=False, sharex=True)
         for ax, (condition, data) in zip(axes[:, 0], rollouts.items()):
             t = data['t']
             channels = sorted(k for k in data if k[0] == prefix and k[1:].isdigit())
             for k in channels:
                 ax.plot(t, data[k], label=k)
-            if kind == 'torques':
-                colours = plt.get_cmap('tab10')
-                for start, end, p in _template_spans(t, data['template']):
-                    ax.axvspan(start, end, color=colours(p % 10), alpha=0.12)
+            spans = _template_spans(t, data['template'])
+            shown_end = _interesting_end(spans)
+            colours = plt.get_cmap('tab10')
+            for i, (start, end, p) in enumerate(spans):
+                ax.axvspan(start, end, color=colours(p % 10), alpha=0.12)
+                if kind == 'torques':
                     label = names[p] if p < len(names) else f'm{p}'
-                    ax.text((start + end) / 2, 1.0, label, transform=ax.get_xaxis_transform(),
-                            ha='center', va='bottom', fontsize=8)
+                    ax.text((start + min(end, shown_end)) / 2, 1.01 + 0.08 * (i % 2), label,
+                            fontsize=8, transform=ax.get_xaxis_transform(), ha='center',
+                            va='bottom')
+            ax.set_xlim(0, shown_end)
             ax.set_ylabel(unit)
             ax.grid(alpha=0.3)
             ax.legend(loc='upper right', fontsize=8)
             if condition:
                 ax.set_title(condition, loc='left', fontsize=9)
         axes[-1, 0].set_xlabel('time [s]')
-        fig.suptitle(f'greedy policy: {"torques and templates" if kind == "torques" else "joint angles"}'
-                     f' ({run_dir.name})', fontsize=10)
-        fig.tight_layout()
+        what = 'torques and motion templates' if kind == 'torques' else 'joint angles'
+        fig.suptitle(f'greedy policy: {what} ({run_dir.name}; axis cut 3 s into a long '
+                     f'final template)', fontsize=9)
+        fig.tight_layout(rect=(0, 0, 1, 0.95))
         written.append(run_dir / f'{kind}.png')
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)
     return written
+
+
+def _interesting_end(spans) -> float:
+    """Where the plot's time axis ends: a long final template (the 20 s balancer) is cut
+    3 s after it starts so that the decisions stay readable; the CSV has every tick."""
+    total = spans[-1][1]
+    if len(spans) > 1 and spans[-1][1] - spans[-1][0] > 0.6 * total:
+        return min(total, spans[-1][0] + 3.0)
+    return total
 
 
 def _template_names(run_dir: pathlib.Path) -> list[str]:

@@ -70,9 +70,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--domain-id', type=int,
                         help='ROS_DOMAIN_ID for the nodes (default: the shell\'s, else 0)')
     args = parser.parse_args(argv)
-    if args.resume and (args.out or args.policy):
-        parser.error('--resume continues an existing run folder; do not combine it with '
-                     '--out or --policy')
+    changes = (args.out, args.policy, args.set, args.flat, args.episodes, args.seed, args.kernel)
+    if args.resume and any(changes):
+        parser.error('--resume continues a run with its own parameters (DIR/params.yaml); '
+                     'only --iterations may change the total')
     for name, value in (('--iterations', args.iterations), ('--episodes', args.episodes)):
         if value is not None and value < (0 if name == '--iterations' else 1):
             parser.error(f'{name} must be positive, got {value}')
@@ -245,7 +246,6 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
     if (run_dir / 'params.yaml').exists():
         raise SystemExit(f'{run_dir} already holds a run; use --resume {run_dir} to continue '
                          'it, or another --out')
-    run_dir.mkdir(parents=True, exist_ok=True)
     return run_dir
 
 
@@ -256,9 +256,12 @@ def run(args: argparse.Namespace) -> int:
         params = yaml.safe_load(params_file.read_text())
         done = len(_report.read_curve(run_dir))
         params['mt_executor']['ros__parameters']['first_batch'] = done
+        if args.iterations is not None:
+            params['mt_executor']['ros__parameters']['max_batches'] = args.iterations
         print(f'resuming {run_dir}: {done} batches done', file=sys.stderr)
     else:
         params = build_parameters(args, run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
     flat_params = _flat_parameters(params)
     iterations = int(flat_params.get('max_batches', 0))

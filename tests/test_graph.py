@@ -1,0 +1,72 @@
+"""The real launcher in a subprocess: three node processes, tiny budgets, a complete run folder."""
+import csv
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def launch(*args, timeout=240):
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(1 + (os.getpid() + 7) % 100)  # not the in-process tests' domain
+    return subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), *args],
+                          capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+
+
+@pytest.fixture(scope='module')
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('graph') / 'run'
+    result = launch('swingup1', '--iterations', '2', '--episodes', '3', '--seed', '1',
+                    '--out', str(out))
+    assert result.returncode == 0, f'launcher failed:\n{result.stderr[-4000:]}'
+    return out, result
+
+
+def test_run_folder_has_curve_rollout_summary_policy_and_plots(short_run):
+    out, result = short_run
+    with open(out / 'learning_curve.csv', newline='') as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r['iteration']) for r in rows] == [1, 2]
+    assert [int(r['episodes']) for r in rows] == [4, 8], 'cumulative episodes, 3 + 1 a batch'
+    assert all(float(r['greedy_return']) < 0 for r in rows)
+    assert float(rows[1]['wall_s']) >= float(rows[0]['wall_s'])
+
+    with open(out / 'greedy_rollout.csv', newline='') as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        ticks = list(reader)
+    assert header == ['t', 'template', 'q1', 'dq1', 'u1']
+    assert len(ticks) > 100
+
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['task'] == 'swingup1' and summary['seed'] == 1
+    assert summary['iterations'] == 2 and summary['flat'] is False
+    assert summary['parameters']['episodes'] == 3
+    assert isinstance(summary['final_greedy_return'], float)
+
+    policies = sorted(p.name for p in (out / 'policy').glob('policy_*.npz'))
+    assert policies == ['policy_0001.npz', 'policy_0002.npz'], 'the policy version advanced'
+    for name in ('learning_curve.png', 'torques.png', 'angles.png'):
+        assert (out / name).stat().st_size > 5000, name
+    assert 'final_greedy_return' in result.stdout
+
+
+def test_replaying_the_saved_policy_needs_no_learner(short_run, tmp_path):
+    out, _ = short_run
+    result = launch('swingup1', '--policy', str(out / 'policy' / 'policy_0002.npz'),
+                    '--out', str(tmp_path / 'replay'))
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert (tmp_path / 'replay' / 'greedy_rollout.csv').exists()
+    assert not (tmp_path / 'replay' / 'logs' / 'mt_learner.log').exists()
+
+
+def test_bad_parameter_is_refused_before_any_node_starts(tmp_path):
+    result = launch('swingup1', '--set', 'c2=-1', '--out', str(tmp_path / 'bad'), timeout=60)
+    assert result.returncode != 0
+    assert 'c2' in result.stderr and '>=' in result.stderr
+    assert not (tmp_path / 'bad' / 'logs').exists()
