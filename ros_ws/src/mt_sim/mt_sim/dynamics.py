@@ -1,0 +1,270 @@
+"""Equations of motion of the 1- and 2-link chains, vectorised over a batch of environments.
+
+Pure numpy, no rclpy. Array conventions (every function):
+
+- ``state``: (B, 2n) rows ``[q1..qn, dq1..dqn]`` in rad and rad/s; 0 = upright, ``q2`` is
+  link 2 relative to link 1, positive angles tilt towards +x (see ``mt_sim.robots``).
+  Angles are *not* wrapped: a pendulum that turns over keeps counting; use
+  ``wrap_angle`` for a distance to the goal.
+- ``torque``: (B, n) joint torques in N m; ``impulse``: (B,) horizontal pushes in N s.
+- The model: ``M(q) ddq + c(q, dq) + g(q) = tau`` with the uniform-rod links of
+  ``RobotModel``; no friction; joint limits are not enforced (leaving them is a fall,
+  reported by ``fallen``).
+
+Integration: ``step`` holds the (clipped) torque constant over one control period ``dt``
+(zero-order hold, as a lockstep controller commands it) and takes ``substeps`` classical
+RK4 steps of ``dt / substeps``. Default 4 substeps (2.5 ms at the 10 ms control period):
+with a constant torque over the period the integrated system is the open-loop chain, whose
+fastest time scales (gravity, 2-link coupling: a few rad/s; swing-up speeds up to about
+15 rad/s) are far slower than 2.5 ms. Stiff feedback gains (the balancer's hip PD) act
+through the 10 ms torque hold, so their stability is a property of the control period, not
+of the substeps; more substeps would not change it. Measured: over 10 s of free swinging
+from random states (speeds up to 28 rad/s) the relative energy drift is about 3e-6 with 4
+substeps (1e-4 with 2, 3e-3 with 1, 1e-7 with 8); the cost is about 70 us per substep for
+B = 51 2-link environments, so 4 substeps is the accuracy/speed knee.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mt_sim.integrators import rk4
+from mt_sim.robots import ROBOT_NAMES, RobotModel, make_robot  # noqa: F401  (re-exported)
+
+CONTROL_PERIOD = 0.01  #: [s] default control period (one StateBatch per period)
+DEFAULT_SUBSTEPS = 4  #: [-] RK4 steps per control period (2.5 ms at 10 ms), see module docstring
+
+__all__ = [
+    'CONTROL_PERIOD', 'DEFAULT_SUBSTEPS', 'ROBOT_NAMES', 'RobotModel', 'make_robot', 'rk4',
+    'mass_matrix', 'bias_forces', 'accelerations', 'state_derivative', 'clip_torque', 'step',
+    'energy', 'push_jacobian', 'apply_push', 'fallen', 'wrap_angle', 'zero_state',
+]
+
+
+class _Coefficients:
+    """Constant lumped parameters of the closed-form equations (SI units).
+
+    2-link: ``M11 = a + 2 h cos q2``, ``M12 = b + h cos q2``, ``M22 = b``,
+    ``V = g1 cos q1 + g2 cos(q1 + q2)``; 1-link: ``M = b``, ``V = g1 cos q1``.
+    """
+
+    __slots__ = ('n', 'a', 'b', 'h', 'g1', 'g2')
+
+    def __init__(self, model: RobotModel):
+        self.n = model.num_joints
+        m, l, c, inertia, g = (model.link_mass, model.link_length, model.link_com,
+                               model.link_inertia, model.gravity)
+        if self.n == 1:
+            self.b = m[0] * c[0] ** 2 + inertia[0]  # [kg m^2] inertia about the pivot
+            self.a = self.h = self.g2 = 0.0
+            self.g1 = g * m[0] * c[0]  # [N m]
+        else:
+            self.b = m[1] * c[1] ** 2 + inertia[1]  # [kg m^2] link 2 about the hip/elbow
+            self.a = m[0] * c[0] ** 2 + inertia[0] + m[1] * l[0] ** 2 + self.b  # [kg m^2]
+            self.h = m[1] * l[0] * c[1]  # [kg m^2] coupling
+            self.g1 = g * (m[0] * c[0] + m[1] * l[0])  # [N m]
+            self.g2 = g * m[1] * c[1]  # [N m]
+
+
+def _coefficients(model: RobotModel) -> _Coefficients:
+    cache = model.__dict__.get('_mt_coefficients')  # frozen dataclass: cache beside the fields
+    if cache is None:
+        cache = _Coefficients(model)
+        model.__dict__['_mt_coefficients'] = cache
+    return cache
+
+
+def _check_state(model: RobotModel, state) -> np.ndarray:
+    state = np.asarray(state, dtype=float)
+    if state.ndim != 2 or state.shape[1] != model.state_dim:
+        raise ValueError(f'{model.name}: state must have shape (B, {model.state_dim}) '
+                         f'[q1..qn, dq1..dqn], got {state.shape}')
+    return state
+
+
+def _check_torque(model: RobotModel, torque, batch: int) -> np.ndarray:
+    torque = np.asarray(torque, dtype=float)
+    if torque.shape != (batch, model.num_joints):
+        raise ValueError(f'{model.name}: torque must have shape ({batch}, {model.num_joints}), '
+                         f'got {torque.shape}')
+    return torque
+
+
+def zero_state(model: RobotModel, batch: int) -> np.ndarray:
+    """(B, 2n) all-upright, at-rest states."""
+    return np.zeros((batch, model.state_dim))
+
+
+def mass_matrix(model: RobotModel, q) -> np.ndarray:
+    """(B, n, n) joint-space inertia matrix M(q) in kg m^2 for joint angles q (B, n)."""
+    k = _coefficients(model)
+    q = np.asarray(q, dtype=float)
+    out = np.empty(q.shape[:1] + (k.n, k.n))
+    if k.n == 1:
+        out[:, 0, 0] = k.b
+        return out
+    hc = k.h * np.cos(q[:, 1])
+    out[:, 0, 0] = k.a + 2.0 * hc
+    out[:, 0, 1] = out[:, 1, 0] = k.b + hc
+    out[:, 1, 1] = k.b
+    return out
+
+
+def bias_forces(model: RobotModel, q, dq) -> np.ndarray:
+    """(B, n) Coriolis/centrifugal plus gravity terms c(q, dq) + g(q) in N m.
+
+    ``M ddq + bias = tau``. Gravity pulls away from upright: ``g1 = -g1 sin q1 - ...``.
+    """
+    k = _coefficients(model)
+    q = np.asarray(q, dtype=float)
+    dq = np.asarray(dq, dtype=float)
+    out = np.empty(q.shape)
+    if k.n == 1:
+        out[:, 0] = -k.g1 * np.sin(q[:, 0])
+        return out
+    hs = k.h * np.sin(q[:, 1])
+    g2s12 = k.g2 * np.sin(q[:, 0] + q[:, 1])
+    out[:, 0] = -hs * dq[:, 1] * (2.0 * dq[:, 0] + dq[:, 1]) - k.g1 * np.sin(q[:, 0]) - g2s12
+    out[:, 1] = hs * dq[:, 0] ** 2 - g2s12
+    return out
+
+
+def _derivative_fn(model: RobotModel, torque: np.ndarray):
+    """f(state) -> d state / dt with ``torque`` (B, n) held constant; the hot path."""
+    k = _coefficients(model)
+    if k.n == 1:
+        inv_b, g1 = 1.0 / k.b, k.g1
+        tau = torque[:, 0]
+
+        def f1(x):
+            out = np.empty_like(x)
+            out[:, 0] = x[:, 1]
+            out[:, 1] = (tau + g1 * np.sin(x[:, 0])) * inv_b
+            return out
+        return f1
+
+    a, b, h, g1, g2 = k.a, k.b, k.h, k.g1, k.g2
+    tau1, tau2 = torque[:, 0], torque[:, 1]
+
+    def f2(x):
+        q1, q2, dq1, dq2 = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
+        hc = h * np.cos(q2)
+        hs = h * np.sin(q2)
+        g2s12 = g2 * np.sin(q1 + q2)
+        m12 = b + hc
+        m11 = a + 2.0 * hc
+        r1 = tau1 + g1 * np.sin(q1) + g2s12 + hs * dq2 * (2.0 * dq1 + dq2)  # tau - bias
+        r2 = tau2 + g2s12 - hs * dq1 * dq1
+        inv_det = 1.0 / (m11 * b - m12 * m12)
+        out = np.empty_like(x)
+        out[:, 0] = dq1
+        out[:, 1] = dq2
+        out[:, 2] = (b * r1 - m12 * r2) * inv_det
+        out[:, 3] = (m11 * r2 - m12 * r1) * inv_det
+        return out
+    return f2
+
+
+def accelerations(model: RobotModel, state, torque) -> np.ndarray:
+    """(B, n) joint accelerations ddq = M^-1 (tau - bias) in rad/s^2 (torque not clipped)."""
+    state = _check_state(model, state)
+    torque = _check_torque(model, torque, state.shape[0])
+    return _derivative_fn(model, torque)(state)[:, model.num_joints:]
+
+
+def state_derivative(model: RobotModel, state, torque) -> np.ndarray:
+    """(B, 2n) d state / dt = [dq, ddq] (torque not clipped)."""
+    state = _check_state(model, state)
+    return _derivative_fn(model, _check_torque(model, torque, state.shape[0]))(state)
+
+
+def clip_torque(model: RobotModel, torque) -> np.ndarray:
+    """Torque (B, n) clipped to ``model.torque_limit``; a new array."""
+    lim = model.torque_limit_array
+    return np.minimum(np.maximum(torque, -lim), lim)
+
+
+def step(model: RobotModel, state, torque, dt: float = CONTROL_PERIOD,
+         substeps: int = DEFAULT_SUBSTEPS):
+    """Advance every environment by one control period ``dt`` [s].
+
+    The torque (B, n) [N m] is clipped to the limits and held constant over ``dt``;
+    ``substeps`` RK4 steps of ``dt / substeps`` integrate the motion. Returns
+    ``(new_state (B, 2n), applied_torque (B, n))``. Non-finite torques raise ValueError
+    (a caller must reject them, not integrate NaN).
+    """
+    state = _check_state(model, state)
+    torque = _check_torque(model, torque, state.shape[0])
+    if not np.isfinite(torque).all():
+        raise ValueError(f'{model.name}: torque contains NaN or inf')
+    substeps = int(substeps)
+    if substeps < 1 or not dt > 0.0:
+        raise ValueError(f'need dt > 0 s and substeps >= 1, got dt={dt}, substeps={substeps}')
+    applied = clip_torque(model, torque)
+    f = _derivative_fn(model, applied)
+    h = dt / substeps
+    for _ in range(substeps):
+        state = rk4(f, state, h)
+    return state, applied
+
+
+def energy(model: RobotModel, state) -> np.ndarray:
+    """(B,) total mechanical energy T + V in J; V = 0 with every COM at pivot height."""
+    state = _check_state(model, state)
+    k = _coefficients(model)
+    n = k.n
+    q, dq = state[:, :n], state[:, n:]
+    if n == 1:
+        return 0.5 * k.b * dq[:, 0] ** 2 + k.g1 * np.cos(q[:, 0])
+    hc = k.h * np.cos(q[:, 1])
+    kinetic = 0.5 * ((k.a + 2.0 * hc) * dq[:, 0] ** 2 + 2.0 * (k.b + hc) * dq[:, 0] * dq[:, 1]
+                     + k.b * dq[:, 1] ** 2)
+    return kinetic + k.g1 * np.cos(q[:, 0]) + k.g2 * np.cos(q[:, 0] + q[:, 1])
+
+
+def push_jacobian(model: RobotModel, q) -> np.ndarray:
+    """(B, n) d x_push / dq: horizontal velocity of the push point per joint velocity [m/rad]."""
+    q = np.asarray(q, dtype=float)
+    r = model.push_offset
+    out = np.zeros(q.shape)
+    if model.push_link == 0:
+        out[:, 0] = r * np.cos(q[:, 0])
+    else:
+        c12 = r * np.cos(q[:, 0] + q[:, 1])
+        out[:, 0] = model.link_length[0] * np.cos(q[:, 0]) + c12
+        out[:, 1] = c12
+    return out
+
+
+def apply_push(model: RobotModel, state, impulse) -> np.ndarray:
+    """States after horizontal pushes ``impulse`` (B,) [N s], +x, at the model's push point.
+
+    An instantaneous impulse: positions unchanged, ``dq += M^-1 J^T F`` with ``J`` the
+    horizontal push-point Jacobian (``push_jacobian``), i.e. the generalised momentum
+    ``M dq`` jumps by ``J^T F``. Where the push acts: ``model.push_link`` at
+    ``model.push_offset`` (the balancer: COM of the upper body; see ``make_robot``).
+    Returns a new array.
+    """
+    state = _check_state(model, state)
+    impulse = np.asarray(impulse, dtype=float)
+    if impulse.shape != state.shape[:1]:
+        raise ValueError(f'{model.name}: impulse must have shape ({state.shape[0]},), got {impulse.shape}')
+    n = model.num_joints
+    generalised = push_jacobian(model, state[:, :n]) * impulse[:, None]  # J^T F, (B, n)
+    jump = np.linalg.solve(mass_matrix(model, state[:, :n]), generalised[:, :, None])[:, :, 0]
+    out = state.copy()
+    out[:, n:] += jump
+    return out
+
+
+def fallen(model: RobotModel, state) -> np.ndarray:
+    """(B,) bool: some joint is outside [joint_lower, joint_upper]; always False without limits."""
+    state = _check_state(model, state)
+    if not model.has_limits:
+        return np.zeros(state.shape[0], dtype=bool)
+    q = state[:, :model.num_joints]
+    return ((q < np.asarray(model.joint_lower)) | (q > np.asarray(model.joint_upper))).any(axis=1)
+
+
+def wrap_angle(angle):
+    """Angles [rad] wrapped to [-pi, pi) (0 = upright stays 0, the bottom maps to -pi)."""
+    return np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi

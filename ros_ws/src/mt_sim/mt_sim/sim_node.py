@@ -1,0 +1,332 @@
+"""The simulator node ``mt_sim``: a batch of pendulums behind ROS 2 topics (thin layer).
+
+Interfaces (all names absolute):
+
+- publishes ``/mt/state_batch`` (mt_msgs/StateBatch, reliable, depth 10): all B envs;
+- subscribes ``/mt/effort_batch`` (mt_msgs/EffortBatch, reliable, depth 10);
+- service ``/mt/reset_envs`` (mt_msgs/ResetEnvs): set states, then push (N s);
+- publishes ``/joint_states`` (sensor_msgs/JointState, env ``joint_state_env``, names from
+  the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state.
+
+Modes (parameter ``mode``):
+
+- ``lockstep`` (default): a state with step k is published; the EffortBatch with step k
+  advances one control period and the state k+1 is published. Commands for another step
+  (stale) or with wrong sizes / NaN / inf (malformed) are rejected with a log line saying
+  why, counted in ``counts``, and never applied. A successful reset publishes a new state
+  (step + 1), so a command in flight for the old step is stale.
+  Start-up: the initial state (step 0) is published at construction and again whenever a
+  new subscriber of /mt/state_batch matches (messages sent before discovery are lost). If
+  no command advanced the simulation for ``republish_period`` s, the current state is
+  published again (same step), so an executor that started late or lost a message is
+  never stuck. A consumer must therefore answer each step once and ignore repeats; a
+  repeated answer is rejected as stale and changes nothing.
+- ``free_running``: a wall-clock timer at ``control_period`` advances the batch with the
+  last valid command held (zero-order hold; zeros until the first); the command's step is
+  not checked.
+
+StateBatch fields: ``effort`` is the torque actually applied during the last period (after
+the limits; zero after a reset); ``fallen`` is sticky from the first state outside the joint
+limits until that env is reset; ``header.stamp`` is simulated time = control periods
+advanced (resets take none, so /clock never runs backwards). Angles are not wrapped.
+
+Parameters (read-only unless noted; from a task's parameter file): ``robot``
+(pendulum1 | pendulum2 | balancer2), ``num_envs``, ``control_period`` [s], ``substeps``,
+``mode``, ``torque_limit`` [N m] (unset/empty = robot default), ``initial_position`` [rad]
+(n or B*n values; unset/empty = upright), ``republish_period`` [s] (0 = never),
+``joint_state_env`` (may be changed at run time). No seed: the simulator has no randomness.
+
+All physics and bookkeeping are in ``mt_sim.batch`` / ``mt_sim.dynamics`` (no rclpy); this
+module converts messages <-> numpy. Timers use the steady clock, also with use_sim_time.
+"""
+from __future__ import annotations
+
+import array
+import os
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock as WallClock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from builtin_interfaces.msg import Time
+from mt_msgs.msg import EffortBatch, StateBatch
+from mt_msgs.srv import ResetEnvs
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from mt_sim import dynamics as dyn
+from mt_sim.batch import BatchSim
+from mt_sim.robots import ROBOT_NAMES, make_robot
+
+NODE_NAME = 'mt_sim'
+STATE_TOPIC = '/mt/state_batch'
+EFFORT_TOPIC = '/mt/effort_batch'
+RESET_SERVICE = '/mt/reset_envs'
+JOINT_STATE_TOPIC = '/joint_states'
+CLOCK_TOPIC = '/clock'
+MODES = ('lockstep', 'free_running')
+BATCH_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+MAX_ENVS = 100000  #: [-] upper end of the num_envs range
+
+
+def _double_array(values: np.ndarray) -> array.array:
+    """A float64 array as the array.array('d') rclpy stores for float64[] (no per-element checks)."""
+    return array.array('d', np.ascontiguousarray(values, dtype=np.float64).tobytes())
+
+
+def _stamp(nanoseconds: int) -> Time:
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+class SimNode(Node):
+    """Simulator node; ``**kwargs`` go to ``Node`` (tests pass context=, parameter_overrides=).
+
+    Raises ``ValueError`` (or rclpy's InvalidParameterValueException) at construction for a
+    parameter outside its allowed range or set; the message names what is allowed.
+    Attributes for tests and tools: ``sim`` (the ``BatchSim``), ``model``, ``mode``,
+    ``counts`` (Counter: applied, stale, malformed, resets, resets_refused, republished).
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.counts = Counter()
+        try:
+            self._declare_parameters()
+        except Exception:
+            self.destroy_node()  # a refused parameter leaves no half-made node behind
+            raise
+        log = self.get_logger()
+
+        self.state_pub = self.create_publisher(
+            StateBatch, STATE_TOPIC, BATCH_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
+        self.joint_pub = self.create_publisher(JointState, JOINT_STATE_TOPIC, 10)
+        self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=1))
+        self.effort_sub = self.create_subscription(EffortBatch, EFFORT_TOPIC, self._on_effort, BATCH_QOS)
+        self.reset_srv = self.create_service(ResetEnvs, RESET_SERVICE, self._on_reset)
+
+        self._state_msg = StateBatch(num_envs=self.sim.num_envs, num_joints=self.sim.num_joints,
+                                     control_period=self.sim.control_period)
+        self._joint_msg = JointState(name=list(self.model.joint_names))
+        self._clock_msg = Clock()
+        self._held = np.zeros((self.sim.num_envs, self.sim.num_joints))  # free-running command
+        self._subscribers = 0
+        self._last_publish = time.monotonic()
+
+        # Timers run on the steady wall clock even if use_sim_time is set: the simulator is
+        # the source of /clock, and a timer on its own stalled sim time would never fire.
+        steady = WallClock(clock_type=ClockType.STEADY_TIME)
+        if self.mode == 'free_running':
+            self._tick_timer = self.create_timer(self.sim.control_period, self._on_tick, clock=steady)
+        elif self._republish_period > 0.0:
+            self._republish_timer = self.create_timer(self._republish_period, self._on_republish_timer,
+                                                      clock=steady)
+        self._stats_timer = self.create_timer(10.0, self._log_counts, clock=steady)
+        self.publish_state()
+        limits = ', '.join(f'{n} +-{t:g} N m' for n, t in zip(self.model.joint_names, self.model.torque_limit))
+        log.info(f'{self.model.name} x {self.sim.num_envs} envs, {self.mode}, control period '
+                 f'{self.sim.control_period * 1e3:g} ms, {self.sim.substeps} RK4 substeps, '
+                 f'torque limits {limits}')
+
+    # ------------------------------------------------------------------ parameters
+    def _declare_parameters(self) -> None:
+        def desc(text, read_only=True, **ranges):
+            return ParameterDescriptor(description=text, read_only=read_only, **ranges)
+
+        robot = self.declare_parameter('robot', 'pendulum2', desc(
+            f'robot model: one of {", ".join(ROBOT_NAMES)}')).value
+        num_envs = self.declare_parameter('num_envs', 1, desc(
+            '[-] B, environments simulated together',
+            integer_range=[IntegerRange(from_value=1, to_value=MAX_ENVS, step=1)])).value
+        period = self.declare_parameter('control_period', dyn.CONTROL_PERIOD, desc(
+            '[s] simulated time between two states (one command per period)',
+            floating_point_range=[FloatingPointRange(from_value=1e-4, to_value=1.0, step=0.0)])).value
+        substeps = self.declare_parameter('substeps', dyn.DEFAULT_SUBSTEPS, desc(
+            '[-] RK4 steps per control period',
+            integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])).value
+        mode = self.declare_parameter('mode', 'lockstep', desc(
+            f'stepping: {" | ".join(MODES)}')).value
+        torque_limit = self.declare_parameter('torque_limit', Parameter.Type.DOUBLE_ARRAY, desc(
+            '[N m] per-joint torque limits; unset or empty = the robot default')).value
+        initial = self.declare_parameter('initial_position', Parameter.Type.DOUBLE_ARRAY, desc(
+            '[rad] start angles: n (every env) or B*n values; unset or empty = upright')).value
+        self._republish_period = self.declare_parameter('republish_period', 0.5, desc(
+            '[s] lockstep: publish the current state again after this long without a command '
+            '(0 = never)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0, step=0.0)])).value
+        self._joint_state_env = self.declare_parameter('joint_state_env', 0, desc(
+            '[-] environment shown on /joint_states', read_only=False,
+            integer_range=[IntegerRange(from_value=0, to_value=num_envs - 1, step=1)])).value
+
+        if robot not in ROBOT_NAMES:
+            raise ValueError(f"parameter 'robot' is {robot!r}; allowed: {', '.join(ROBOT_NAMES)}")
+        if mode not in MODES:
+            raise ValueError(f"parameter 'mode' is {mode!r}; allowed: {', '.join(MODES)}")
+        overrides = {'torque_limit': tuple(torque_limit)} if torque_limit else {}
+        try:
+            self.model = make_robot(robot, **overrides)
+        except ValueError as error:
+            raise ValueError(f"parameter 'torque_limit' refused: {error}") from None
+        try:
+            self.sim = BatchSim(self.model, num_envs, period, substeps, initial_position=initial)
+        except ValueError as error:
+            raise ValueError(f"parameter refused: {error}") from None
+        self.mode = mode
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+
+    def _on_parameters_set(self, parameters) -> None:
+        for p in parameters:  # ranges and read-only were enforced by rclpy already
+            if p.name == 'joint_state_env':
+                self._joint_state_env = p.value
+
+    # ------------------------------------------------------------------ publishing
+    def publish_state(self) -> None:
+        """Publish the current batch on /mt/state_batch, one env on /joint_states, and /clock."""
+        sim, n = self.sim, self.sim.num_joints
+        stamp = _stamp(sim.sim_time_ns)
+        msg = self._state_msg
+        msg.header.stamp = stamp
+        msg.step = sim.step
+        msg.position = _double_array(sim.state[:, :n])
+        msg.velocity = _double_array(sim.state[:, n:])
+        msg.effort = _double_array(sim.applied)
+        msg.fallen = sim.fallen.tolist()
+        self.state_pub.publish(msg)
+
+        e = self._joint_state_env
+        joint = self._joint_msg
+        joint.header.stamp = stamp
+        joint.position = sim.state[e, :n].tolist()
+        joint.velocity = sim.state[e, n:].tolist()
+        joint.effort = sim.applied[e].tolist()
+        self.joint_pub.publish(joint)
+        self._clock_msg.clock = stamp
+        self.clock_pub.publish(self._clock_msg)
+        self._last_publish = time.monotonic()
+
+    def _on_state_matched(self, status) -> None:
+        count = self.state_pub.get_subscription_count()
+        if count > self._subscribers:
+            self.get_logger().debug(f'{STATE_TOPIC}: {count} subscriber(s); publishing step {self.sim.step}')
+            self.publish_state()
+        self._subscribers = count
+
+    def _on_republish_timer(self) -> None:
+        if time.monotonic() - self._last_publish >= self._republish_period:
+            self.counts['republished'] += 1
+            self.publish_state()
+
+    # ------------------------------------------------------------------ commands
+    def _on_effort(self, msg: EffortBatch) -> None:
+        effort = msg.effort
+        effort = np.frombuffer(effort, dtype=np.float64) if isinstance(effort, array.array) else effort
+        lockstep = self.mode == 'lockstep'
+        torque, error = self.sim.check_effort(effort, msg.num_envs, msg.num_joints,
+                                              msg.step if lockstep else None)
+        if error is not None:
+            kind, why = error
+            self.counts[kind] += 1
+            self.get_logger().warning(
+                f'rejected {kind} EffortBatch (step {msg.step}): {why} '
+                f'[stale {self.counts["stale"]}, malformed {self.counts["malformed"]} so far]',
+                throttle_duration_sec=1.0)
+            return
+        self.counts['applied'] += 1
+        if lockstep:
+            self.sim.advance(torque)
+            self.publish_state()
+        else:
+            self._held = torque.copy()
+
+    def _on_tick(self) -> None:
+        self.sim.advance(self._held)
+        self.publish_state()
+
+    def _on_reset(self, request: ResetEnvs.Request, response: ResetEnvs.Response):
+        why = self.sim.reset(request.env_ids, request.position, request.velocity, request.push)
+        if why is not None:
+            self.counts['resets_refused'] += 1
+            self.get_logger().warning(f'refused reset: {why}')
+            response.success, response.message, response.step = False, why, self.sim.step
+            return response
+        self.counts['resets'] += 1
+        self.publish_state()
+        ids = len(request.env_ids) or self.sim.num_envs
+        response.success, response.step = True, self.sim.step
+        response.message = f'reset {ids} env(s){", pushed" if len(request.push) else ""}; step {self.sim.step}'
+        return response
+
+    def counts_text(self) -> str:
+        c = self.counts
+        return (f'step {self.sim.step}: applied {c["applied"]}, stale {c["stale"]}, malformed '
+                f'{c["malformed"]}, resets {c["resets"]} (refused {c["resets_refused"]}), '
+                f'republished {c["republished"]}')
+
+    def _log_counts(self) -> None:
+        self.get_logger().debug(self.counts_text())
+
+
+def make_executor(context=None, events: bool = True):
+    """EventsExecutor (about 5x faster round trips) when this rclpy has it, else single-threaded.
+
+    The environment variable ``MT_EXECUTOR=single`` forces the SingleThreadedExecutor.
+    """
+    if events and os.environ.get('MT_EXECUTOR', 'events') != 'single':
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor(context=context)
+        except (ImportError, AttributeError, RuntimeError):
+            pass
+    return SingleThreadedExecutor(context=context)
+
+
+def spin(executor, context=None) -> None:
+    """``executor.spin()`` as a ``spin_once`` loop until the context shuts down.
+
+    The EventsExecutor of the Jazzy wheels (rclpy 7.1) fires no timers in ``spin()`` and
+    burns a core; its ``spin_once`` works and sleeps while idle. A SIGINT/SIGTERM shuts the
+    context down (rclpy's signal handler), which wakes the executor and ends the loop.
+    """
+    context = context or rclpy.get_default_context()
+    while context.ok():
+        executor.spin_once(timeout_sec=0.25)
+
+
+def main(args=None) -> int:
+    """``ros2 run mt_sim sim_node`` / ``python -m mt_sim.sim_node [--ros-args ...]``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = SimNode()
+        except (ValueError, InvalidParameterValueException, InvalidParameterTypeException) as error:
+            print(f'[mt_sim] error: {error}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        try:
+            spin(executor)
+        finally:
+            executor.shutdown()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            print(f'[mt_sim] {node.counts_text()}', file=sys.stderr)  # the context may be gone
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
