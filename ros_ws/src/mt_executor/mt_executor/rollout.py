@@ -1,0 +1,418 @@
+"""BatchRollout: run one data-collection batch of template episodes, one control tick a call.
+
+A pure state machine (no ROS, no simulator): whoever owns the robot or the simulator asks
+`BatchRollout.reset_request` for the batch's initial states and pushes, then calls
+`BatchRollout.act` with each new observation and applies the torques it returns, until
+`BatchRollout.done`. The executor node does this through topics; tests and scripts can
+drive it with `mt_sim.dynamics` directly.
+
+Each environment e of the batch runs its own episode (an `EpisodeSpec`: start condition,
+greedy or not) as a sequence of templates (paper section 2):
+
+1. at a decision point sigma_k it builds every template's state from the observation,
+   asks the policy for a template m_p in A(sigma_k) and its parameters theta_p (clipped to
+   the template's bounds);
+2. every tick it commands u_p(s, t; theta_p), clipped to the torque limits, and
+   accumulates the discounted reward (quadrature: `mt_executor.smdp`);
+3. when c_p(s, t; theta_p) holds after a tick (or the robot fell, or the state diverged) it
+   records the SMDP transition and either decides again or ends the episode, writes the
+   episode summary, and from then on commands zero torque while the others finish.
+
+Envs are grouped by their current template, so each template's policy and termination are
+evaluated once per tick for all envs running it; the per-tick path has no Python loop over
+environments (only over the few templates). Loops over envs happen only at template ends.
+
+Timing (lockstep, zero-order hold): observation x_k arrives, the torque a_k is returned and
+applied during [t_k, t_k + dt); the next call brings x_{k+1} and the torque that was really
+applied (after the limits), which is what the reward's torque term and the next template's
+u_t use. The first call of a batch is the observation right after the reset (and push).
+
+Divergence: a non-finite state or a joint speed above the task's ``divergence_velocity``
+ends the episode; its last transition is kept, marked ``diverged`` (and terminal), so the
+learner can drop it knowingly.
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Sequence
+
+import numpy as np
+
+from mt_executor import smdp
+from mt_executor.smdp import EpisodeRecord, TransitionRecord
+from mt_executor.tasks.task import EpisodeSpec, Task
+from mt_executor.templates import wrap_angle
+
+
+class InitialPolicy:
+    """The task's initial distributions as a policy (used before a learned one exists).
+
+    Template: uniform over the allowed set A(sigma_k), for greedy episodes too (before
+    learning there is no value to prefer one template over another). Parameters: drawn
+    from each template's initial Gaussian N(init_mean, diag(init_std^2)), clipped to the
+    bounds; greedy episodes take the mean. Same `select` signature as
+    `mt_learner.policy.Policy`.
+    """
+
+    version = 0
+
+    def __init__(self, task: Task):
+        self.task = task
+
+    def select(self, states_by_template: dict, allowed: np.ndarray, greedy: np.ndarray,
+               rng: np.random.Generator):
+        """(templates (b,), list of b parameter arrays) for b deciding environments."""
+        allowed = np.asarray(allowed, dtype=bool)
+        greedy = np.asarray(greedy, dtype=bool)
+        b = allowed.shape[0]
+        if not allowed.any(axis=1).all():
+            raise ValueError('every deciding environment needs at least one allowed template')
+        keys = np.where(allowed, rng.random(allowed.shape), -1.0)
+        templates = np.argmax(keys, axis=1)
+        params: list = [None] * b
+        for p in np.unique(templates):
+            rows = np.flatnonzero(templates == p)
+            theta = self.task.templates[p].sample_initial(rng, rows.size, greedy[rows])
+            for row, value in zip(rows, theta):
+                params[row] = value
+        return templates, params
+
+
+@dataclasses.dataclass
+class ResetRequest:
+    """Initial states and pushes of a batch: position, velocity (B, n), push (B,) [N s]."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    push: np.ndarray
+
+
+@dataclasses.dataclass
+class GreedyTrajectory:
+    """The per-tick trajectory of a greedy episode (for greedy_rollout*.csv).
+
+    Row i: time t_i since the episode start [s], the template running, the state at the
+    start of the tick (q [rad], dq [rad/s]) and the torque commanded for the tick [N m].
+    """
+
+    env_index: int
+    episode_id: int
+    condition: str
+    t: np.ndarray
+    template: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    u: np.ndarray
+
+
+def write_rollout_csv(path, trajectory: GreedyTrajectory) -> pathlib.Path:
+    """Write ``t,template,q1[,q2],dq1[,dq2],u1[,u2]``, one row per control tick.
+
+    ``template`` is the template id (its index in the task, e.g. 3 for m3).
+    """
+    path = pathlib.Path(path)
+    n = trajectory.q.shape[1]
+    header = ['t', 'template'] + [f'q{j + 1}' for j in range(n)] + \
+        [f'dq{j + 1}' for j in range(n)] + [f'u{j + 1}' for j in range(n)]
+    data = np.column_stack([trajectory.t, trajectory.template, trajectory.q, trajectory.dq,
+                            trajectory.u])
+    fmt = ['%.4f', '%d'] + ['%.9g'] * (3 * n)
+    tmp = path.with_name(path.name + '.tmp')
+    np.savetxt(tmp, data, delimiter=',', header=','.join(header), comments='', fmt=fmt)
+    tmp.replace(path)
+    return path
+
+
+class BatchRollout:
+    """One batch of episodes as a tick-by-tick state machine (see the module docstring).
+
+    Parameters
+    ----------
+    task : Task
+    policy : object with ``select(states_by_template, allowed, greedy, rng)``
+        `InitialPolicy` or a learned `mt_learner.policy.Policy`; its ``version``
+        attribute (0 if absent) is recorded unless ``policy_version`` is given.
+    specs : sequence of EpisodeSpec
+        One per environment (``task.episode_specs()``).
+    rng : numpy.random.Generator
+        All exploration noise of the batch comes from it.
+    batch_id, first_episode_id : int
+        Bookkeeping: episode ids are ``first_episode_id + env_index``.
+    control_period : float, optional
+        [s] tick length; defaults to the task's.
+    record_greedy : bool
+        Keep the per-tick trajectories of greedy episodes (`pop_trajectories`).
+    """
+
+    def __init__(self, task: Task, policy, specs: Sequence[EpisodeSpec],
+                 rng: np.random.Generator, *, batch_id: int = 0, first_episode_id: int = 0,
+                 policy_version: int | None = None, control_period: float | None = None,
+                 record_greedy: bool = True):
+        self.task = task
+        self.policy = policy
+        self.specs = list(specs)
+        if not self.specs:
+            raise ValueError('a batch needs at least one episode')
+        for spec in self.specs:
+            if spec.condition not in task.conditions:
+                raise ValueError(f'unknown start condition {spec.condition!r}; '
+                                 f'{task.name} has {list(task.conditions)}')
+        self.rng = rng
+        self.batch_id = int(batch_id)
+        self.first_episode_id = int(first_episode_id)
+        self.policy_version = int(getattr(policy, 'version', 0) if policy_version is None
+                                  else policy_version)
+        self.dt = float(task.control_period if control_period is None else control_period)
+        self.record_greedy = bool(record_greedy)
+        self._fallback = InitialPolicy(task)
+        #: how many choices of the policy were invalid and replaced by the initial policy
+        self.policy_errors = 0
+
+        B, n, P = len(self.specs), task.num_joints, task.num_templates
+        self.num_envs, self.num_joints = B, n
+        self.greedy = np.array([s.greedy for s in self.specs], dtype=bool)
+        self._tick_weight = smdp.tick_weight(self.dt, task.beta)
+        self._template = np.full(B, -1, dtype=np.int64)    # running template, -1: none
+        self._theta = np.zeros((B, task.max_params))        # its parameters (padded)
+        self._ticks = np.zeros(B, dtype=np.int64)           # ticks done in the template
+        self._u_start = np.zeros((B, n))                    # u_t when it began
+        self._reward = np.zeros(B)                          # discounted integral so far
+        self._state_cost = np.zeros(B)                      # -c1 |x_k|^2 of the tick running
+        self._sigma = np.zeros(B)                           # decision time sigma_k [s]
+        self._episode_ticks = np.zeros(B, dtype=np.int64)   # ticks since the episode start
+        self._decisions = np.zeros(B, dtype=np.int64)       # k: templates done
+        self._return = np.zeros(B)                          # sum_k exp(-beta sigma_k) r_k
+        self._active = np.ones(B, dtype=bool)               # episode still running
+        self._commanded = np.zeros((B, n))
+        self._decision_state: list = [None] * B
+        self._sequence: list[list[int]] = [[] for _ in range(B)]
+        self._params: list[list[np.ndarray]] = [[] for _ in range(B)]
+        self._num_transitions = np.zeros(B, dtype=np.int64)
+        self._fell = np.zeros(B, dtype=bool)
+        self._diverged = np.zeros(B, dtype=bool)
+        self._started = False
+        self._transitions: list[TransitionRecord] = []
+        self._episodes: list[EpisodeRecord] = []
+        self._trajectories: list[GreedyTrajectory] = []
+        self._greedy_idx = np.flatnonzero(self.greedy) if self.record_greedy else np.zeros(0, int)
+        self._traj_chunks: list[tuple] = []
+        self.ticks = 0  #: act() calls answered so far
+
+    # -- the interface -------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        """True when every episode of the batch has ended."""
+        return self._started and not self._active.any()
+
+    @property
+    def episodes_in_batch(self) -> int:
+        return self.num_envs
+
+    def reset_request(self) -> ResetRequest:
+        """The batch's initial joint states and pushes, from each episode's start condition."""
+        conds = [self.task.conditions[s.condition] for s in self.specs]
+        return ResetRequest(
+            position=np.array([c.position for c in conds], dtype=float).reshape(self.num_envs, -1),
+            velocity=np.array([c.velocity for c in conds], dtype=float).reshape(self.num_envs, -1),
+            push=np.array([c.push for c in conds], dtype=float))
+
+    def act(self, q, dq, fallen=None, applied_effort=None) -> np.ndarray:
+        """Torques (B, n) [N m] for the observation (q, dq) (B, n) of every environment.
+
+        ``fallen`` (B,) bool: a joint limit was left (from the simulator/robot);
+        ``applied_effort`` (B, n): the torque really applied during the last tick (None:
+        the torque this object commanded). Finished environments get zero torque.
+        """
+        B, n = self.num_envs, self.num_joints
+        q = np.asarray(q, dtype=float).reshape(B, n)
+        dq = np.asarray(dq, dtype=float).reshape(B, n)
+        fallen = (np.zeros(B, dtype=bool) if fallen is None
+                  else np.asarray(fallen, dtype=bool).reshape(B))
+        applied = (self._commanded if applied_effort is None
+                   else np.asarray(applied_effort, dtype=float).reshape(B, n))
+        if not self._started:
+            self._started = True
+            self._decide(np.arange(B), q, dq, np.zeros((B, n)), self.task.start_allowed(B))
+        else:
+            self._after_tick(q, dq, fallen, applied)
+        u = self._torques(q, dq)
+        self.ticks += 1
+        return u
+
+    def pop_transitions(self) -> list[TransitionRecord]:
+        """Transitions recorded since the last call, in completion order."""
+        out, self._transitions = self._transitions, []
+        return out
+
+    def pop_episodes(self) -> list[EpisodeRecord]:
+        """Episode summaries recorded since the last call."""
+        out, self._episodes = self._episodes, []
+        return out
+
+    def pop_trajectories(self) -> list[GreedyTrajectory]:
+        """Trajectories of greedy episodes that ended since the last call."""
+        out, self._trajectories = self._trajectories, []
+        return out
+
+    # -- one tick --------------------------------------------------------------------------
+    def _after_tick(self, q, dq, fallen, applied) -> None:
+        task, dt = self.task, self.dt
+        run = self._active  # every active env runs a template after the first call
+        # The tick just finished: rate at its start (state cost stored when it was
+        # commanded, torque cost of what was applied), integrated exactly against the
+        # discount over the tick (smdp module doc).
+        rate = self._state_cost - task.c2 * np.sum(applied * applied, axis=1)
+        weight = np.exp(-task.beta * self._ticks * dt) * self._tick_weight
+        self._reward = np.where(run, self._reward + rate * weight, self._reward)
+        self._ticks += run
+        self._episode_ticks += run
+
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(dq).all(axis=1)
+        with np.errstate(invalid='ignore'):
+            finite &= (np.abs(dq) <= task.divergence_velocity).all(axis=1)
+        diverged = run & ~finite
+        fell = run & finite & fallen
+        ended = diverged | fell
+        elapsed = self._ticks * dt
+        for p in np.unique(self._template[run & finite]):
+            rows = np.flatnonzero(run & finite & (self._template == p))
+            tmpl = task.templates[p]
+            ended[rows] |= tmpl.done(q[rows], dq[rows], elapsed[rows],
+                                     self._theta[rows, :tmpl.num_params])
+        if task.fall_penalty is not None and fell.any():
+            # one-off penalty at the instant the fall is seen, discounted from sigma_k
+            self._reward[fell] += task.fall_penalty * np.exp(-task.beta * elapsed[fell])
+        if ended.any():
+            self._close(np.flatnonzero(ended), q, dq, applied, fell, diverged)
+
+    def _torques(self, q, dq) -> np.ndarray:
+        task = self.task
+        u = np.zeros((self.num_envs, self.num_joints))
+        run = self._active
+        elapsed = self._ticks * self.dt
+        for p in np.unique(self._template[run]):
+            rows = np.flatnonzero(run & (self._template == p))
+            tmpl = task.templates[p]
+            u[rows] = tmpl.torque(q[rows], dq[rows], elapsed[rows],
+                                  self._theta[rows, :tmpl.num_params], self._u_start[rows])
+        u = task.clip_torque(np.where(np.isfinite(u), u, 0.0))
+        u[~run] = 0.0
+        x = wrap_angle(np.where(run[:, None], q, 0.0))
+        self._state_cost = -task.c1 * np.sum(x * x, axis=1)
+        if self._greedy_idx.size:
+            g = self._greedy_idx[run[self._greedy_idx]]
+            if g.size:
+                self._traj_chunks.append((g, self._episode_ticks[g] * self.dt,
+                                          self._template[g].copy(), q[g].copy(), dq[g].copy(),
+                                          u[g].copy()))
+        self._commanded = u
+        return u
+
+    # -- decisions and template ends -----------------------------------------------------
+    def _decide(self, envs: np.ndarray, q, dq, u_last, allowed: np.ndarray) -> None:
+        """Choose template and parameters for ``envs`` (decision point sigma_k) among the
+        ``allowed`` (len(envs), P) templates."""
+        task = self.task
+        states = task.template_states(q[envs], dq[envs], u_last[envs])
+        greedy = self.greedy[envs]
+        templates, params = self.policy.select(states, allowed, greedy, self.rng)
+        templates = np.asarray(templates, dtype=np.int64).reshape(-1)
+        bad = np.zeros(envs.size, dtype=bool)
+        if templates.shape != (envs.size,) or len(params) != envs.size:
+            bad[:] = True
+            templates = np.zeros(envs.size, dtype=np.int64)
+        else:
+            ok_id = (templates >= 0) & (templates < task.num_templates)
+            bad |= ~ok_id
+            bad[ok_id] |= ~allowed[np.flatnonzero(ok_id), templates[ok_id]]
+            for i in np.flatnonzero(~bad):
+                theta = np.asarray(params[i], dtype=float).reshape(-1)
+                if theta.size != task.templates[templates[i]].num_params:
+                    bad[i] = True
+        if bad.any():  # a broken policy must not stop a robot mid-batch: fall back
+            self.policy_errors += int(bad.sum())
+            rows = np.flatnonzero(bad)
+            sub = {p: s[rows] for p, s in states.items()}
+            fb_t, fb_p = self._fallback.select(sub, allowed[rows], greedy[rows], self.rng)
+            params = list(params) if len(params) == envs.size else [None] * envs.size
+            for j, row in enumerate(rows):
+                templates[row] = fb_t[j]
+                params[row] = fb_p[j]
+        for j, e in enumerate(envs):
+            p = int(templates[j])
+            tmpl = task.templates[p]
+            theta = tmpl.clip(np.asarray(params[j], dtype=float).reshape(1, -1))[0]
+            self._template[e] = p
+            self._theta[e] = 0.0
+            self._theta[e, :theta.size] = theta
+            self._decision_state[e] = np.asarray(states[p][j], dtype=float).copy()
+            self._sequence[e].append(p)
+            self._params[e].append(theta)
+        self._ticks[envs] = 0
+        self._u_start[envs] = u_last[envs]
+        self._reward[envs] = 0.0
+        self._sigma[envs] = self._episode_ticks[envs] * self.dt
+
+    def _close(self, envs: np.ndarray, q, dq, applied, fell, diverged) -> None:
+        """Record the transitions of ``envs`` whose template just ended; decide or finish."""
+        task, beta = self.task, self.task.beta
+        prev = self._template[envs]
+        count = self._decisions[envs] + 1
+        elapsed = self._episode_ticks[envs] * self.dt
+        nxt = task.allowed_after(prev, count, elapsed)
+        terminal = (~nxt.any(axis=1) | fell[envs] | diverged[envs]
+                    | np.array([task.templates[p].terminal for p in prev], dtype=bool))
+        again = []  # rows of envs that decide again
+        for j, e in enumerate(envs):
+            self._transitions.append(TransitionRecord(
+                batch_id=self.batch_id, episode_id=self.first_episode_id + int(e),
+                env_index=int(e), decision_index=int(self._decisions[e]),
+                policy_version=self.policy_version, template_id=int(prev[j]),
+                greedy=bool(self.greedy[e]), state=self._decision_state[e],
+                params=self._theta[e, :task.templates[prev[j]].num_params].copy(),
+                reward=float(self._reward[e]), duration=float(self._ticks[e] * self.dt),
+                start_time=float(self._sigma[e]), next_position=q[e].copy(),
+                next_velocity=dq[e].copy(), next_last_effort=applied[e].copy(),
+                next_allowed=() if terminal[j] else tuple(int(i) for i in np.flatnonzero(nxt[j])),
+                terminal=bool(terminal[j]), fallen=bool(fell[e]), diverged=bool(diverged[e])))
+            self._return[e] += np.exp(-beta * self._sigma[e]) * self._reward[e]
+            self._decisions[e] += 1
+            self._num_transitions[e] += 1
+            self._fell[e] |= fell[e]
+            self._diverged[e] |= diverged[e]
+            if terminal[j]:
+                self._finish(int(e))
+            else:
+                again.append(j)
+        if again:
+            self._decide(envs[again], q, dq, applied, nxt[again])
+
+    def _finish(self, e: int) -> None:
+        self._active[e] = False
+        spec = self.specs[e]
+        self._episodes.append(EpisodeRecord(
+            batch_id=self.batch_id, episodes_in_batch=self.num_envs,
+            episode_id=self.first_episode_id + e, env_index=e,
+            policy_version=self.policy_version, greedy=spec.greedy, condition=spec.condition,
+            episode_return=float(self._return[e]),
+            duration=float(self._episode_ticks[e] * self.dt),
+            template_sequence=list(self._sequence[e]), params=list(self._params[e]),
+            num_transitions=int(self._num_transitions[e]), fallen=bool(self._fell[e]),
+            diverged=bool(self._diverged[e])))
+        self._template[e] = -1
+        if self.greedy[e] and self.record_greedy:
+            self._trajectories.append(self._collect_trajectory(e))
+
+    def _collect_trajectory(self, e: int) -> GreedyTrajectory:
+        rows = [(c[1][m], c[2][m], c[3][m], c[4][m], c[5][m])
+                for c in self._traj_chunks for m in [c[0] == e] if m.any()]
+        n = self.num_joints
+        if rows:
+            t, tmpl, q, dq, u = (np.concatenate(x) for x in zip(*rows))
+        else:
+            t, tmpl, q, dq, u = (np.zeros(0), np.zeros(0, int), np.zeros((0, n)),
+                                 np.zeros((0, n)), np.zeros((0, n)))
+        return GreedyTrajectory(env_index=e, episode_id=self.first_episode_id + e,
+                                condition=self.specs[e].condition, t=t, template=tmpl,
+                                q=q.reshape(-1, n), dq=dq.reshape(-1, n), u=u.reshape(-1, n))

@@ -1,0 +1,52 @@
+"""The flat-RL variant of any task: one constant-torque template, one decision per flat_dt.
+
+Paper section 5.1.1: flat LAWER chooses a new torque every 50 ms. As a template set this
+is a single template ``u`` (`mt_executor.templates.ConstantTorque`) that holds its torque
+u_1..u_n [N m] for ``flat_dt`` (default 0.05 s, a multiple of the control period), with
+the same state (wrapped angles and velocities, not extended), reward, discount, start
+conditions, fall penalty and robot as the motion-template task, so returns are comparable.
+
+Values the paper leaves open: the episode length ``flat_horizon`` (swing-ups 10 s, which
+is 200 decisions: the swing-up happens in the first few seconds and exp(-0.2 * 10) = 0.14
+is left of the discount; balance2 5 s like its m0), the torque bounds (the torque limits),
+the initial Gaussian (mean 0, std half the limit: undirected exploration) and the state
+scales (those of the task's non-extended templates; for swingup2 the paper's flat D).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mt_executor.tasks.task import Task
+from mt_executor.templates import ConstantTorque, TIME_EPS
+
+
+class FlatTask(Task):
+    """A task's flat variant: template 0 ``u`` until the episode reaches flat_horizon."""
+
+    def __init__(self, base: Task):
+        config = dict(base.config)
+        dt, flat_dt = float(config['control_period']), float(config['flat_dt'])
+        ticks = flat_dt / dt
+        if abs(ticks - round(ticks)) > 1e-6 * max(1.0, ticks) or round(ticks) < 1:
+            raise ValueError(f'{base.name}: flat_dt ({flat_dt} s) must be a whole multiple of '
+                             f'control_period ({dt} s)')
+        U = np.asarray(config['torque_limit'], dtype=float)
+        plain = [t for t in base.templates if not t.extended]
+        scale = plain[0].state_scale if plain else np.ones(2 * U.size)
+        template = ConstantTorque('u', U.size, -U, U, np.zeros(U.size), 0.5 * U,
+                                  fixed_duration=flat_dt, state_scale=scale,
+                                  description=f'constant torque for {flat_dt * 1e3:g} ms')
+        super().__init__(config, base.table, [template], [0], list(base.conditions.values()),
+                         fall_penalty=base.fall_penalty,
+                         description=f'flat RL baseline of {base.name}: {base.description}')
+        self.horizon = float(config['flat_horizon'])
+        self.base = base
+
+    def allowed_after(self, prev, count, elapsed):
+        elapsed = np.asarray(elapsed, dtype=float).reshape(-1)
+        return (elapsed < self.horizon - TIME_EPS)[:, None]
+
+
+def make_flat(task: Task) -> FlatTask:
+    """The flat-RL variant of ``task``."""
+    return FlatTask(task)

@@ -1,0 +1,198 @@
+"""Swing-up tasks of the paper: ``swingup1`` (section 5.1.1) and ``swingup2`` (5.1.2).
+
+Robots (`mt_sim.robots`): ``pendulum1``, one uniform rod of 1 m and 1 kg (COM at 0.5 m,
+inertia about the pivot 1/3 kg m^2, largest gravity torque 4.9 N m); ``pendulum2``, two
+such rods (largest gravity torques 14.7 N m at the shoulder, 4.9 N m at the elbow), both
+joints actuated, no friction, no joint limits. An episode starts hanging at rest at the
+bottom, q = (pi[, 0]), dq = 0 (start condition ``'start'``); the goal is upright, q = 0.
+
+Templates (paper Table 1; forms in `mt_executor.templates`), ids 0..5:
+
+====  ==================  ======================================  =================
+id    template            torque                                  parameters
+====  ==================  ======================================  =================
+0 m0  start, descending   a tanh((o - t) / 2d)                    a, o, d
+1 m1  positive, ascending a tanh(3 o t / d)                       a, o, d
+2 m2  positive, descending u_t tanh((o - t)/2d) / tanh(o/2d)      o, d (+ u_t state)
+3 m3  negative, ascending -a tanh(3 o t / d)                      a, o, d
+4 m4  negative, descending as m2 (sign from u_t)                  o, d (+ u_t state)
+5 m5  PD balancer         -k1 wrap(q) - k2 dq                     k1, k2
+====  ==================  ======================================  =================
+
+For the 2-link pendulum every peak template carries (a_j, o_j) per joint and one shared
+duration d (m0, m1, m3: a_1, o_1, a_2, o_2, d; m2, m4: o_1, o_2, d; paper: 5 and 3), and m5
+two 2x2 gain matrices (k1_11, k1_12, k1_21, k1_22, k2_11, ..., k2_22). The second channel's
+peak height a_2 may take either sign (the elbow can pump with or against the shoulder);
+the template's sign applies to both channels, so m1 and m3 mirror each other.
+
+Ordering (A(sigma_k)): the episode starts with m0. After a *descending* template (m0, m2,
+m4, i.e. a complete torque peak) the agent chooses between the next peak template of the
+cycle m3, m4, m1, m2, m3, ... and the balancer m5. After an *ascending* template (m1, m3)
+only its descending part may follow: the paper's peak "consists of 2 successive motion
+templates", so the balancer only ever takes over from a finished peak, and an uninformed
+(uniform) template choice meets half as many coin flips per peak, which keeps long
+swing-ups reachable for the initial exploration. m5 is terminal: it runs
+``balance_duration`` = 20 s (paper), then the episode ends. To bound episodes, after m0 and
+``max_peaks`` further peaks (default 5: at most 11 peak templates) only m5 is allowed.
+
+Values the paper leaves open, chosen here (all are task parameters or documented below):
+
+- Torque limits (``torque_limit``): swingup1 3 N m, below the 4.9 N m gravity torque so
+  the pendulum cannot be lifted directly and must be swung up (the paper's "number of
+  swing-up motions" to learn); with 3 N m, m0 and one more peak can bring it up (found
+  by search; random initial episodes mostly need two or more peaks), and the
+  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (10, 5) N m:
+  below the shoulder's 14.7 N m, so it must swing too, while the elbow can hold its own
+  link (4.9 N m) and help catch the top.
+- c1 = 1 [1/(rad^2 s)] (the paper does not give c1; x is the vector of wrapped joint
+  angles), c2 = 0.025 default with the paper's variants 0.005, 0.025, 0.075
+  (``make_task('swingup1', c2=0.075)``).
+- Control period 10 ms (the simulator's default): the sigmoid templates last 0.1-2 s,
+  i.e. 10-200 ticks, and 10 ms keeps the PD balancer's zero-order hold harmless.
+- Bounds: heights a in [0, U] for the ascending templates (U the joint's limit; beyond U
+  the torque only saturates) and [0, 3 U] for m0 (its torque at t = 0 is
+  a tanh(o / 2d), about half of a for o ~ d); offsets o in [0.05, 3] (m1/m3, unitless
+  shape factor: the rise reaches tanh(3 o) of a) and [0.05, 3] s (m0, m2, m4: the zero
+  crossing); durations d in [0.05, 2] s; balancer gains k1 in [0, 60] N m/rad, k2 in
+  [0, 20] N m s/rad (2-link: every gain in [-150, 150] resp. [-50, 50]).
+- Initial Gaussians: the pendulum's natural half period at the bottom is
+  pi / sqrt(4.9 / (1/3)) = 0.82 s (1-link), so peaks of about that length, pushing at
+  most of the limit: m0 a = 1.5 U, o = d = 0.45 s; m1/m3 a = 0.8 U, o = 0.5, d = 0.4 s;
+  m2/m4 o = d = 0.3 s. Standard deviations: heights 0.4 U (m0) and 0.25 U (m1/m3;
+  the elbow's a_2 0.4 U_2 resp. 0.3 U_2 around 0), offsets and durations 0.1-0.15 s.
+  Measured with `mt_sim` (800 episodes): 13 % of the initial swingup1 episodes and 6 %
+  of the swingup2 ones already end balanced (|q| < 0.1 rad, |dq| < 0.5 rad/s), most after
+  two or more peaks, while the best returns are far from the optimum (swingup1 best
+  -8.9 against about -7.9 for m0, m3, m4, m5 tuned by search; swingup2 -17 against
+  about -11.6), so there is something to learn and something to learn from.
+  m5: the rounded LQR gain of the linearised
+  upright pendulum (Q = diag(1, 0.1), R = 0.025: k = (12.9, 3.5)), mean (13, 3.5) with
+  std (3, 1). 2-link m5: rounded LQR gains of the linearised double pendulum
+  (Q = diag(1, 1, 0.1, 0.1), R = 0.025 I): K1 = [[40, 9], [8, 13]], K2 = [[15, 4],
+  [4, 3.5]], std 15 % of each entry (at least 1).
+- State scales for the learner's kernels: the paper's Gaussian bandwidth
+  D = diag(30, 3) for (theta, theta') and diag(30, 3, 1) with u_t, i.e. scales
+  1 / sqrt(D) = (0.183 rad, 0.577 rad/s, 1 N m). For the 2-link pendulum the paper gives
+  D only for flat RL, diag(6.36, 2.38, 3.18, 1.06) on (q1, q2, dq1, dq2); its inverse
+  square roots (0.397, 0.648, 0.561, 0.971) are used, and U_j / 3 N m for the u_t part
+  (1 N m per 3 N m of limit, the 1-link ratio).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mt_executor.tasks.task import StartCondition, Task, TaskParameter, common_parameters
+from mt_executor.templates import LinearController, SigmoidFall, SigmoidRise
+
+M0, M1, M2, M3, M4, M5 = range(6)
+#: The fixed cycle of peak templates: m0 -> m3 -> m4 -> m1 -> m2 -> m3 -> ...
+NEXT_PEAK = {M0: M3, M3: M4, M4: M1, M1: M2, M2: M3}
+DESCENDING = (M0, M2, M4)
+
+TORQUE_LIMIT = {1: (3.0,), 2: (10.0, 5.0)}  #: [N m] per joint
+ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
+C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
+C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
+BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
+#: Paper Gaussian-kernel bandwidths D -> state scales 1/sqrt(D)
+STATE_SCALE_1 = 1.0 / np.sqrt([30.0, 3.0])  #: (theta [rad], theta' [rad/s])
+STATE_SCALE_2 = 1.0 / np.sqrt([6.36, 2.38, 3.18, 1.06])  #: (q1, q2, dq1, dq2)
+#: Rounded LQR gains of the upright pendulum(s), see the module docstring
+LQR_1 = (13.0, 3.5)
+LQR_2_K1 = ((40.0, 9.0), (8.0, 13.0))
+LQR_2_K2 = ((15.0, 4.0), (4.0, 3.5))
+
+
+def parameter_table(name: str, num_joints: int) -> list[TaskParameter]:
+    """Task parameters of swingup1 (num_joints=1) or swingup2 (num_joints=2)."""
+    return common_parameters(
+        name, ROBOT[num_joints], num_joints, control_period=0.01, c1=C1, c2=C2,
+        torque_limit=TORQUE_LIMIT[num_joints], episodes=50, flat_horizon=10.0,
+        divergence_velocity=100.0) + [
+        TaskParameter('balance_duration', BALANCE_DURATION,
+                      '[s] how long the balancer m5 runs before the episode ends', 0.01, 1e4),
+        TaskParameter('max_peaks', 5, '[-] torque peaks allowed after m0; then only m5',
+                      0, 1000),
+    ]
+
+
+class SwingupTask(Task):
+    """swingup1 / swingup2; the ordering rules are in the module docstring."""
+
+    def __init__(self, config: dict, table, templates, *, max_peaks: int):
+        n = len(config['torque_limit'])
+        start = StartCondition('start', position=(np.pi,) + (0.0,) * (n - 1),
+                               velocity=(0.0,) * n)
+        super().__init__(config, table, templates, [M0], [start],
+                         description='swing the pendulum up from the bottom and balance it')
+        self.max_peaks = int(max_peaks)
+        # table[prev] -> allowed mask; rows for m5 (terminal) are all False
+        self._next = np.zeros((6, 6), dtype=bool)
+        for prev, nxt in NEXT_PEAK.items():
+            self._next[prev, nxt] = True
+        self._next[list(DESCENDING), M5] = True
+
+    def allowed_after(self, prev, count, elapsed):
+        prev = np.asarray(prev, dtype=np.int64)
+        count = np.asarray(count, dtype=np.int64)
+        mask = self._next[prev].copy()
+        # after m0 and max_peaks complete peaks only the balancer may follow
+        capped = np.isin(prev, DESCENDING) & (count + 2 > 1 + 2 * self.max_peaks)
+        mask[capped, :M5] = False
+        return mask
+
+
+def build(name: str, config: dict, table) -> SwingupTask:
+    n = len(config['torque_limit'])
+    U = np.asarray(config['torque_limit'], dtype=float)
+
+    def per_channel(*columns):
+        """Interleave per-joint columns: ((a_1, a_2), (o_1, o_2)) -> a_1, o_1, a_2, o_2."""
+        return np.ravel(np.column_stack([np.broadcast_to(c, n) for c in columns]))
+
+    angle_scale = STATE_SCALE_1 if n == 1 else STATE_SCALE_2
+    scale = np.asarray(angle_scale, dtype=float)
+    scale_ext = np.concatenate([scale, U / 3.0])
+    a2_low = np.zeros(n) if n == 1 else np.array([0.0, -1.0])  # channel 2 either sign
+
+    # m0: a_j, o_j per joint, then d
+    m0 = SigmoidFall(
+        'm0', n, amplitude_from_start=False,
+        lower=np.r_[per_channel(a2_low * 3 * U, 0.05), 0.05],
+        upper=np.r_[per_channel(3 * U, 3.0), 2.0],
+        init_mean=np.r_[per_channel(np.r_[1.5, np.zeros(n - 1)] * U, 0.45), 0.45],
+        init_std=np.r_[per_channel(np.r_[0.4, np.full(n - 1, 0.4)] * U, 0.12), 0.12],
+        state_scale=scale, description='start: descending half of a positive peak')
+
+    def rise(name, sign):
+        return SigmoidRise(
+            name, n, sign,
+            lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
+            upper=np.r_[per_channel(U, 3.0), 2.0],
+            init_mean=np.r_[per_channel(np.r_[0.8, np.zeros(n - 1)] * U, 0.5), 0.4],
+            init_std=np.r_[per_channel(np.r_[0.25, np.full(n - 1, 0.3)] * U, 0.15), 0.12],
+            state_scale=scale,
+            description=f'ascending half of a {"positive" if sign > 0 else "negative"} peak')
+
+    def fall(name, sign):
+        return SigmoidFall(
+            name, n, amplitude_from_start=True,
+            lower=np.r_[np.full(n, 0.05), 0.05], upper=np.r_[np.full(n, 3.0), 2.0],
+            init_mean=np.r_[np.full(n, 0.3), 0.3], init_std=np.r_[np.full(n, 0.1), 0.1],
+            state_scale=scale_ext,
+            description=f'descending half of a {"positive" if sign > 0 else "negative"} peak '
+                        f'from u_t')
+
+    if n == 1:
+        k_mean, k_std = np.array(LQR_1), np.array([3.0, 1.0])
+        k_low, k_up = np.array([0.0, 0.0]), np.array([60.0, 20.0])
+    else:
+        k_mean = np.r_[np.ravel(LQR_2_K1), np.ravel(LQR_2_K2)]
+        k_std = np.maximum(0.15 * np.abs(k_mean), 1.0)
+        k_low = np.r_[np.full(4, -150.0), np.full(4, -50.0)]
+        k_up = -k_low
+    m5 = LinearController('m5', n, k_low, k_up, k_mean, k_std,
+                          fixed_duration=float(config['balance_duration']), terminal=True,
+                          state_scale=scale, description='PD balancer at the top, terminal')
+    templates = [m0, rise('m1', +1), fall('m2', +1), rise('m3', -1), fall('m4', -1), m5]
+    return SwingupTask(config, table, templates, max_peaks=config['max_peaks'])

@@ -1,0 +1,212 @@
+"""Node-level tests of mt_executor.executor_node against the real simulator node.
+
+In-process: one Context per test, the simulator node, the executor node and a stand-in
+learner (records /mt/transitions and /mt/episodes, publishes /mt/policy) on one executor;
+every wait is bounded. Needs the built workspace: `python scripts/run_tests.py
+tests/test_executor_node.py`.
+"""
+import dataclasses
+import json
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+pytest.importorskip('mt_msgs')
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from mt_msgs.msg import EpisodeSummary, Policy as PolicyMsg, Transition  # noqa: E402
+
+from mt_executor.executor_node import (EPISODE_QOS, POLICY_QOS, TRANSITION_QOS,  # noqa: E402
+                                       ExecutorNode)
+from mt_executor.tasks import make_task  # noqa: E402
+from mt_sim.sim_node import SimNode  # noqa: E402
+
+TIMEOUT = 20.0  #: [s] cap of every wait
+TASK = dict(task='swingup1', episodes=2, balance_duration=0.3)
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def make_policy_msg(task, version, m0_mean=None, task_name=None):
+    """A valid learned-policy message: the initial Gaussians, m0's mean replaced."""
+    from mt_learner import policy_msg
+    from mt_learner.policy import Policy
+    specs = task.template_specs()
+    if m0_mean is not None:
+        specs[0] = dataclasses.replace(specs[0], init_mean=np.asarray(m0_mean, dtype=float))
+    meta, arrays = Policy.initial(specs).to_arrays()
+    return policy_msg.to_msg(meta, arrays, version, task_name or task.name)
+
+
+class Graph:
+    """Simulator + executor + stand-in learner on one single-threaded executor."""
+
+    def __init__(self, context, **executor_params):
+        params = {**TASK, 'wait_for_policy': False, 'max_batches': 1, **executor_params}
+        task_params = {k: v for k, v in params.items() if k in ('episodes', 'balance_duration')}
+        self.task = make_task(params['task'], **task_params)
+        self.sim = SimNode(context=context, parameter_overrides=[
+            Parameter('robot', value=self.task.robot),
+            Parameter('num_envs', value=self.task.batch_size()),
+            Parameter('torque_limit', value=[float(v) for v in self.task.torque_limit]),
+            Parameter('control_period', value=self.task.control_period)])
+        self.node = ExecutorNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        self.learner = Node('fake_learner', context=context)
+        self.transitions, self.episodes = [], []
+        self.learner.create_subscription(Transition, '/mt/transitions', self.transitions.append,
+                                         TRANSITION_QOS)
+        self.learner.create_subscription(EpisodeSummary, '/mt/episodes', self.episodes.append,
+                                         EPISODE_QOS)
+        self.policy_pub = self.learner.create_publisher(PolicyMsg, '/mt/policy', POLICY_QOS)
+        self.executor = SingleThreadedExecutor(context=context)
+        for n in (self.sim, self.node, self.learner):
+            self.executor.add_node(n)
+
+    def spin_until(self, predicate, timeout=TIMEOUT):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return bool(predicate())
+
+    def episodes_of(self, batch):
+        return [e for e in self.episodes if e.batch_id == batch]
+
+    def publish_policy(self, msg):
+        assert self.spin_until(lambda: self.policy_pub.get_subscription_count() > 0)
+        self.policy_pub.publish(msg)
+
+    def close(self):
+        self.executor.shutdown()
+        for n in (self.sim, self.node, self.learner):
+            n.destroy_node()
+
+
+@pytest.fixture
+def graph_factory(context):
+    made = []
+
+    def make(**params):
+        g = Graph(context, **params)
+        made.append(g)
+        return g
+    yield make
+    for g in made:
+        g.close()
+
+
+def greedy_m0(graph, batch):
+    [greedy] = [e for e in graph.episodes_of(batch) if e.greedy]
+    assert greedy.template_sequence[0] == 0
+    k = graph.task.templates[0].num_params
+    return np.asarray(greedy.params[:k])
+
+
+def test_batch_against_the_simulator_ends_in_the_expected_numbers(graph_factory, tmp_path):
+    g = graph_factory(rollout_dir=str(tmp_path), seed=4)
+    B = g.task.batch_size()
+    assert g.spin_until(g.node.finished.done), 'the executor did not finish'
+    assert g.node.finished.result() == 0
+    assert g.spin_until(lambda: len(g.episodes) == B and
+                        len(g.transitions) == sum(e.num_transitions for e in g.episodes))
+    g.executor.spin_once(timeout_sec=0.2)  # nothing more arrives: the evaluation is not published
+    assert len(g.episodes) == B == 3
+    assert sorted(e.env_index for e in g.episodes) == list(range(B))
+    assert all(e.batch_id == 0 and e.episodes_in_batch == B for e in g.episodes)
+    assert len(g.transitions) == sum(e.num_transitions for e in g.episodes)
+    for e in g.episodes:
+        mine = sorted((t for t in g.transitions if t.episode_id == e.episode_id),
+                      key=lambda t: t.decision_index)
+        assert [t.template_id for t in mine] == list(e.template_sequence)
+        assert mine[-1].terminal and not any(t.terminal for t in mine[:-1])
+        assert list(e.template_sequence)[-1] == 5 and not e.diverged
+        ret = sum(np.exp(-0.2 * t.start_time) * t.reward for t in mine)
+        assert e.episode_return == pytest.approx(ret)
+        assert all(t.policy_version == 0 for t in mine)
+    np.testing.assert_allclose(greedy_m0(g, 0), g.task.templates[0].init_mean)
+    # the evaluation after the last batch writes the greedy rollout and its summary
+    lines = (tmp_path / 'greedy_rollout.csv').read_text().splitlines()
+    assert lines[0] == 't,template,q1,dq1,u1' and len(lines) > 10
+    evaluation = json.loads((tmp_path / 'evaluation.json').read_text())
+    assert evaluation['policy_version'] == 0 and evaluation['template_names'][5] == 'm5'
+    assert set(evaluation['conditions']) == {'start'}
+    start = evaluation['conditions']['start']
+    assert start['template_sequence'][0] == 0 and isinstance(start['balanced'], bool)
+    assert len(start['final_q']) == 1 and len(start['max_abs_u']) == 1
+    assert start['max_abs_u'][0] <= 3.0 + 1e-9
+
+
+def test_a_new_policy_changes_the_parameters_chosen(graph_factory):
+    g = graph_factory(max_batches=2, wait_for_policy=True, policy_timeout=15.0)
+    B = g.task.batch_size()
+    assert g.spin_until(lambda: len(g.episodes_of(0)) == B), 'batch 0 did not finish'
+    assert g.node.batch_id == 1 and g.node._phase == 'waiting'  # waits for version 1
+    new_mean = [2.0, 0.6, 0.3]
+    g.publish_policy(make_policy_msg(g.task, 1, m0_mean=new_mean))
+    assert g.spin_until(lambda: len(g.episodes_of(1)) == B), 'batch 1 did not finish'
+    assert g.node.policy_version == 1
+    np.testing.assert_allclose(greedy_m0(g, 0), g.task.templates[0].init_mean)
+    np.testing.assert_allclose(greedy_m0(g, 1), new_mean)
+    assert {t.policy_version for t in g.transitions if t.batch_id == 1} == {1}
+    assert {e.policy_version for e in g.episodes_of(1)} == {1}
+
+
+def test_a_malformed_policy_is_rejected_and_the_previous_one_stays(graph_factory, capfd):
+    # resuming at batch 1: the executor waits for the learner's policy version 1 first
+    g = graph_factory(first_batch=1, max_batches=2, wait_for_policy=True, policy_timeout=1.0)
+    B = g.task.batch_size()
+    good_mean = [2.5, 0.5, 0.4]
+    g.publish_policy(make_policy_msg(g.task, 1, m0_mean=good_mean))
+    assert g.spin_until(lambda: len(g.episodes_of(1)) == B), 'batch 1 did not finish'
+    np.testing.assert_allclose(greedy_m0(g, 1), good_mean)
+
+    broken = make_policy_msg(g.task, 2)
+    broken.arrays[0].data = broken.arrays[0].data[:-1]  # shape and data disagree
+    bad_json = make_policy_msg(g.task, 2)
+    bad_json.meta_json = '{"format": '
+    for i, msg in enumerate([broken, make_policy_msg(g.task, 2, task_name='balance2'), bad_json]):
+        g.policy_pub.publish(msg)  # depth 1: one at a time
+        assert g.spin_until(lambda: len(g.node.rejected_policies) == i + 1), f'message {i}'
+    reasons = g.node.rejected_policies
+    assert 'values for shape' in reasons[0]
+    assert "task 'balance2'" in reasons[1]
+    assert 'JSON' in reasons[2]
+    assert g.node.policy_version == 1
+    # no valid version 2 comes: after policy_timeout the evaluation runs with version 1
+    assert g.spin_until(g.node.finished.done), 'the executor did not finish'
+    assert g.node.evaluation['policy_version'] == 1
+    np.testing.assert_allclose(g.node.evaluation['conditions']['start']['params'][0], good_mean)
+    err = capfd.readouterr().err
+    assert 'rejected policy version 2' in err and 'keeping version 1' in err
+
+
+def test_replay_of_a_saved_policy_runs_greedy_episodes_only(graph_factory, tmp_path):
+    from mt_learner import policy_msg
+    from mt_learner.policy import Policy
+    task = make_task('swingup1', episodes=2, balance_duration=0.3)
+    specs = task.template_specs()
+    specs[0] = dataclasses.replace(specs[0], init_mean=np.array([3.0, 0.4, 0.5]))
+    meta, arrays = Policy.initial(specs).to_arrays()
+    path = tmp_path / 'policy_0007.npz'
+    policy_msg.save(path, meta, arrays, version=7, task='swingup1')
+    g = graph_factory(policy_file=str(path), max_batches=0, rollout_dir=str(tmp_path))
+    assert g.spin_until(g.node.finished.done), 'the executor did not finish'
+    assert g.node.finished.result() == 0 and g.episodes == []
+    evaluation = json.loads((tmp_path / 'evaluation.json').read_text())
+    assert evaluation['policy_version'] == 7
+    np.testing.assert_allclose(evaluation['conditions']['start']['params'][0], [3.0, 0.4, 0.5])
+    assert (tmp_path / 'greedy_rollout.csv').exists()

@@ -1,0 +1,186 @@
+"""BatchRollout (mt_executor.rollout) driven by the pure pendulum dynamics of mt_sim."""
+import math
+
+import numpy as np
+import pytest
+
+from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
+from mt_executor.tasks import make_task
+from mt_executor.tasks.task import EpisodeSpec
+from mt_sim import dynamics
+
+
+def run_batch(task, specs, seed=0, policy=None, corrupt=None, **kwargs):
+    """Run a batch against mt_sim.dynamics; ``corrupt(tick, state)`` may edit the state."""
+    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    rollout = BatchRollout(task, policy or InitialPolicy(task), specs,
+                           np.random.default_rng(seed), **kwargs)
+    req = rollout.reset_request()
+    x = dynamics.apply_push(model, np.concatenate([req.position, req.velocity], axis=1),
+                            req.push)
+    n = task.num_joints
+    applied = np.zeros((len(specs), n))
+    tick, commands = 0, []
+    while not rollout.done:
+        if corrupt is not None:
+            x = corrupt(tick, x)
+        u = rollout.act(x[:, :n], x[:, n:], dynamics.fallen(model, x), applied)
+        commands.append(u)
+        if rollout.done:
+            break
+        finite = np.isfinite(x).all(axis=1)
+        x_next, applied = dynamics.step(model, np.where(finite[:, None], x, 0.0), u,
+                                        task.control_period)
+        x = np.where(finite[:, None], x_next, np.nan)
+        tick += 1
+    return rollout, commands
+
+
+@pytest.fixture(scope='module')
+def swing_batch():
+    task = make_task('swingup1', episodes=5)
+    rollout, commands = run_batch(task, task.episode_specs(), seed=3)
+    return task, rollout, rollout.pop_transitions(), rollout.pop_episodes(), \
+        rollout.pop_trajectories(), commands
+
+
+def test_batch_ends_with_one_episode_per_env_and_consistent_transitions(swing_batch):
+    task, rollout, transitions, episodes, _, _ = swing_batch
+    assert rollout.done and len(episodes) == task.batch_size() == 6
+    assert sorted(e.env_index for e in episodes) == list(range(6))
+    assert sum(e.num_transitions for e in episodes) == len(transitions)
+    for ep in episodes:
+        mine = sorted((t for t in transitions if t.env_index == ep.env_index),
+                      key=lambda t: t.decision_index)
+        assert [t.decision_index for t in mine] == list(range(ep.num_transitions))
+        assert [t.template_id for t in mine] == ep.template_sequence
+        assert ep.template_sequence[0] == 0 and ep.template_sequence[-1] == 5
+        assert [t.terminal for t in mine] == [False] * (len(mine) - 1) + [True]
+        for a, b in zip(mine, mine[1:]):  # templates tile the episode; A(sigma) is obeyed
+            assert b.start_time == pytest.approx(a.start_time + a.duration)
+            assert b.template_id in a.next_allowed
+        assert mine[-1].duration == pytest.approx(20.0)  # m5 runs 20 s
+        assert ep.duration == pytest.approx(mine[-1].start_time + mine[-1].duration)
+        ret = sum(math.exp(-0.2 * t.start_time) * t.reward for t in mine)
+        assert ep.episode_return == pytest.approx(ret)
+        for t in mine:
+            tmpl = task.templates[t.template_id]
+            assert t.state.shape == (tmpl.state_dim,) and t.params.shape == (tmpl.num_params,)
+            assert np.all(t.params >= tmpl.lower) and np.all(t.params <= tmpl.upper)
+            assert not t.diverged and not t.fallen
+
+
+def test_greedy_episode_uses_the_initial_means(swing_batch):
+    task, _, transitions, episodes, trajectories, _ = swing_batch
+    [greedy] = [e for e in episodes if e.greedy]
+    assert greedy.env_index == 5
+    for p, theta in zip(greedy.template_sequence, greedy.params):
+        np.testing.assert_allclose(theta, task.templates[p].init_mean)
+    [traj] = trajectories
+    assert traj.env_index == 5 and traj.condition == 'start'
+    ticks = round(greedy.duration / task.control_period)
+    assert traj.t.shape == (ticks,) and traj.q.shape == (ticks, 1)
+    assert traj.q[0, 0] == pytest.approx(np.pi) and traj.t[0] == 0.0
+    assert list(dict.fromkeys(traj.template.tolist())) == greedy.template_sequence
+
+
+def test_torque_limits_and_finished_envs_wait_with_zero_torque(swing_batch):
+    task, _, _, episodes, _, commands = swing_batch
+    u = np.stack(commands)
+    assert np.all(np.abs(u) <= task.torque_limit + 1e-12)
+    first_done = min(round(e.duration / task.control_period) for e in episodes)
+    last_done = max(round(e.duration / task.control_period) for e in episodes)
+    assert first_done < last_done
+    early = min(episodes, key=lambda e: e.duration).env_index
+    assert np.all(u[first_done:, early] == 0.0)
+
+
+def test_same_seed_same_transitions_other_seed_differs():
+    task = make_task('swingup2', episodes=3, balance_duration=0.5)
+
+    def fingerprint(seed):
+        rollout, _ = run_batch(task, task.episode_specs(), seed=seed)
+        return [(t.env_index, t.decision_index, t.template_id, t.params, t.reward, t.state,
+                 t.next_position) for t in rollout.pop_transitions()]
+
+    a, b, c = fingerprint(11), fingerprint(11), fingerprint(12)
+    assert len(a) == len(b)
+    for i, (x, y) in enumerate(zip(a, b)):
+        assert x[:3] == y[:3], f'transition {i} differs'
+        for xa, ya in zip(x[3:], y[3:]):
+            np.testing.assert_array_equal(xa, ya, err_msg=f'transition {i} differs')
+    assert any(not np.array_equal(x[3], y[3]) for x, y in zip(a, c))
+
+
+def test_diverged_state_is_marked_not_dropped():
+    task = make_task('swingup1', episodes=3, balance_duration=1.0)
+
+    def corrupt(tick, x):
+        if tick == 30:
+            x = x.copy()
+            x[1] = np.nan
+        return x
+
+    rollout, commands = run_batch(task, task.episode_specs(), seed=0, corrupt=corrupt)
+    transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
+    assert len(episodes) == 4
+    bad = [t for t in transitions if t.env_index == 1]
+    assert bad[-1].diverged and bad[-1].terminal and bad[-1].next_allowed == ()
+    assert np.isfinite(bad[-1].reward)
+    assert bad[-1].start_time + bad[-1].duration == pytest.approx(0.30)
+    [ep] = [e for e in episodes if e.env_index == 1]
+    assert ep.diverged and ep.num_transitions == len(bad)
+    assert not any(t.diverged for t in transitions if t.env_index != 1)
+    assert all(np.all(c[1] == 0.0) for c in commands[31:])  # the diverged env waits
+    assert all(np.isfinite(c).all() for c in commands)
+
+
+def test_balance2_pushes_falls_and_greedy_files(tmp_path):
+    task = make_task('balance2', episodes=2, balance_duration=1.5)
+    rollout, _ = run_batch(task, task.episode_specs(), seed=1)
+    transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
+    assert len(episodes) == 12
+    assert sorted({e.condition for e in episodes}) == ['F10', 'F15', 'F20', 'F25']
+    for e in episodes:
+        assert e.template_sequence in ([0], [1, 0]) or e.fallen
+        if e.fallen:
+            last = max((t for t in transitions if t.env_index == e.env_index),
+                       key=lambda t: t.decision_index)
+            assert last.fallen and last.terminal and last.reward < -10000 * math.exp(-0.2 * 3.5)
+    # the greedy m0 alone (LQR-like gains) cannot hold 25 N s: the fall is recorded
+    [g25] = [e for e in episodes if e.greedy and e.condition == 'F25']
+    assert g25.fallen or g25.template_sequence == [1, 0]
+    trajectories = rollout.pop_trajectories()
+    assert sorted(t.condition for t in trajectories) == ['F10', 'F15', 'F20', 'F25']
+    for traj in trajectories:
+        path = write_rollout_csv(tmp_path / task.rollout_file_name(traj.condition), traj)
+        lines = path.read_text().splitlines()
+        assert lines[0] == 't,template,q1,q2,dq1,dq2,u1,u2'
+        assert len(lines) == 1 + traj.t.size
+    assert (tmp_path / 'greedy_rollout_F25.csv').exists()
+
+
+class BrokenPolicy:
+    """Chooses a template that is not allowed: the rollout must fall back, not crash."""
+
+    version = 3
+
+    def select(self, states, allowed, greedy, rng):
+        return np.full(allowed.shape[0], 5), [np.zeros(2)] * allowed.shape[0]
+
+
+def test_invalid_policy_choices_fall_back_to_the_initial_distributions():
+    task = make_task('swingup1', episodes=1, balance_duration=0.2)
+    rollout, _ = run_batch(task, task.episode_specs(), policy=BrokenPolicy())
+    episodes = rollout.pop_episodes()
+    assert all(e.template_sequence[0] == 0 for e in episodes)  # m5 may not start
+    assert rollout.policy_errors >= 2
+    assert all(e.policy_version == 3 for e in episodes)
+
+
+def test_flat_task_runs_one_template_per_50_ms():
+    task = make_task('swingup1_flat', episodes=2, flat_horizon=1.0)
+    rollout, _ = run_batch(task, task.episode_specs())
+    transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
+    assert len(episodes) == 3 and len(transitions) == 3 * 20
+    assert all(t.duration == pytest.approx(0.05) for t in transitions)

@@ -1,0 +1,152 @@
+"""The paper's tasks (mt_executor.tasks): registry, parameters, templates and ordering rules."""
+import numpy as np
+import pytest
+
+from mt_executor.tasks import (TASK_NAMES, make_task, parameter_table, task_parameters)
+from mt_executor.tasks.swingup import M0, M1, M2, M3, M4, M5
+
+
+def allowed(task, prev, count=1, elapsed=1.0):
+    mask = task.allowed_after(np.array([prev]), np.array([count]), np.array([elapsed]))[0]
+    return {task.templates[i].name for i in np.flatnonzero(mask)}
+
+
+def test_registry_builds_every_task_and_its_flat_variant():
+    for name in TASK_NAMES:
+        task = make_task(name)
+        assert task.name == name and not task.flat
+        flat = make_task(name, flat=True)
+        assert flat.flat and flat.template_names == ['u']
+        assert make_task(name + '_flat').flat
+    with pytest.raises(ValueError, match='unknown task'):
+        make_task('swingup3')
+
+
+def test_overrides_are_validated():
+    assert make_task('swingup1', c2=0.075).c2 == 0.075
+    assert make_task('swingup1', c2=0.005).parameters()['c2'] == 0.005
+    with pytest.raises(ValueError, match="unknown task parameter.*'c3'"):
+        make_task('swingup1', c3=1.0)
+    with pytest.raises(ValueError, match='c2.*>= 0'):
+        make_task('swingup1', c2=-0.1)
+    with pytest.raises(ValueError, match='robot.*fixed'):
+        make_task('swingup1', robot='pendulum2')
+    with pytest.raises(ValueError, match='torque_limit.*2 values'):
+        make_task('swingup2', torque_limit=[1.0, 2.0, 3.0])
+    assert make_task('swingup2', torque_limit=4.0).torque_limit.tolist() == [4.0, 4.0]
+    with pytest.raises(ValueError, match='integer'):
+        make_task('swingup1', episodes=2.5)
+    with pytest.raises(ValueError, match='multiple of control_period'):
+        make_task('swingup1_flat', flat_dt=0.055)
+    with pytest.raises(ValueError, match='true or false'):
+        make_task('balance2', flat='yes')
+
+
+def test_parameters_round_trip_and_cover_the_table():
+    for name in TASK_NAMES:
+        params = make_task(name).parameters()
+        assert set(params) == {p.name for p in parameter_table(name)}
+        assert params['task'] == name
+        again = make_task(name, **task_parameters(name)).parameters()
+        assert again == params
+        assert 'task' not in task_parameters(name)
+        for value in params.values():
+            assert isinstance(value, (bool, int, float, str, list))
+
+
+def test_swingup1_templates_and_paper_values():
+    task = make_task('swingup1')
+    assert task.template_names == ['m0', 'm1', 'm2', 'm3', 'm4', 'm5']
+    assert [t.num_params for t in task.templates] == [3, 3, 2, 3, 2, 2]
+    assert [t.extended for t in task.templates] == [False, False, True, False, True, False]
+    assert task.templates[M5].terminal and task.templates[M5].fixed_duration == 20.0
+    assert task.beta == 0.2 and task.c2 == 0.025 and task.episodes == 50
+    # paper: D = diag(30, 3) and diag(30, 3, 1)  ->  scales 1 / sqrt(D)
+    np.testing.assert_allclose(task.templates[M1].state_scale, 1 / np.sqrt([30, 3]))
+    np.testing.assert_allclose(task.templates[M2].state_scale, 1 / np.sqrt([30, 3, 1]))
+    start = task.conditions['start']
+    assert start.position == (np.pi,) and start.velocity == (0.0,) and start.push == 0.0
+    assert task.templates[M3].sign == -1 and task.templates[M1].sign == 1
+
+
+def test_swingup_ordering_rules():
+    task = make_task('swingup1')
+    assert {task.templates[i].name for i in np.flatnonzero(task.start_mask)} == {'m0'}
+    assert allowed(task, M0, 1) == {'m3', 'm5'}
+    assert allowed(task, M3, 2) == {'m4'}
+    assert allowed(task, M4, 3) == {'m1', 'm5'}
+    assert allowed(task, M1, 4) == {'m2'}
+    assert allowed(task, M2, 5) == {'m3', 'm5'}
+    assert allowed(task, M5, 6) == set()
+
+
+def test_swingup_caps_the_number_of_peaks():
+    task = make_task('swingup1', max_peaks=2)  # m0 + 2 peaks = 5 peak templates at most
+    assert allowed(task, M4, 3) == {'m1', 'm5'}
+    assert allowed(task, M2, 5) == {'m5'}
+    assert make_task('swingup1', max_peaks=0).allowed_after(
+        np.array([M0]), np.array([1]), np.array([0.5]))[0].tolist() == [0, 0, 0, 0, 0, 1]
+
+
+def test_swingup2_parameter_counts_follow_the_paper():
+    task = make_task('swingup2')
+    # 5 parameters for m0, m1, m3; 3 for m2, m4; two 2x2 gain matrices for m5
+    assert [t.num_params for t in task.templates] == [5, 5, 3, 5, 3, 8]
+    assert task.templates[M2].state_dim == 6 and task.templates[M1].state_dim == 4
+    assert task.conditions['start'].position == (np.pi, 0.0)
+    np.testing.assert_allclose(task.templates[M5].state_scale,
+                               1 / np.sqrt([6.36, 2.38, 3.18, 1.06]))
+
+
+def test_balance2_templates_rules_and_conditions():
+    task = make_task('balance2')
+    assert [t.num_params for t in task.templates] == [8, 11]
+    assert task.templates[0].terminal and not task.templates[1].terminal
+    assert {task.templates[i].name for i in np.flatnonzero(task.start_mask)} == {'m0', 'm1'}
+    assert allowed(task, 1) == {'m0'}
+    assert allowed(task, 0) == set()
+    assert list(task.conditions) == ['F10', 'F15', 'F20', 'F25']
+    assert task.conditions['F20'].push == 20.0
+    assert task.fall_penalty == -10000.0
+    assert task.torque_limit.tolist() == [70.0, 500.0]  # ankle, hip
+    assert task.rollout_file_name('F15') == 'greedy_rollout_F15.csv'
+    assert make_task('swingup1').rollout_file_name('start') == 'greedy_rollout.csv'
+
+
+def test_batches_are_L_exploration_plus_one_greedy_per_condition():
+    swing = make_task('swingup2')
+    specs = swing.episode_specs()
+    assert swing.batch_size() == len(specs) == 51
+    assert [s.greedy for s in specs].count(True) == 1
+    bal = make_task('balance2')
+    specs = bal.episode_specs()
+    assert len(specs) == 84 == bal.batch_size()
+    for cond in bal.conditions:
+        mine = [s for s in specs if s.condition == cond]
+        assert len(mine) == 21 and sum(s.greedy for s in mine) == 1
+    assert make_task('balance2', episodes=3).batch_size() == 16
+    assert swing.batch_size(0) == 1  # replay: greedy only
+
+
+def test_flat_variant_allows_decisions_until_the_horizon():
+    task = make_task('balance2_flat', flat_horizon=1.0)
+    assert task.templates[0].fixed_duration == 0.05 and task.templates[0].num_params == 2
+    np.testing.assert_allclose(task.templates[0].upper, [70.0, 500.0])
+    mask = task.allowed_after(np.zeros(3, int), np.array([1, 19, 20]), np.array([0.05, 0.95, 1.0]))
+    assert mask[:, 0].tolist() == [True, True, False]
+    assert task.fall_penalty == -10000.0
+    assert list(task.conditions) == ['F10', 'F15', 'F20', 'F25']
+
+
+def test_initial_means_lie_inside_bounds_and_template_specs_match():
+    for name in TASK_NAMES:
+        for flat in (False, True):
+            task = make_task(name, flat=flat)
+            for t in task.templates:
+                assert np.all(t.lower <= t.init_mean) and np.all(t.init_mean <= t.upper)
+                assert t.state_scale.shape == (t.state_dim,)
+    pytest.importorskip('mt_learner.data')
+    specs = make_task('swingup1').template_specs()
+    assert [s.name for s in specs] == ['m0', 'm1', 'm2', 'm3', 'm4', 'm5']
+    assert specs[M2].state_dim == 3
+    np.testing.assert_allclose(specs[M0].init_mean, make_task('swingup1').templates[0].init_mean)
