@@ -1,0 +1,183 @@
+"""Hyper-parameters of the learner (paper sections 3-5), with the defaults and why.
+
+Paper values (section 5): beta = 0.2, lambda = 0.025, eta = 1, eta_exp = 20 (25 for the 2-link
+tasks), tree kernel M = 80, K = 20, n_min = 7 (8 for the 2-link tasks), flat LAWER tau = 4,
+typical N_opt = 1000 and M_opt = 100.
+
+Departures, for the time budget (50 learner updates of up to ~25,000 transitions in under
+10 minutes on 2 cores, rollouts included):
+
+* ``fqi_iterations = 3`` per update, ``n_opt = 100`` gradient steps per FQI iteration and
+  ``m_opt = 150``: V(s_i) is re-estimated, and the trees refitted to it, once per update
+  (at step 150 of 300; plus the initial fit on a cold start), and V is recomputed whenever
+  the FQI targets change. Every update is warm-started from the previous policy (its V^q at
+  the next states gives the first FQI targets, its u/u_exp seed the optimisation for the
+  rows it already knew, its trees are the initial kernel), so across the 50 updates of a
+  run value information travels 150 decisions and the optimisation runs 15,000 steps: more
+  than the paper's N_opt = 1000, spread over the run instead of spent at once. Why so few
+  per update: an Extra-Trees fit costs ~0.06 ms per sample (sklearn, M = 80) and a tree
+  traversal ~0.02 ms per state, so refits and next-state queries, not gradient steps
+  (~1 us per sample), decide the update time; see ``scripts/bench_learner.py``.
+* K: sklearn's Extra-Trees evaluates one random cut-point per *feature* and at most
+  ``n_features`` candidates per node, while the paper's K = 20 candidate splits exceed the
+  2-5 state dimensions. By default K is mapped to ``max_features = min(K, ds)`` (every
+  feature, one random cut-point each: Ernst et al.'s own default K = n). ``exact_k=True``
+  reproduces K candidate splits exactly by showing the trees ceil(K/ds) copies of every
+  feature (each copy gets its own random cut-point, so up to ceil(K/ds) cut-points per
+  feature); it costs ~K/ds times more per fit.
+* n_min is Ernst et al.'s minimum sample size for splitting a node (sklearn
+  ``min_samples_split``): leaves hold fewer than n_min samples, the paper's "maximum number of
+  samples per leaf".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+__all__ = ['LearnerConfig']
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """All learner hyper-parameters; ``LearnerConfig.flat()`` gives the flat LAWER baseline.
+
+    Attributes:
+        kernel: ``'tree'`` (adaptive Extra-Trees kernel, section 4.1) or ``'gauss'``.
+        beta: continuous-time discount [1/s] of Eq. 4 (paper: 0.2).
+        lam: lambda of Eq. 8, trade-off greediness vs. summed-activation error (0.025).
+        eta: target summed activation sum_j w_ij u_j of Eq. 8 for u (paper: 1).
+        eta_exp: the same for u_exp, the weights of the exploration covariance (20; 25 for
+            the 2-link tasks). With the tree kernel sum_j w_ij is the mean size of the
+            leaves containing s_i (~n_min/2), so the paper's eta_exp >= n_min cannot be
+            reached with u <= 1: u_exp is then ~1 except for clearly bad actions and Sigma
+            is the spread of all neighbouring parameters, which narrows as the data
+            concentrate around the learned means. A smaller eta_exp (between eta and
+            ~n_min/2) makes the covariance use only the better neighbours.
+        n_opt: projected gradient steps on Eq. 8 per FQI iteration (paper total: 1000).
+        m_opt: V(s_i) is re-estimated (and the tree kernel refitted to it) every m_opt steps,
+            counted over the whole update (paper: 100; here 150, see above).
+        n_opt_exp: gradient steps for u_exp, once per update after the FQI loop.
+        fqi_iterations: SMDP fitted Q-iterations (Eq. 4) per learner update.
+        n_trees, k_splits, n_min, exact_k: tree kernel M, K, n_min (see module docstring).
+        gauss_bandwidth: None, or one entry per template: None or the diagonal of D
+            (w = exp(-(s_i - s)^T D (s_i - s))). None uses D = diag(1/state_scale^2).
+        gauss_cutoff: Gaussian weights below this are dropped (sparse kernel); the neighbour
+            search uses the radius sqrt(-ln cutoff) in scaled units.
+        max_neighbors: at most this many nearest neighbours per state for the Gaussian kernel
+            (dense regions, e.g. flat LAWER at the balance point, stay sparse).
+        ridge: ridge on the local slope of every LWR, in scaled state units (z = s/scale):
+            the local covariance of z gets ``ridge * I`` added.
+        min_activation: a local regression whose summed weight sum_i w_i(s) u_i is below this
+            falls back (see :mod:`mt_learner.policy`).
+        softmax_temperature: template selection temperature in units of the mean |Q| of the
+            data (the Z of Eq. 8); 0.05 makes a template 5% worse ~e^-1 as likely.
+        weighting: ``'optimized'`` (section 4.2) or ``'tau'`` (original LAWER,
+            u = exp(tau * normalised advantage)).
+        tau: greediness of the original LAWER weights (paper's flat baseline: 4).
+        max_samples: keep at most this many most recent rows per template.
+        cov_floor: the exploration covariance gets (cov_floor * (upper - lower))^2 added on
+            its diagonal so it stays positive definite with few neighbours.
+        warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
+    """
+
+    kernel: str = 'tree'
+    beta: float = 0.2
+    lam: float = 0.025
+    eta: float = 1.0
+    eta_exp: float = 20.0
+    n_opt: int = 100
+    m_opt: int = 150
+    n_opt_exp: int = 100
+    fqi_iterations: int = 3
+    n_trees: int = 80
+    k_splits: int = 20
+    n_min: int = 7
+    exact_k: bool = False
+    gauss_bandwidth: tuple | None = None
+    gauss_cutoff: float = 1e-3
+    max_neighbors: int = 100
+    ridge: float = 1e-2
+    min_activation: float = 1e-2
+    softmax_temperature: float = 0.05
+    weighting: str = 'optimized'
+    tau: float = 4.0
+    max_samples: int = 50_000
+    cov_floor: float = 0.01
+    warm_start: bool = True
+
+    def __post_init__(self):
+        if self.kernel not in ('tree', 'gauss'):
+            raise ValueError(f"kernel must be 'tree' or 'gauss', got {self.kernel!r}")
+        if self.weighting not in ('optimized', 'tau'):
+            raise ValueError(f"weighting must be 'optimized' or 'tau', got {self.weighting!r}")
+        positive = ('beta', 'eta', 'eta_exp', 'gauss_cutoff', 'softmax_temperature')
+        nonneg = ('lam', 'ridge', 'min_activation', 'tau', 'cov_floor')
+        for name in positive:
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be a finite number > 0, got {v!r}')
+        for name in nonneg:
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f'{name} must be a finite number >= 0, got {v!r}')
+        if self.beta <= 0:
+            raise ValueError('beta must be > 0')
+        if not self.gauss_cutoff < 1:
+            raise ValueError(f'gauss_cutoff must be in (0, 1), got {self.gauss_cutoff}')
+        ints = {'n_opt': 0, 'm_opt': 1, 'n_opt_exp': 0, 'fqi_iterations': 1, 'n_trees': 1,
+                'k_splits': 1, 'n_min': 2, 'max_neighbors': 1, 'max_samples': 1}
+        for name, low in ints.items():
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
+                raise ValueError(f'{name} must be an int >= {low}, got {v!r}')
+            object.__setattr__(self, name, int(v))
+        if self.gauss_bandwidth is not None:
+            bw = []
+            for p, d in enumerate(self.gauss_bandwidth):
+                if d is None:
+                    bw.append(None)
+                    continue
+                arr = np.asarray(d, dtype=float).reshape(-1)
+                if arr.size == 0 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+                    raise ValueError(f'gauss_bandwidth[{p}] must be the positive diagonal of D, '
+                                     f'got {d!r}')
+                bw.append(tuple(float(x) for x in arr))
+            object.__setattr__(self, 'gauss_bandwidth', tuple(bw))
+
+    @classmethod
+    def flat(cls, **overrides) -> 'LearnerConfig':
+        """The paper's flat LAWER baseline: tau = 4 weights, Gaussian kernel, one template
+        whose parameters are the torques held for one 50 ms step.
+
+        More FQI iterations per update (10) than for templates: value must travel over
+        hundreds of 50 ms decisions, and an iteration costs no optimisation.
+        """
+        base = dict(kernel='gauss', weighting='tau', tau=4.0, fqi_iterations=10)
+        base.update(overrides)
+        return cls(**base)
+
+    def replace(self, **changes) -> 'LearnerConfig':
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """JSON-able dict of all fields."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = [list(x) if x is not None else None for x in v] \
+                if f.name == 'gauss_bandwidth' and v is not None else v
+        return out
+
+    def bandwidth_scale(self, p: int, spec_scale: np.ndarray) -> np.ndarray:
+        """Scale used for template p: 1/sqrt(D) if ``gauss_bandwidth`` sets D for p and the
+        kernel is Gaussian, else the spec's ``state_scale``."""
+        if self.kernel == 'gauss' and self.gauss_bandwidth is not None \
+                and p < len(self.gauss_bandwidth) and self.gauss_bandwidth[p] is not None:
+            d = np.asarray(self.gauss_bandwidth[p], dtype=float)
+            if d.size != np.size(spec_scale):
+                raise ValueError(f'gauss_bandwidth[{p}] has {d.size} entries but template {p} '
+                                 f'has {np.size(spec_scale)} state dimensions')
+            return 1.0 / np.sqrt(d)
+        return np.asarray(spec_scale, dtype=float)

@@ -1,0 +1,178 @@
+"""One learner update: data sets H^p -> a new :class:`~mt_learner.policy.Policy`.
+
+``learn(datasets, specs, config, seed, previous)`` runs SMDP fitted Q-iteration (Eq. 4,
+:mod:`mt_learner.fqi`) with one (optimized) LAWER estimate per template
+(:mod:`mt_learner.lawer`), then the exploration weights u_exp, and packs everything the
+executor needs into a policy. The flat LAWER baseline is the same call with one template
+whose parameters are the torques held for one 50 ms step and ``LearnerConfig.flat()``.
+
+Choices the paper leaves open, and where they are made (each module explains why):
+
+* Q(s_i, a_i) of the data points: the FQI target itself (:mod:`mt_learner.lawer`).
+* Normalisation of the advantage for tau-LAWER: local w-weighted standardisation
+  (:mod:`mt_learner.weights`).
+* LWR regularisation: ridge on the local slope, relative to the summed weight, in scaled
+  state units (:mod:`mt_learner.lwr`).
+* The tree kernel's V in the first iteration: the first FQI targets on a cold start, the
+  previous policy's trees on a warm start (:mod:`mt_learner.lawer`).
+* FQI iterations, N_opt, M_opt per update and the warm start that makes few of them
+  enough (:mod:`mt_learner.config`, :mod:`mt_learner.fqi`).
+* Unexplored templates and the soft-max temperature (:mod:`mt_learner.policy`).
+* State scaling: z = s / state_scale before every kernel and regression; the Gaussian
+  bandwidth is D = diag(1/state_scale^2) unless ``gauss_bandwidth`` is set
+  (:mod:`mt_learner.data`).
+* Angle handling: none in the learner. States are treated as Euclidean vectors exactly as
+  the task defines them; the task (executor) decides whether angles are wrapped (our tasks:
+  0 = upright, wrapped to (-pi, pi], continuous around the goal where precision matters) or
+  embedded. A learner-side wrap would be wrong for tasks whose state spaces mix angles with
+  other quantities the learner cannot tell apart.
+* Low activation: kernel-only weights, then the nearest support state / initial Gaussian
+  (:mod:`mt_learner.lawer`, :mod:`mt_learner.policy`).
+* Data set size: the most recent ``max_samples`` rows of each template are used (recent
+  rows come from the current, better policy; old exploration is the first thing to lose);
+  with the default 50,000 the motion-template tasks never reach the cap.
+* Warm start: the first FQI targets are Eq. 4 with the previous policy's V at the next
+  states, so FQI continues across updates where it stopped; rows the previous policy knew
+  (matched exactly by state and parameters) start from its u and u_exp, new rows from the
+  cold initialisation; the previous trees (on the new support) are the first kernel. Next
+  states equal to a support state of the previous trees (the state of the following
+  decision) reuse its leaves, so only the other ones are traversed. ``previous`` must come
+  from the same task (same templates and sizes).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .config import LearnerConfig
+from .data import TemplateData, TemplateSpec, validate_datasets
+from .fqi import NextStateQueries, fitted_q_iteration, smdp_targets
+from .kernels.tree import TreeKernel
+from .lawer import TemplateLAWER
+from .policy import Policy, _Entry
+
+__all__ = ['learn', 'TemplateData', 'TemplateSpec', 'LearnerConfig', 'Policy']
+
+
+def _row_keys(states, params):
+    rows = np.ascontiguousarray(np.concatenate([states, params], axis=1), dtype=np.float64)
+    return rows.view(np.dtype((np.void, 8 * rows.shape[1]))).ravel().tolist()
+
+
+def _check_previous(previous, specs):
+    if not isinstance(previous, Policy):
+        raise ValueError(f'previous must be a Policy or None, got {type(previous).__name__}')
+    if previous.n_templates != len(specs):
+        raise ValueError(f'previous policy has {previous.n_templates} templates, the task '
+                         f'{len(specs)}; pass previous=None for a different task')
+    for p, (a, b) in enumerate(zip(previous.specs, specs)):
+        if a.state_dim != b.state_dim or a.param_dim != b.param_dim:
+            raise ValueError(f'template {p}: previous policy has state/param dims '
+                             f'{a.state_dim}/{a.param_dim}, the task {b.state_dim}/'
+                             f'{b.param_dim}; pass previous=None')
+
+
+def _warm_start(previous, datasets, scales, config):
+    """Per template: warm u, u_exp (NaN for rows the previous policy did not know) and the
+    previous trees on the new support; plus the first FQI targets, Eq. 4 with the previous
+    policy's V at every next state."""
+    warm = []
+    for p, d in enumerate(datasets):
+        w = {}
+        sup = previous.support(p)
+        n = len(d)
+        if sup is not None and n:
+            lookup = {k: i for i, k in enumerate(_row_keys(sup['states'], sup['params']))}
+            idx = np.fromiter((lookup.get(k, -1) for k in _row_keys(d.states, d.params)),
+                              dtype=np.int64, count=n)
+            hit = idx >= 0
+            for key in ('u', 'u_exp'):
+                w[key] = np.where(hit, sup[key][np.maximum(idx, 0)], np.nan)
+            kern = previous._entries[p].kernel
+            same_scale = np.array_equal(previous._entries[p].kernel_scale, scales[p])
+            if config.kernel == 'tree' and isinstance(kern, TreeKernel) and same_scale:
+                w['kernel'] = TreeKernel.from_support(kern.ensemble, d.states / scales[p],
+                                                      known=kern)
+        warm.append(w)
+    has = previous.has_data
+    fns = [(lambda q, s: previous.values(q, s)) if has[q] and len(datasets[q]) else None
+           for q in range(len(datasets))]
+    vnext = NextStateQueries(datasets).max_over_templates(fns, previous.value_unexplored)
+    initial = [smdp_targets(d.rewards, d.durations, d.terminal, v, config.beta)
+               for d, v in zip(datasets, vnext)]
+    return warm, initial
+
+
+def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: LearnerConfig,
+          seed: int, previous: Policy | None = None, progress=None) -> Policy:
+    """One learner update.
+
+    Args:
+        datasets: one :class:`TemplateData` per template (empty ones allowed).
+        specs: one :class:`TemplateSpec` per template.
+        config: hyper-parameters.
+        seed: int seed; the same inputs and seed give an identical policy.
+        previous: the last policy of this run for the warm start (ignored if
+            ``config.warm_start`` is False).
+        progress: optional callable, called with a dict (``stage``, ``iteration``,
+            ``iterations``, ``elapsed_s``) after every FQI iteration and at the end.
+
+    Returns:
+        The new policy; ``policy.info`` records sizes and work done,
+        ``policy.update_seconds`` the wall time of this call.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(config, LearnerConfig):
+        raise ValueError(f'config must be a LearnerConfig, got {type(config).__name__}')
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f'seed must be a non-negative int, got {seed!r}')
+    specs = list(specs)
+    datasets = [d.tail(config.max_samples) for d in validate_datasets(datasets, specs)]
+    n_t = len(specs)
+    if config.gauss_bandwidth is not None and len(config.gauss_bandwidth) != n_t:
+        raise ValueError(f'gauss_bandwidth has {len(config.gauss_bandwidth)} entries for '
+                         f'{n_t} templates; give one (or None) per template')
+    scales = [config.bandwidth_scale(p, s.state_scale) for p, s in enumerate(specs)]
+    rng = np.random.default_rng(int(seed))
+    seeds = rng.integers(2 ** 31 - 1, size=n_t)
+    models = [TemplateLAWER.from_config(config, int(seeds[p])) if len(d) else None
+              for p, d in enumerate(datasets)]
+
+    warm = initial = None
+    if previous is not None and config.warm_start:
+        _check_previous(previous, specs)
+        warm, initial = _warm_start(previous, datasets, scales, config)
+
+    models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
+                                         config.fqi_iterations, initial, warm, progress)
+    entries = []
+    for p, (d, spec, model) in enumerate(zip(datasets, specs, models)):
+        if model is None:
+            entries.append(_Entry(spec, scales[p]))
+            continue
+        model.fit_exploration()
+        support = {'states': d.states.copy(), 'params': d.params.copy(),
+                   'q': targets[p].copy(), 'u': model.u_.copy(), 'u_exp': model.u_exp_.copy()}
+        entries.append(_Entry(spec, scales[p], support, model.kernel_, config.ridge,
+                              config.min_activation))
+    live = [t for t, m in zip(targets, models) if m is not None]
+    value_unexplored = max(float(t.max()) for t in live) if live else 0.0
+    value_scale = float(np.mean(np.abs(np.concatenate(live)))) if live else 0.0
+    temperature = config.softmax_temperature * (value_scale if value_scale > 0 else 1.0)
+    seconds = time.perf_counter() - t0
+    info = {'seed': int(seed), 'warm_start': warm is not None,
+            'n_support': [len(d) for d in datasets],
+            'kernel_fits': [0 if m is None else m.n_kernel_fits_ for m in models],
+            'gradient_steps': [0 if m is None else m.n_gradient_steps_ for m in models],
+            'fqi_iterations': config.fqi_iterations, 'config': config.to_dict()}
+    policy = Policy(entries, kernel=config.kernel, weighting=config.weighting,
+                    temperature=temperature, value_unexplored=value_unexplored,
+                    ridge=config.ridge, min_activation=config.min_activation,
+                    cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
+                    max_neighbors=config.max_neighbors, info=info)
+    policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
+    if progress is not None:
+        progress({'stage': 'done', 'iteration': config.fqi_iterations,
+                  'iterations': config.fqi_iterations, 'elapsed_s': seconds})
+    return policy

@@ -1,0 +1,151 @@
+"""SMDP fitted Q-iteration over templates (mt_learner.fqi, Eq. 4)."""
+import numpy as np
+import pytest
+
+from mt_learner.config import LearnerConfig
+from mt_learner.data import TemplateData, TemplateSpec, validate_datasets
+from mt_learner.fqi import NextStateQueries, fitted_q_iteration, smdp_targets
+from mt_learner.lawer import TemplateLAWER
+from mt_learner.learning import learn
+
+BETA = 0.2
+
+
+def test_targets_discount_by_duration_and_mask_terminals():
+    r = np.array([1.0, 1.0, 1.0])
+    d = np.array([0.5, 2.0, 2.0])
+    v = np.array([10.0, 10.0, 10.0])
+    term = np.array([False, False, True])
+    np.testing.assert_allclose(smdp_targets(r, d, term, v, BETA),
+                               [1 + np.exp(-0.1) * 10, 1 + np.exp(-0.4) * 10, 1.0])
+
+
+def _spec(name, ds, k=1):
+    return TemplateSpec(name, ds, -np.ones(k), np.ones(k), np.zeros(k), 0.5 * np.ones(k),
+                        0.2 * np.ones(ds))
+
+
+def test_next_state_value_is_the_max_over_allowed_templates():
+    n = 4
+    allowed = np.array([[1, 1, 0], [1, 0, 0], [0, 0, 1], [0, 0, 0]], bool)
+    data = [TemplateData(np.zeros((n, 1)), np.zeros((n, 1)), np.zeros(n), np.ones(n),
+                         np.array([0, 0, 0, 1], bool), allowed,
+                         {0: np.full((n, 1), 1.0), 1: np.full((n, 2), 2.0),
+                          2: np.full((n, 1), 3.0)})]
+    data += [TemplateData.empty(_spec('b', 2), 3), TemplateData.empty(_spec('c', 1), 3)]
+    specs = [_spec('a', 1), _spec('b', 2), _spec('c', 1)]
+    data = validate_datasets(data, specs)
+    fns = [lambda q, s: s[:, 0] * 10, lambda q, s: s[:, 0] * 100, None]   # template 2: no data
+    v = NextStateQueries(data).max_over_templates(fns, unexplored=-7.0)[0]
+    np.testing.assert_allclose(v, [200.0, 10.0, -7.0, 0.0])
+
+
+def test_two_iterations_propagate_value_with_the_duration_discount():
+    # chain m0 -> m1 -> end with linear values, which local *linear* regression fits exactly:
+    # V1(x) = -x (terminal), V0(x) = -1 + exp(-beta d0) V1(x)
+    rng = np.random.default_rng(0)
+    n, d0 = 200, 2.0
+    x = rng.uniform(-1, 1, (n, 1))
+    theta = np.zeros((n, 1))
+    a0 = np.zeros((n, 2), bool)
+    a0[:, 1] = True
+    data = [TemplateData(x, theta, -np.ones(n), np.full(n, d0), np.zeros(n, bool), a0,
+                         {1: x.copy()}),
+            TemplateData(x, theta, -x[:, 0], np.ones(n), np.ones(n, bool),
+                         np.zeros((n, 2), bool), {})]
+    specs = [_spec('m0', 1), _spec('m1', 1)]
+    data = validate_datasets(data, specs)
+    models = [TemplateLAWER(kernel='gauss', ridge=0.0, n_opt=50, n_opt_exp=0)
+              for _ in specs]
+    _, targets = fitted_q_iteration(data, [s.state_scale for s in specs], models, BETA, 2)
+    np.testing.assert_allclose(targets[1], -x[:, 0])
+    np.testing.assert_allclose(targets[0], -1 + np.exp(-BETA * d0) * -x[:, 0], atol=1e-8)
+    np.testing.assert_allclose(models[0].values_, targets[0], atol=1e-8)
+
+
+def windup_strike(n_episodes, windup_duration, seed=0):
+    """Three templates; the best sequence depends on the duration discount.
+
+    m0 "wind-up" (state [x]): r = -0.5 - (theta - 0.2)^2, runs ``windup_duration`` s, then
+        m1 or m2 may follow; m1 sees the flag 1 in its state [x, flag].
+    m1 "strike" (state [x, flag]): r = 2 flag - 0.5 - (theta + 0.3)^2, terminal.
+    m2 "stop" (state [x]): r = 0, terminal.
+    At the start all three are allowed. m1 pays only when it follows m0, so the best
+    sequence is m0 -> m1 (value -0.5 + 1.5 exp(-beta d)) when that is > 0, else m2.
+    """
+    rng = np.random.default_rng(seed)
+    rows = {0: [], 1: [], 2: []}
+    for _ in range(n_episodes):
+        x = rng.uniform(0, 1)
+        first = rng.integers(0, 3)
+        if first == 0:
+            th = rng.uniform(-1, 1)
+            rows[0].append(([x], [th], -0.5 - (th - 0.2) ** 2, windup_duration, False,
+                            [False, True, True], {1: [x, 1.0], 2: [x]}))
+            second = rng.integers(1, 3)
+        else:
+            second = first
+        flag = 1.0 if first == 0 else 0.0
+        if second == 1:
+            th = rng.uniform(-1, 1)
+            rows[1].append(([x, flag], [th], 2 * flag - 0.5 - (th + 0.3) ** 2,
+                            rng.uniform(0.5, 1.0), True, [False] * 3, {}))
+        else:
+            rows[2].append(([x], [rng.uniform(-1, 1)], 0.0, 0.5, True, [False] * 3, {}))
+    specs = [TemplateSpec('windup', 1, [-1.], [1.], [0.], [0.5], [0.2]),
+             TemplateSpec('strike', 2, [-1.], [1.], [0.], [0.5], [0.2, 0.2]),
+             TemplateSpec('stop', 1, [-1.], [1.], [0.], [0.5], [0.2])]
+    data = []
+    for p in range(3):
+        r = rows[p]
+        nxt = {q: np.array([row[6].get(q, [0.0] * specs[q].state_dim) for row in r])
+               for q in (1, 2) if any(q in row[6] for row in r)}
+        data.append(TemplateData(np.array([row[0] for row in r]),
+                                 np.array([row[1] for row in r]),
+                                 np.array([row[2] for row in r]), np.array([row[3] for row in r]),
+                                 np.array([row[4] for row in r]),
+                                 np.array([row[5] for row in r]), nxt))
+    return data, specs
+
+
+@pytest.mark.parametrize('kernel', ['tree', 'gauss'])
+def test_learner_finds_the_sequence_that_pays(kernel):
+    data, specs = windup_strike(900, windup_duration=1.0)
+    config = LearnerConfig(kernel=kernel, fqi_iterations=3, n_opt=200, n_trees=40)
+    policy = learn(data, specs, config, seed=0)
+    x = np.linspace(0.1, 0.9, 9)[:, None]
+    start = {0: x, 1: np.column_stack([x, np.zeros_like(x)]), 2: x}
+    t, _ = policy.select(start, np.ones((9, 3), bool), np.ones(9, bool),
+                         np.random.default_rng(0))
+    assert np.all(t == 0), 'greedy start must be the wind-up'
+    after = {1: np.column_stack([x, np.ones_like(x)]), 2: x}
+    allowed = np.zeros((9, 3), bool)
+    allowed[:, 1:] = True
+    t, params = policy.select(after, allowed, np.ones(9, bool), np.random.default_rng(0))
+    assert np.all(t == 1), 'after the wind-up, strike'
+    # theta* = -0.3; uniform random parameters would be off by 0.6 on average. The tree
+    # kernel's neighbourhoods hold ~n_min/2 samples, so with eta = 1 mu averages the best
+    # ~quarter of them: less precise than the Gaussian's on uniform (open-loop) data.
+    err = np.abs(np.array(params)[:, 0] + 0.3)
+    assert err.mean() < (0.2 if kernel == 'tree' else 0.1) and err.max() < 0.4, err
+    expected = -0.5 + 1.5 * np.exp(-BETA * 1.0)           # = 0.728
+    v0 = policy.values(0, x)
+    # V approximates the max from the data: the tree kernel's ~10-neighbour sets hold few
+    # near-optimal wind-ups, so it sits lower (as the best local sample does).
+    tol = 0.3 if kernel == 'tree' else 0.1
+    assert np.all(np.abs(v0 - expected) < tol) and np.mean(expected - v0) < tol / 2, v0
+    assert np.all(v0 > 0.3), 'clearly better than stopping (0) or striking at once (-0.5)'
+
+
+def test_a_long_wind_up_is_not_worth_it():
+    # exp(-0.2 * 8) * 1.5 - 0.5 = -0.20 < 0: stopping at once is best
+    data, specs = windup_strike(900, windup_duration=8.0)
+    policy = learn(data, specs, LearnerConfig(kernel='gauss', fqi_iterations=3, n_opt=200),
+                   seed=0)
+    x = np.linspace(0.1, 0.9, 9)[:, None]
+    start = {0: x, 1: np.column_stack([x, np.zeros_like(x)]), 2: x}
+    t, _ = policy.select(start, np.ones((9, 3), bool), np.ones(9, bool),
+                         np.random.default_rng(0))
+    assert np.all(t == 2)
+    expected = -0.5 + 1.5 * np.exp(-BETA * 8.0)
+    assert np.all(np.abs(policy.values(0, x) - expected) < 0.15)

@@ -1,0 +1,88 @@
+"""LAWER for one template (mt_learner.lawer): optimisation schedule, weights, fallbacks."""
+import numpy as np
+import pytest
+
+from mt_learner.kernels import GaussianKernel
+from mt_learner.lawer import (SOURCE_KERNEL_ONLY, SOURCE_NEAREST, SOURCE_WEIGHTED, LocalLAWER,
+                              TemplateLAWER)
+
+
+def _bandit(n, seed=0):
+    """s in [-1, 1], a in [-1, 1], Q(s, a) = -(a - f(s))^2 with f(s) = 0.5 sin(2 s)."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(-1, 1, (n, 1))
+    a = rng.uniform(-1, 1, (n, 1))
+    return s, a, -(a[:, 0] - 0.5 * np.sin(2 * s[:, 0])) ** 2
+
+
+@pytest.mark.parametrize('kernel', ['tree', 'gauss'])
+def test_optimised_u_is_in_unit_interval_and_activation_near_eta(kernel):
+    s, _, q = _bandit(600)
+    m = TemplateLAWER(kernel=kernel, n_trees=30, lam=1.0, n_opt=600, m_opt=200,
+                      random_state=0).fit(s / 0.2, q)
+    assert m.u_.min() >= 0.0 and m.u_.max() <= 1.0
+    act = m.W_ @ m.u_
+    assert np.median(np.abs(act - 1.0)) < 0.1
+    # the goodness prefers good actions: the u-weighted V lies above the plain local mean
+    plain = LocalLAWER(m.kernel_, m.support_, q, np.ones_like(q)).values(m.support_, m.W_)
+    assert np.mean(m.values_) > np.mean(plain) + 0.05
+    assert np.corrcoef(m.u_, m.advantages_)[0, 1] > 0.3
+
+
+def test_schedule_of_value_updates_and_kernel_refits():
+    s, _, q = _bandit(300)
+    m = TemplateLAWER(kernel='tree', n_trees=10, n_opt=100, m_opt=40, random_state=0)
+    m.fit(s / 0.2, q)                        # first kernel (to Q~) + refits at steps 40, 80
+    assert (m.n_gradient_steps_, m.n_kernel_fits_) == (100, 3)
+    m.update(q + 1.0)                        # next FQI iteration: steps 100..199
+    assert (m.n_gradient_steps_, m.n_kernel_fits_) == (200, 5)   # refits at 120, 160
+    g = TemplateLAWER(kernel='gauss', n_opt=100, m_opt=40).fit(s / 0.2, q)
+    assert g.n_kernel_fits_ == 1             # the Gaussian kernel does not depend on V
+
+
+def test_exploration_weights_keep_more_neighbours():
+    s, _, q = _bandit(600)
+    m = TemplateLAWER(kernel='gauss', eta=1.0, eta_exp=20.0, n_opt=300, n_opt_exp=300,
+                      random_state=0).fit(s / 0.2, q).fit_exploration()
+    assert m.u_exp_.min() >= 0 and m.u_exp_.max() <= 1
+    assert np.median(m.W_ @ m.u_exp_) > 2 * np.median(m.W_ @ m.u_)
+
+
+def test_tau_weighting_is_the_original_lawer():
+    s, _, q = _bandit(400)
+    m = TemplateLAWER(kernel='gauss', weighting='tau', tau=4.0).fit(s / 0.2, q)
+    m.fit_exploration()
+    assert np.all(m.u_ > 0)
+    np.testing.assert_array_equal(m.u_exp_, m.u_)
+    assert np.corrcoef(np.log(m.u_), m.advantages_)[0, 1] > 0.5
+    assert m.n_gradient_steps_ == 0
+
+
+def test_fallbacks_low_activation_and_no_neighbour():
+    Z = np.array([[0.0], [0.1], [5.0], [5.1]])
+    q = np.array([1.0, 2.0, 10.0, 20.0])
+    u = np.array([1.0, 1.0, 0.0, 0.0])           # the right cluster has no active sample
+    theta = np.array([[0.0], [1.0], [2.0], [3.0]])
+    kern = GaussianKernel().fit(Z)
+    model = LocalLAWER(kern, Z, q, u, theta, u, ridge=1e-2, min_activation=1e-2)
+    res = model.evaluate(np.array([[0.05], [5.05], [50.0]]), covariance=True)
+    assert list(res['source']) == [SOURCE_WEIGHTED, SOURCE_KERNEL_ONLY, SOURCE_NEAREST]
+    assert res['values'][0] == pytest.approx(1.5, abs=1e-6)
+    assert res['values'][1] == pytest.approx(15.0, abs=1e-6)   # plain kernel average
+    nearest = model.evaluate(np.array([[5.1]]))['values'][0]
+    assert res['values'][2] == pytest.approx(nearest)           # value of the nearest state
+    assert np.isnan(res['cov'][2]).all()                        # the policy substitutes
+    assert np.all(np.isfinite(res['cov'][:2]))
+
+
+def test_bad_arguments_raise():
+    s, _, q = _bandit(50)
+    with pytest.raises(ValueError, match="kernel must be"):
+        TemplateLAWER(kernel='rbf').fit(s, q)
+    with pytest.raises(ValueError, match='q must be'):
+        TemplateLAWER(kernel='gauss').fit(s, q[:-1])
+    other = GaussianKernel().fit(s[:10])
+    with pytest.raises(ValueError, match='warm-start kernel'):
+        TemplateLAWER(kernel='gauss').fit(s, q, kernel=other)
+    with pytest.raises(ValueError, match='u_init'):
+        TemplateLAWER(kernel='gauss').fit(s, q, u_init=np.ones(3))
