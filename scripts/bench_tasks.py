@@ -1,0 +1,141 @@
+"""What the graph achieves: full runs of the paper's tasks through the real launcher.
+
+    python scripts/bench_tasks.py                       # swingup1 x seeds 0-2, swingup2 x 0-2, balance2
+    python scripts/bench_tasks.py --tasks swingup2 --seeds 0
+    python scripts/bench_tasks.py --flat                # the flat LAWER baseline on the same tasks
+
+For every run it prints the final greedy return, whether the final greedy policy succeeds
+and where the wall time went:
+- swing-ups succeed when, at the end of the greedy episode, |q| < 0.1 rad and
+  |dq| < 0.5 rad/s for every joint;
+- balance2 succeeds when no push makes the greedy policy fall; its strategy per push is
+  read off the greedy rollout: the largest hip angle |q2| and the hip's share of the summed
+  |torque / torque limit| ("ankle" below 0.1 rad of hip motion, else "ankle-hip");
+- time: learning = the learner's update times (timing.jsonl); rollouts = the same batches
+  simulated by the pure cores in this process (mt_sim + mt_executor, no ROS), scaled to the
+  run's batches; messaging = the rest of the wall time (DDS, process start, waiting).
+Run folders go to runs/bench-<time>/.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import subprocess
+import sys
+import time
+
+import _env
+
+_env.ensure()
+
+import numpy as np  # noqa: E402
+
+import _report  # noqa: E402
+from mt_executor.rollout import BatchRollout, InitialPolicy  # noqa: E402
+from mt_executor.tasks import make_task  # noqa: E402
+from mt_sim import dynamics  # noqa: E402
+
+ROOT = _env.ROOT
+DEFAULT = [('swingup1', s) for s in (0, 1, 2)] + [('swingup2', s) for s in (0, 1, 2)] + \
+    [('balance2', 0)]
+
+
+def pure_batch_seconds(task_name: str, flat: bool) -> float:
+    """Wall time of one batch of the initial policy, simulated without ROS."""
+    task = make_task(task_name, flat=flat)
+    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    started = time.perf_counter()
+    rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
+                           np.random.default_rng(0))
+    request = rollout.reset_request()
+    x = dynamics.apply_push(model, np.hstack([request.position, request.velocity]),
+                            request.push)
+    applied = np.zeros((rollout.num_envs, task.num_joints))
+    n = task.num_joints
+    while not rollout.done:
+        u = rollout.act(x[:, :n], x[:, n:], dynamics.fallen(model, x), applied)
+        x, applied = dynamics.step(model, x, u, task.control_period)
+    return time.perf_counter() - started
+
+
+def strategy(data: dict, torque_limit) -> dict:
+    hip = max(abs(v) for v in data['q2'])
+    effort = [sum(abs(v) for v in data[f'u{j + 1}']) / torque_limit[j] for j in range(2)]
+    return {'max_hip_rad': round(hip, 3), 'hip_torque_share': round(effort[1] / sum(effort), 3),
+            'strategy': 'ankle' if hip < 0.1 else 'ankle-hip'}
+
+
+def run_one(task: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str]) -> dict:
+    cmd = [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), task, '--seed', str(seed),
+           '--out', str(out), *(['--flat'] if flat else []), *extra]
+    print(f'$ {" ".join(cmd[1:])}', flush=True)
+    started = time.monotonic()
+    result = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wall = time.monotonic() - started
+    if result.returncode != 0:
+        return {'task': task, 'seed': seed, 'error': result.stdout[-2000:]}
+    summary = json.loads((out / 'summary.json').read_text())
+    evaluation = summary['final_evaluation']['conditions']
+    rollouts = _report.read_rollouts(out)
+    learning = sum(json.loads(line)['update_s']
+                   for line in (out / 'timing.jsonl').read_text().splitlines())
+    batches = summary['iterations'] + 1  # + the final evaluation batch (greedy only: less)
+    rollout_s = pure_batch_seconds(task, flat) * batches
+    row = {'task': task, 'seed': seed, 'flat': flat, 'iterations': summary['iterations'],
+           'final_return': summary['final_greedy_return'],
+           'best_return': summary['best_greedy_return'], 'wall_s': round(wall, 1),
+           'learning_s': round(learning, 1), 'rollouts_s': round(rollout_s, 1),
+           'messaging_s': round(wall - learning - rollout_s, 1), 'conditions': {}}
+    limits = summary['parameters']['torque_limit']
+    for condition, info in evaluation.items():
+        data = rollouts['' if len(evaluation) == 1 else condition]
+        entry = {'return': round(info['return'], 3), 'fallen': info['fallen'],
+                 'success': (not info['fallen']) if task == 'balance2'
+                 else _report.final_state_ok(data)}
+        if task == 'balance2':
+            entry.update(strategy(data, limits))
+        row['conditions'][condition] = entry
+    row['success'] = all(c['success'] for c in row['conditions'].values())
+    return row
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--tasks', nargs='*', help='tasks (default: all three)')
+    parser.add_argument('--seeds', nargs='*', type=int, help='seeds (default 0 1 2; balance2 0)')
+    parser.add_argument('--flat', action='store_true', help='flat LAWER baseline')
+    parser.add_argument('extra', nargs='*', help='passed to run_graph.py after --, '
+                        'e.g. -- --iterations 10')
+    args = parser.parse_args()
+    runs = DEFAULT
+    if args.tasks or args.seeds:
+        runs = [(t, s) for t in (args.tasks or ['swingup1', 'swingup2', 'balance2'])
+                for s in (args.seeds if args.seeds is not None else (0, 1, 2))]
+    folder = ROOT / 'runs' / f'bench-{time.strftime("%Y%m%d-%H%M%S")}'
+    rows = []
+    for task, seed in runs:
+        row = run_one(task, seed, args.flat, folder / f'{task}{"-flat" if args.flat else ""}-s{seed}',
+                      args.extra)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    print(f'\n{"task":10} {"seed":>4} {"iters":>5} {"final":>9} {"best":>9} {"ok":>4} '
+          f'{"wall s":>7} {"learn":>6} {"roll":>6} {"msg":>6}  details')
+    for r in rows:
+        if 'error' in r:
+            print(f'{r["task"]:10} {r["seed"]:>4}  FAILED: {r["error"][-300:]}')
+            continue
+        details = '; '.join(
+            f'{c}: {v.get("strategy", "")} hip {v.get("max_hip_rad", "")} '
+            f'{"fell" if v["fallen"] else ""}'.strip() for c, v in r['conditions'].items()) \
+            if r['task'] == 'balance2' else ''
+        print(f'{r["task"]:10} {r["seed"]:>4} {r["iterations"]:>5} {r["final_return"]:>9.2f} '
+              f'{r["best_return"]:>9.2f} {"yes" if r["success"] else "NO":>4} {r["wall_s"]:>7.0f} '
+              f'{r["learning_s"]:>6.0f} {r["rollouts_s"]:>6.0f} {r["messaging_s"]:>6.0f}  {details}')
+    (folder / 'bench_tasks.json').write_text(json.dumps(rows, indent=2))
+    print(f'\nrun folders and bench_tasks.json in {folder}')
+    return 0 if all(r.get('success') for r in rows) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
