@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
-pytest.importorskip('mt_msgs')
+import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
+import mt_msgs  # noqa: F401
 
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

@@ -145,7 +145,7 @@ def test_initial_means_lie_inside_bounds_and_template_specs_match():
             for t in task.templates:
                 assert np.all(t.lower <= t.init_mean) and np.all(t.init_mean <= t.upper)
                 assert t.state_scale.shape == (t.state_dim,)
-    pytest.importorskip('mt_learner.data')
+    import mt_learner.data  # noqa: F401
     specs = make_task('swingup1').template_specs()
     assert [s.name for s in specs] == ['m0', 'm1', 'm2', 'm3', 'm4', 'm5']
     assert specs[M2].state_dim == 3

@@ -1,0 +1,139 @@
+"""Node-level tests of mt_learner.learner_node: the real simulator, executor and learner nodes
+in one process (a Context per test, bounded waits)."""
+import csv
+import time
+
+import pytest
+
+import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from mt_msgs.msg import LearnerProgress, Policy as PolicyMsg, Transition
+
+from mt_executor.executor_node import ExecutorNode
+from mt_executor.tasks import make_task
+from mt_learner.learner_node import DATA_QOS, POLICY_QOS, LearnerNode
+from mt_sim.sim_node import SimNode
+
+TIMEOUT = 60.0  #: [s] cap of every wait
+TASK = dict(task='swingup1', episodes=2, balance_duration=0.5)
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def learner(context, run_dir):
+    return LearnerNode(context=context, parameter_overrides=[
+        Parameter('task', value=TASK['task']), Parameter('episodes', value=TASK['episodes']),
+        Parameter('balance_duration', value=TASK['balance_duration']),
+        Parameter('run_dir', value=str(run_dir))])
+
+
+class Watcher:
+    """Records /mt/policy and /mt/learner_progress; can inject transitions."""
+
+    def __init__(self, context):
+        self.node = Node('watcher', context=context)
+        self.policies, self.progress = [], []
+        self.node.create_subscription(PolicyMsg, '/mt/policy', self.policies.append, POLICY_QOS)
+        self.node.create_subscription(LearnerProgress, '/mt/learner_progress',
+                                      self.progress.append, 10)
+        self.transitions = self.node.create_publisher(Transition, '/mt/transitions', DATA_QOS)
+
+
+def spin_until(executor, predicate, timeout=TIMEOUT):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+def graph(context, run_dir, max_batches):
+    task = make_task(TASK['task'], episodes=TASK['episodes'],
+                     balance_duration=TASK['balance_duration'])
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter('robot', value=task.robot), Parameter('num_envs', value=task.batch_size()),
+        Parameter('torque_limit', value=[float(v) for v in task.torque_limit])])
+    executor_node = ExecutorNode(context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {**TASK, 'max_batches': max_batches,
+                                           'wait_for_policy': True,
+                                           'rollout_dir': str(run_dir)}.items()])
+    return sim, executor_node
+
+
+def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, tmp_path):
+    sim, executor_node = graph(context, tmp_path, max_batches=2)
+    node = learner(context, tmp_path)
+    watcher = Watcher(context)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (sim, executor_node, node, watcher.node):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: len(watcher.policies) >= 2), \
+            f'policies seen: {[p.version for p in watcher.policies]}'
+        assert [p.version for p in watcher.policies[:2]] == [1, 2]
+        assert all(p.task == 'swingup1' for p in watcher.policies)
+        assert spin_until(executor, lambda: len(watcher.progress) >= 2)
+        assert watcher.progress[1].episodes == 6, '2 batches x (2 exploration + 1 greedy)'
+        assert sum(watcher.progress[1].dataset_sizes) > sum(watcher.progress[0].dataset_sizes)
+
+        with open(tmp_path / 'learning_curve.csv', newline='') as f:
+            rows = list(csv.DictReader(f))
+        assert [r['iteration'] for r in rows] == ['1', '2']
+        assert (tmp_path / 'policy' / 'policy_0002.npz').exists()
+        logged = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
+        assert len(logged) == len(node.store.transitions) > 0
+        versions = {r['policy_version'] for r in node.store.transitions.values()
+                    if r['batch_id'] == 1}
+        assert versions == {1}, 'batch 1 ran with the policy learned from batch 0'
+    finally:
+        executor.shutdown()
+        for n in (sim, executor_node, node, watcher.node):
+            n.destroy_node()
+
+
+def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(context,
+                                                                             tmp_path):
+    sim, executor_node = graph(context, tmp_path, max_batches=1)
+    node = learner(context, tmp_path)
+    watcher = Watcher(context)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (sim, executor_node, node, watcher.node):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: len(watcher.policies) >= 1)
+        bad = Transition(template_id=0, state=[0.0], params=[1.0, 2.0, 3.0])  # state too short
+        unknown = Transition(template_id=99)
+        for msg in (bad, unknown):
+            watcher.transitions.publish(msg)
+        assert spin_until(executor, lambda: node.rejected >= 2)
+        stored = len(node.store.transitions)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+    # A new learner in the same run folder: the data and the policy version survive.
+    again = learner(context, tmp_path)
+    late = Watcher(context)
+    executor.add_node(again)
+    executor.add_node(late.node)
+    try:
+        assert len(again.store.transitions) == stored
+        assert again.version == 1
+        assert spin_until(executor, lambda: len(late.policies) >= 1), \
+            'the resumed learner re-publishes its newest policy (transient local)'
+        assert late.policies[-1].version == 1
+    finally:
+        executor.shutdown()
+        for n in (sim, executor_node, again, watcher.node, late.node):
+            n.destroy_node()
