@@ -60,6 +60,8 @@ class LearnerConfig:
         n_opt_exp: gradient steps for u_exp, once per update after the FQI loop.
         fqi_iterations: SMDP fitted Q-iterations (Eq. 4) per learner update.
         n_trees, k_splits, n_min, exact_k: tree kernel M, K, n_min (see module docstring).
+        tree_envelope: None (Eq. 5 as printed) or h > 0 in scaled state units: tree weights
+            are multiplied by exp(-|z_i - z_j|^2 / h^2) (:mod:`mt_learner.kernels.tree`).
         gauss_bandwidth: None, or one entry per template: None or the diagonal of D
             (w = exp(-(s_i - s)^T D (s_i - s))). None uses D = diag(1/state_scale^2).
         gauss_cutoff: Gaussian weights below this are dropped (sparse kernel); the neighbour
@@ -67,7 +69,8 @@ class LearnerConfig:
         max_neighbors: at most this many nearest neighbours per state for the Gaussian kernel
             (dense regions, e.g. flat LAWER at the balance point, stay sparse).
         ridge: ridge on the local slope of every LWR, in scaled state units (z = s/scale):
-            the local covariance of z gets ``ridge * I`` added.
+            the local covariance of z gets ``ridge * I`` added (1.0; see :mod:`mt_learner.lwr`
+            for why not smaller).
         min_activation: a local regression whose summed weight sum_i w_i(s) u_i is below this
             falls back (see :mod:`mt_learner.policy`).
         softmax_temperature: template selection temperature in units of the mean |Q| of the
@@ -94,10 +97,11 @@ class LearnerConfig:
     k_splits: int = 20
     n_min: int = 7
     exact_k: bool = False
+    tree_envelope: float | None = None
     gauss_bandwidth: tuple | None = None
     gauss_cutoff: float = 1e-3
     max_neighbors: int = 100
-    ridge: float = 1e-2
+    ridge: float = 1.0
     min_activation: float = 1e-2
     softmax_temperature: float = 0.05
     weighting: str = 'optimized'
@@ -121,8 +125,12 @@ class LearnerConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f'{name} must be a finite number >= 0, got {v!r}')
-        if self.beta <= 0:
-            raise ValueError('beta must be > 0')
+        if self.tree_envelope is not None:
+            if isinstance(self.tree_envelope, bool) or not (
+                    np.isfinite(self.tree_envelope) and self.tree_envelope > 0):
+                raise ValueError(f'tree_envelope must be None or a number > 0, got '
+                                 f'{self.tree_envelope!r}')
+            object.__setattr__(self, 'tree_envelope', float(self.tree_envelope))
         if not self.gauss_cutoff < 1:
             raise ValueError(f'gauss_cutoff must be in (0, 1), got {self.gauss_cutoff}')
         ints = {'n_opt': 0, 'm_opt': 1, 'n_opt_exp': 0, 'fqi_iterations': 1, 'n_trees': 1,

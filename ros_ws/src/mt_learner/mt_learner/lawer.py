@@ -60,7 +60,7 @@ class LocalLAWER:
         ridge, min_activation: see :class:`mt_learner.config.LearnerConfig`.
     """
 
-    def __init__(self, kernel, Z, q, u, theta=None, u_exp=None, ridge=1e-2,
+    def __init__(self, kernel, Z, q, u, theta=None, u_exp=None, ridge=1.0,
                  min_activation=1e-2):
         self.kernel = kernel
         self.Z = np.asarray(Z, dtype=float)
@@ -145,14 +145,16 @@ class TemplateLAWER:
     """
 
     def __init__(self, kernel='tree', n_trees=80, k_splits=20, n_min=7, exact_k=False,
-                 gauss_cutoff=1e-3, max_neighbors=100, weighting='optimized', lam=0.025,
-                 eta=1.0, eta_exp=20.0, n_opt=100, m_opt=100, n_opt_exp=100, tau=4.0,
-                 ridge=1e-2, min_activation=1e-2, random_state=None):
+                 tree_envelope=None, gauss_cutoff=1e-3, max_neighbors=100,
+                 weighting='optimized', lam=0.025, eta=1.0, eta_exp=20.0, n_opt=100,
+                 m_opt=150, n_opt_exp=100, tau=4.0, ridge=1.0, min_activation=1e-2,
+                 random_state=None):
         self.kernel = kernel
         self.n_trees = n_trees
         self.k_splits = k_splits
         self.n_min = n_min
         self.exact_k = exact_k
+        self.tree_envelope = tree_envelope
         self.gauss_cutoff = gauss_cutoff
         self.max_neighbors = max_neighbors
         self.weighting = weighting
@@ -171,7 +173,8 @@ class TemplateLAWER:
     def from_config(cls, config, random_state=None) -> 'TemplateLAWER':
         return cls(kernel=config.kernel, n_trees=config.n_trees, k_splits=config.k_splits,
                    n_min=config.n_min, exact_k=config.exact_k,
-                   gauss_cutoff=config.gauss_cutoff, max_neighbors=config.max_neighbors,
+                   tree_envelope=config.tree_envelope, gauss_cutoff=config.gauss_cutoff,
+                   max_neighbors=config.max_neighbors,
                    weighting=config.weighting, lam=config.lam, eta=config.eta,
                    eta_exp=config.eta_exp, n_opt=config.n_opt, m_opt=config.m_opt,
                    n_opt_exp=config.n_opt_exp, tau=config.tau, ridge=config.ridge,
@@ -287,7 +290,7 @@ class TemplateLAWER:
         if self.kernel == 'gauss':
             return GaussianKernel(self.gauss_cutoff, self.max_neighbors).fit(self.support_)
         est = ExtraTreesKernel(self.n_trees, self.k_splits, self.n_min, self.exact_k,
-                               random_state=self.rng_).fit(self.support_, y)
+                               self.tree_envelope, random_state=self.rng_).fit(self.support_, y)
         return est.kernel_
 
     def _set_kernel(self, kernel):

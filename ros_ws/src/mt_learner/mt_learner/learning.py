@@ -14,7 +14,9 @@ Choices the paper leaves open, and where they are made (each module explains why
 * LWR regularisation: ridge on the local slope, relative to the summed weight, in scaled
   state units (:mod:`mt_learner.lwr`).
 * The tree kernel's V in the first iteration: the first FQI targets on a cold start, the
-  previous policy's trees on a warm start (:mod:`mt_learner.lawer`).
+  previous policy's trees on a warm start (:mod:`mt_learner.lawer`). Its K and n_min map
+  onto sklearn as described in :mod:`mt_learner.config`; an optional locality envelope
+  (``tree_envelope``, off by default) is described in :mod:`mt_learner.kernels.tree`.
 * FQI iterations, N_opt, M_opt per update and the warm start that makes few of them
   enough (:mod:`mt_learner.config`, :mod:`mt_learner.fqi`).
 * Unexplored templates and the soft-max temperature (:mod:`mt_learner.policy`).
@@ -93,7 +95,7 @@ def _warm_start(previous, datasets, scales, config):
             same_scale = np.array_equal(previous._entries[p].kernel_scale, scales[p])
             if config.kernel == 'tree' and isinstance(kern, TreeKernel) and same_scale:
                 w['kernel'] = TreeKernel.from_support(kern.ensemble, d.states / scales[p],
-                                                      known=kern)
+                                                      known=kern, envelope=config.tree_envelope)
         warm.append(w)
     has = previous.has_data
     fns = [(lambda q, s: previous.values(q, s)) if has[q] and len(datasets[q]) else None
@@ -170,7 +172,8 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
                     temperature=temperature, value_unexplored=value_unexplored,
                     ridge=config.ridge, min_activation=config.min_activation,
                     cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
-                    max_neighbors=config.max_neighbors, info=info)
+                    max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
+                    info=info)
     policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
     if progress is not None:
         progress({'stage': 'done', 'iteration': config.fqi_iterations,

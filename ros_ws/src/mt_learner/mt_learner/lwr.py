@@ -11,12 +11,19 @@ y_bar and covariances,
     b_1 = (Cov_zz + rho I)^-1 Cov_zy,        y(z) = y_bar + b_1^T (z - z_bar).
 
 The ridge is relative to the summed weight, so it does not depend on how many neighbours
-are active, and it is in scaled-state units (z = s / state_scale): rho = 0.01 leaves the
-slope almost unchanged where the active neighbours spread over ~a bandwidth and shrinks it
-towards the weighted mean where they are nearly collinear or all at one point (one or two
-active neighbours in 2-5 dimensions, common with u from Eq. 8 and eta = 1). This is the
-"regularisation of the LWR" the paper leaves open; without it a neighbourhood with fewer
-than d + 1 affinely independent active samples has no unique fit.
+are active, and it is in scaled-state units (z = s / state_scale). The default rho = 1
+(``LearnerConfig.ridge``) shrinks the slope by Var(z) / (Var(z) + 1): a neighbourhood that
+spreads over ~a bandwidth keeps a third to a half of its fitted slope, one whose active
+samples are few, close together or collinear (one or two active neighbours in 2-6
+dimensions are common with u from Eq. 8 and eta = 1) falls back to their weighted mean.
+This is the "regularisation of the LWR" the paper leaves open. Without it a neighbourhood
+with fewer than d + 1 affinely independent active samples has no unique fit, and with a
+small ridge (0.01) mu(s) extrapolated the parameters of the one or two best neighbours
+linearly across the neighbourhood. In our pure-numpy swingup2 runs (seed 0, 50 episodes a
+batch, no ROS) rho = 0.01 left the greedy return jumping between -13 and -50 from one
+update to the next with the Gaussian kernel and stuck near -45 with the tree kernel; with
+rho = 1 both improved steadily (Gaussian -12.8 after 30 updates, tree -10.6 from update 18
+on; rho = 0.1 with the Gaussian kernel: -13.9).
 
 All queries are solved at once: the moments sum_i c_i [1, z_i, z_i z_i^T, y_i, z_i y_i^T]
 are one sparse (queries x support) times dense (support x features) product, followed by a
@@ -80,7 +87,7 @@ class LocallyWeightedLinearRegression:
         features_: (N, f) per-sample moment features, multiplied by ``sample_weight``.
     """
 
-    def __init__(self, ridge: float = 1e-2):
+    def __init__(self, ridge: float = 1.0):
         self.ridge = ridge
 
     def fit(self, Z, Y, sample_weight=None) -> 'LocallyWeightedLinearRegression':

@@ -55,7 +55,7 @@ class _Entry:
     """One template of a policy (spec, support and its evaluation model)."""
 
     def __init__(self, spec: TemplateSpec, kernel_scale, support=None, kernel=None,
-                 ridge=1e-2, min_activation=1e-2):
+                 ridge=1.0, min_activation=1e-2):
         self.spec = spec
         self.kernel_scale = np.asarray(kernel_scale, dtype=float)
         self.support = support          # dict states, params, q, u, u_exp, or None
@@ -78,8 +78,8 @@ class Policy:
     """
 
     def __init__(self, entries, *, kernel='tree', weighting='optimized', temperature=1.0,
-                 value_unexplored=0.0, ridge=1e-2, min_activation=1e-2, cov_floor=0.01,
-                 gauss_cutoff=1e-3, max_neighbors=100, info=None):
+                 value_unexplored=0.0, ridge=1.0, min_activation=1e-2, cov_floor=0.01,
+                 gauss_cutoff=1e-3, max_neighbors=100, tree_envelope=None, info=None):
         self._entries = list(entries)
         self.kernel = kernel
         self.weighting = weighting
@@ -90,6 +90,7 @@ class Policy:
         self.cov_floor = float(cov_floor)
         self.gauss_cutoff = float(gauss_cutoff)
         self.max_neighbors = int(max_neighbors)
+        self.tree_envelope = None if tree_envelope is None else float(tree_envelope)
         self.info = dict(info or {})
         self.specs = [e.spec for e in self._entries]
         self._floor = [np.diag((self.cov_floor * (s.param_upper - s.param_lower)) ** 2)
@@ -108,7 +109,8 @@ class Policy:
                    temperature=config.softmax_temperature, value_unexplored=0.0,
                    ridge=config.ridge, min_activation=config.min_activation,
                    cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
-                   max_neighbors=config.max_neighbors, info={'initial': True})
+                   max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
+                   info={'initial': True})
 
     @property
     def n_templates(self) -> int:
@@ -279,7 +281,8 @@ class Policy:
                 'temperature': self.temperature, 'value_unexplored': self.value_unexplored,
                 'ridge': self.ridge, 'min_activation': self.min_activation,
                 'cov_floor': self.cov_floor, 'gauss_cutoff': self.gauss_cutoff,
-                'max_neighbors': self.max_neighbors, 'info': self.info, 'templates': []}
+                'max_neighbors': self.max_neighbors, 'tree_envelope': self.tree_envelope,
+                'info': self.info, 'templates': []}
         arrays = {}
         for p, e in enumerate(self._entries):
             spec = e.spec
@@ -339,6 +342,8 @@ class Policy:
                         min_activation=num('min_activation', 0), cov_floor=num('cov_floor', 0),
                         gauss_cutoff=num('gauss_cutoff', 1e-300, 1),
                         max_neighbors=int(num('max_neighbors', 1)),
+                        tree_envelope=(None if meta.get('tree_envelope') is None
+                                       else num('tree_envelope', 1e-300)),
                         info=meta.get('info') if isinstance(meta.get('info'), dict) else {})
         templates = meta.get('templates')
         if not isinstance(templates, list) or not templates:
@@ -398,7 +403,7 @@ class Policy:
                                             pre + 'tree/support_leaves')
                 else:
                     leaves = ens.apply(z)
-                kern = TreeKernel(ens, leaves, z)
+                kern = TreeKernel(ens, leaves, z, envelope=settings['tree_envelope'])
             else:
                 kern = GaussianKernel(settings['gauss_cutoff'],
                                       settings['max_neighbors']).fit(z)

@@ -23,6 +23,17 @@ Mapping of the paper's parameters onto ``sklearn.ensemble.ExtraTreesRegressor``:
   candidate feature. ``exact_k=True`` gives K candidate splits exactly by tiling the input
   ceil(K/d) times (each copy of a feature draws its own cut-point) with ``max_features = K``.
 
+Optional locality envelope (a departure from Eq. 5, off unless ``tree_envelope`` is set):
+w_ij = Eq. 5 * exp(-|z_i - z_j|^2 / h^2). A leaf holds up to n_min - 1 samples however far
+apart they are, so where data are sparse (the 2-link swing-up's 4-6 dimensions with ~1,000
+samples a template) a state's leaf-mates can lie many bandwidths away (we measured
+weighted mean distances of 3-11 scaled units for next-state queries). The envelope keeps
+the trees' adaptive shape within h scaled units and leaves identical or nearby states
+untouched (w_ii = 1; factored kernels of identical states are not affected). It was
+written while chasing an unstable swingup2 run whose real cause was a too small LWR ridge
+(see :mod:`mt_learner.lwr`); with the default ridge the plain kernel learned better
+(greedy return -10.6 after 18 updates vs -15.5 with h = 1), so it stays off by default.
+
 Two details that keep the kernel well-behaved:
 
 * Tie-breaking jitter: sklearn (like Ernst et al.) stops splitting a node whose targets are
@@ -108,8 +119,12 @@ class TreeEnsemble:
         # "goes left" (threshold +inf), so any number of extra steps keeps it in its leaf.
         ids = np.arange(total)
         glob = offsets[tree_of]
-        self._left = np.where(leaf, ids, left + glob).astype(np.int32)
-        self._right = np.where(leaf, ids, right + glob).astype(np.int32)
+        # (left, right) pairs: child of node i for "x > threshold" = _children[2 i + 1]
+        self._children = np.stack([np.where(leaf, ids, left + glob),
+                                   np.where(leaf, ids, right + glob)], axis=1).astype(
+                                       np.int32).ravel()
+        self._left = self._children[0::2]    # views, no copies
+        self._right = self._children[1::2]
         self._feat = np.where(leaf, 0, feat).astype(np.int32)
         self._thr = np.where(leaf, np.inf, thr)
         depth = np.zeros(total, dtype=np.int32)
@@ -180,43 +195,39 @@ class TreeEnsemble:
         n, m = Z.shape[0], self.n_trees
         # sklearn compares float32 inputs with float64 thresholds; do the same.
         x = Z.astype(np.float32).astype(np.float64).ravel()
-        if n * m <= 20000:
-            node = np.tile(self.offsets.astype(np.int32), n)
-            base = np.repeat(np.arange(n, dtype=np.int32) * np.int32(self.n_features), m)
-            # Small batches (the executor's decisions): fixed number of steps, few calls.
-            for step in range(self.max_depth):
-                go_left = x[base + self._feat[node]] <= self._thr[node]
-                node = np.where(go_left, self._left[node], self._right[node])
-                if step % 8 == 7 and self.is_leaf[node].all():
-                    break
-            return node.reshape(n, m).astype(np.int64)
-        # Large batches: a few trees at a time (their nodes stay in cache), and only the
-        # paths that have not reached a leaf yet.
         out = np.empty((n, m), dtype=np.int64)
+        # Big batches go a few trees at a time so that their nodes stay in cache.
         per_tree = max(1, self.n_nodes // m)
-        chunk = max(1, min(m, 60000 // per_tree))
-        ends = np.append(self.offsets, self.n_nodes)
+        chunk = m if n * m <= 100_000 else max(1, min(m, 60_000 // per_tree))
         for t0 in range(0, m, chunk):
             t1 = min(m, t0 + chunk)
-            k = t1 - t0
-            lo, hi = int(ends[t0]), int(ends[t1])
-            left = self._left[lo:hi] - np.int32(lo)
-            right = self._right[lo:hi] - np.int32(lo)
-            feat, thr, leaf = self._feat[lo:hi], self._thr[lo:hi], self.is_leaf[lo:hi]
-            cur = np.tile((self.offsets[t0:t1] - lo).astype(np.int32), n)
-            base = np.repeat(np.arange(n, dtype=np.int32) * np.int32(self.n_features), k)
-            res = cur.copy()
-            active = np.arange(n * k)
-            while active.size:
-                go_left = x[base + feat[cur]] <= thr[cur]
-                cur = np.where(go_left, left[cur], right[cur])
-                done = leaf[cur]
-                if done.any():
-                    res[active[done]] = cur[done]
-                    keep = ~done
-                    active, cur, base = active[keep], cur[keep], base[keep]
-            out[:, t0:t1] = res.reshape(n, k) + lo
+            out[:, t0:t1] = self._descend(x, n, t0, t1)
         return out
+
+    def _descend(self, x, n, t0, t1):
+        """Global leaf ids (n, t1 - t0) of trees t0..t1 for the flat float inputs x."""
+        k = t1 - t0
+        children, feat, thr, leaf = self._children, self._feat, self._thr, self.is_leaf
+        cur = np.tile(self.offsets[t0:t1].astype(np.int32), n)
+        base = np.repeat(np.arange(n, dtype=np.int32) * np.int32(self.n_features), k)
+        res = np.empty(n * k, dtype=np.int32)
+        active = np.arange(n * k)
+        step = 0
+        while True:
+            # a leaf is its own child, so finished paths may take extra steps harmlessly;
+            # every 4 steps the finished ones are dropped
+            cur = children[2 * cur + (x[base + feat[cur]] > thr[cur])]
+            step += 1
+            if step % 4:
+                continue
+            done = leaf[cur]
+            if done.all():
+                res[active] = cur
+                return res.reshape(n, k)
+            if done.any():
+                res[active[done]] = cur[done]
+                keep = ~done
+                active, cur, base = active[keep], cur[keep], base[keep]
 
     def to_local(self, leaves) -> np.ndarray:
         """Global node ids (n, M) -> node ids within each tree."""
@@ -323,6 +334,8 @@ class TreeKernel:
         support_states: optional (N, d) scaled support states; query rows equal to one of
             them reuse its leaves instead of traversing the trees (exact: same input, same
             leaves). Next states that are the state of the following decision hit this.
+        envelope: optional locality envelope h (scaled units): every entry is multiplied by
+            exp(-|z_i - z_j|^2 / h^2) (see the module docstring); None = Eq. 5 as printed.
         explicit_factor: a product is formed explicitly (CSR) while its cost bound,
             sum over queries and trees of the leaf sizes, is at most ``explicit_factor``
             times the (n + N) M entries of the factors, i.e. while leaves are of ordinary
@@ -342,8 +355,11 @@ class TreeKernel:
         self.ensemble = ensemble
         self.support_leaves = support_leaves
         self.explicit_factor = explicit_factor
-        import os
-        self.envelope = envelope if envelope is not None else float(os.environ.get('MT_ENV', '0')) or None
+        if envelope is not None and not (np.isfinite(envelope) and envelope > 0):
+            raise ValueError(f'envelope must be None or > 0, got {envelope!r}')
+        if envelope is not None and support_states is None:
+            raise ValueError('an envelope needs the support states')
+        self.envelope = None if envelope is None else float(envelope)
         n = support_leaves.shape[0]
         m = ensemble.n_trees
         if support_states is not None:
@@ -360,7 +376,8 @@ class TreeKernel:
         self._gram = None
 
     @classmethod
-    def from_support(cls, ensemble: TreeEnsemble, Z, known: 'TreeKernel | None' = None):
+    def from_support(cls, ensemble: TreeEnsemble, Z, known: 'TreeKernel | None' = None,
+                     envelope=None):
         """Kernel of ``ensemble`` on the support states ``Z`` (N, d); rows of ``Z`` that are
         support states of ``known`` (a kernel with the same ensemble) reuse their leaves."""
         Z = np.asarray(Z, dtype=float)
@@ -368,7 +385,7 @@ class TreeKernel:
             leaves = known.leaves(Z)
         else:
             leaves = ensemble.apply(Z)
-        return cls(ensemble, leaves, Z)
+        return cls(ensemble, leaves, Z, envelope=envelope)
 
     @property
     def n_support(self) -> int:
@@ -442,6 +459,7 @@ class ExtraTreesKernel:
         k_splits: K, random candidate splits per node (see module docstring for sklearn).
         n_min: minimum sample size for splitting a node.
         exact_k: tile the input so that exactly K candidate splits are drawn per node.
+        envelope: optional locality envelope of the kernel (see :class:`TreeKernel`).
         random_state: int, numpy Generator or None.
 
     Attributes (after ``fit``):
@@ -453,11 +471,12 @@ class ExtraTreesKernel:
     symmetric = True
 
     def __init__(self, n_trees: int = 80, k_splits: int = 20, n_min: int = 7,
-                 exact_k: bool = False, random_state=None):
+                 exact_k: bool = False, envelope=None, random_state=None):
         self.n_trees = n_trees
         self.k_splits = k_splits
         self.n_min = n_min
         self.exact_k = exact_k
+        self.envelope = envelope
         self.random_state = random_state
 
     def fit(self, Z, y) -> 'ExtraTreesKernel':
@@ -493,7 +512,7 @@ class ExtraTreesKernel:
         forest.fit(X, y_fit)
         self.ensemble_ = TreeEnsemble.from_sklearn(forest, d, feature_map)
         leaves = forest.apply(X).astype(np.int64) + self.ensemble_.offsets[None, :]
-        self.kernel_ = TreeKernel(self.ensemble_, leaves, Z)
+        self.kernel_ = TreeKernel(self.ensemble_, leaves, Z, envelope=self.envelope)
         return self
 
     def weights(self, Zq) -> sp.csr_matrix:
