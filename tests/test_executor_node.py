@@ -15,7 +15,6 @@ import pytest
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 import mt_msgs  # noqa: F401
 
-from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -29,14 +28,6 @@ from mt_sim.sim_node import SimNode  # noqa: E402
 
 TIMEOUT = 20.0  #: [s] cap of every wait
 TASK = dict(task='swingup1', episodes=2, balance_duration=0.3)
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def make_policy_msg(task, version, m0_mean=None, task_name=None):

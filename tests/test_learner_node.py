@@ -6,7 +6,6 @@ import time
 import pytest
 
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -20,14 +19,6 @@ from mt_sim.sim_node import SimNode
 
 TIMEOUT = 60.0  #: [s] cap of every wait
 TASK = dict(task='swingup1', episodes=2, balance_duration=0.5)
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def learner(context, run_dir):

@@ -14,7 +14,6 @@ import pytest
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 import mt_msgs  # noqa: F401
 
-from rclpy.context import Context  # noqa: E402
 from rclpy.exceptions import InvalidParameterValueException  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -85,14 +84,6 @@ class Harness:
         self.executor.shutdown()
         self.sim.destroy_node()
         self.client.destroy_node()
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture
