@@ -70,3 +70,37 @@ def test_bad_parameter_is_refused_before_any_node_starts(tmp_path):
     assert result.returncode != 0
     assert 'c2' in result.stderr and '>=' in result.stderr
     assert not (tmp_path / 'bad' / 'logs').exists()
+
+
+def test_interrupted_run_resumes_without_losing_data(tmp_path):
+    import signal
+    import time
+    out = tmp_path / 'run'
+    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 13) % 100))
+    cmd = [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), 'swingup1',
+           '--iterations', '3', '--episodes', '2', '--out', str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=ROOT)
+    curve = out / 'learning_curve.csv'
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and \
+            not (curve.exists() and len(curve.read_text().splitlines()) >= 2):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C after the first batch was learned
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-3000:]
+    assert '--resume' in err
+    received = len((out / 'data' / 'transitions.jsonl').read_text().splitlines())
+    assert received > 0
+
+    result = subprocess.run(cmd[:3] + ['--resume', str(out)], capture_output=True, text=True,
+                            timeout=240, env=env, cwd=ROOT)
+    assert result.returncode == 0, result.stderr[-4000:]
+    with open(curve, newline='') as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r['iteration']) for r in rows] == [1, 2, 3]
+    assert int(rows[-1]['episodes']) == 9, '3 batches x (2 + 1) episodes, none counted twice'
+    episodes = (out / 'data' / 'episodes.jsonl').read_text().splitlines()
+    assert len({json.loads(line)['episode_id'] for line in episodes}) == 9
+    assert len((out / 'data' / 'transitions.jsonl').read_text().splitlines()) >= received
+    assert (out / 'policy' / 'policy_0003.npz').exists()
