@@ -54,6 +54,10 @@ class LearnerNode(Node):
         read_only = ParameterDescriptor(read_only=True)
         task_name = self.declare_parameter('task', 'swingup2', read_only).value
         self.seed = self.declare_parameter('seed', 0, read_only).value
+        self.keep_policy_every = self.declare_parameter(
+            'keep_policy_every', 10, ParameterDescriptor(
+                read_only=True, description='keep every N-th policy file besides the first '
+                'and the newest; 0 keeps all')).value
         run_dir = self.declare_parameter('run_dir', '', ParameterDescriptor(
             read_only=True, description='run folder for data, policies and the curve')).value
         overrides = {name: self.declare_parameter(name, default, read_only).value
@@ -169,8 +173,7 @@ class LearnerNode(Node):
         seconds = time.monotonic() - started
         self.version = batch_id + 1
         meta, arrays = self.policy.to_arrays()
-        policy_msg.save(self.run_dir / 'policy' / f'policy_{self.version:04d}.npz', meta, arrays,
-                        version=self.version, task=self.task.name)
+        self._save_policy(meta, arrays)
         msg = policy_msg.to_msg(meta, arrays, self.version, self.task.name)
         msg.header.stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(msg)
@@ -191,6 +194,17 @@ class LearnerNode(Node):
             {'iteration': self.version, 'update_s': round(seconds, 3), 'sizes': sizes}) + '\n')
         self.get_logger().info(f'policy {self.version}: greedy return {greedy:.2f}, exploration '
                                f'mean {mean:.2f}, data {sizes}, update {seconds:.1f} s')
+
+    def _save_policy(self, meta: dict, arrays: dict) -> None:
+        """Write policy_NNNN.npz; of the older ones keep version 1 and every
+        keep_policy_every-th (a late swingup2 policy is ~8 MB; all 50 would be ~200 MB)."""
+        folder = self.run_dir / 'policy'
+        policy_msg.save(folder / f'policy_{self.version:04d}.npz', meta, arrays,
+                        version=self.version, task=self.task.name)
+        previous = self.version - 1
+        every = self.keep_policy_every
+        if previous > 1 and every > 0 and previous % every:
+            (folder / f'policy_{previous:04d}.npz').unlink(missing_ok=True)
 
     def destroy_node(self):
         self.store.close()
