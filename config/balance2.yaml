@@ -28,7 +28,7 @@ mt_sim:
 
 mt_executor:
   ros__parameters:
-    max_batches: 30              # [-] learning iterations: batches of L exploration + 1 greedy episode
+    max_batches: 50              # [-] learning iterations: batches of L exploration + 1 greedy episode
 
 mt_learner:
   ros__parameters:
@@ -37,4 +37,6 @@ mt_learner:
     eta_exp: 25.0
     n_trees: 80
     k_splits: 20
-    n_min: 8
+    n_min: 4                     # paper: 8; smaller leaves resolve the post-bend states of m0 (tasks/balance.py)
+    ridge: 10.0                  # LWR slope ridge (default 1): curbs linear extrapolation of V across falls (tasks/balance.py)
+    softmax_temperature: 1.0e-4  # x mean|Q| (default 0.05): mean|Q| is ~1e3 with falls, so the default is a uniform template choice

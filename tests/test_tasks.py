@@ -150,3 +150,46 @@ def test_initial_means_lie_inside_bounds_and_template_specs_match():
     assert [s.name for s in specs] == ['m0', 'm1', 'm2', 'm3', 'm4', 'm5']
     assert specs[M2].state_dim == 3
     np.testing.assert_allclose(specs[M0].init_mean, make_task('swingup1').templates[0].init_mean)
+
+
+def _balance_greedy(task, push, first_m1):
+    """Max |hip angle| and fall of the initial means (m1 then m0, or m0 alone) after a push."""
+    from mt_sim import dynamics
+    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    m0, m1 = task.templates
+    x = dynamics.apply_push(model, np.zeros((1, 4)), np.array([push]))
+    u_start = np.zeros((1, 2))
+    plan = ([(m1, m1.init_mean, m1.init_mean[-1])] if first_m1 else []) + \
+        [(m0, m0.init_mean, m0.fixed_duration)]
+    hip = 0.0
+    for tmpl, theta, duration in plan:
+        for k in range(int(round(duration / task.control_period))):
+            u = tmpl.torque(x[:, :2], x[:, 2:], np.array([k * task.control_period]),
+                            theta[None], u_start)
+            x, _ = dynamics.step(model, x, task.clip_torque(u), task.control_period)
+            hip = max(hip, abs(x[0, 1]))
+            if dynamics.fallen(model, x)[0]:
+                return hip, True
+    return hip, False
+
+
+def test_balance2_initial_distributions_are_reasonable_not_solutions():
+    """m0's LQR mean holds the small pushes with the ankle (hip < 0.1 rad) but not 20 N s;
+    m1's mean (bend, then m0) catches 20 N s but not 25 N s: learning has work to do."""
+    task = make_task('balance2')
+    m0, m1 = task.templates
+    for push in (10.0, 15.0):
+        hip, fell = _balance_greedy(task, push, first_m1=False)
+        assert not fell and hip < 0.1
+    assert _balance_greedy(task, 20.0, first_m1=False)[1]
+    assert not _balance_greedy(task, 20.0, first_m1=True)[1]
+    assert _balance_greedy(task, 25.0, first_m1=True)[1]
+    # gains: +-2 |LQR| around the initial mean, 15 % std; set-points inside the joint ranges
+    for tmpl in (m0, m1):
+        k = tmpl.init_mean[:8]
+        np.testing.assert_allclose(tmpl.lower[:8], k - 2 * np.abs(k))
+        np.testing.assert_allclose(tmpl.upper[:8], k + 2 * np.abs(k))
+        np.testing.assert_allclose(tmpl.init_std[:8], 0.15 * np.abs(k))
+    np.testing.assert_allclose(m1.lower[8:], [-0.8, -0.1, 0.05])
+    np.testing.assert_allclose(m1.upper[8:], [0.4, 1.5, 2.0])
+    assert m1.init_mean[9] > 0.5  # m1 starts as a bend forward at the hip

@@ -32,20 +32,57 @@ Values the paper leaves open, chosen here:
   term of a strongly bent hip (~0.5 rad), so bending costs something and is used only
   where the ankle alone cannot hold the push, while a fall (-10000) is never worth it.
 - Control period 10 ms (the simulator's default).
-- Initial Gaussians: both templates start from the rounded LQR gain of the linearised
-  upright balancer (Q = diag(1, 1, 0.1, 0.1), R = 1e-4 I):
-  K1 = [[1400, 350], [300, 370]] N m/rad, K2 = [[510, 150], [130, 90]] N m s/rad,
-  std 15 % of each entry (these alone recover F = 10 and 15 N s but never 20 or 25).
-  m1's set-points: ankle -0.25 rad (std 0.15), hip 0.8 rad (std 0.3), a bend forward
-  of about 45 degrees, for 0.7 s (std 0.25 s): "bend at the hip, then stand up again".
-  With these, some initial exploration episodes already survive F = 20 N s (about a
-  third) and a few F = 25 N s (about 2 %); and episodes that fall, fall later the better
-  they are (the discounted penalty), so the learner has a slope to climb.
-- Bounds: gains in +-5000 N m/rad and +-2000 N m s/rad, set-points inside the joint
-  ranges, d in [0.05, 2] s.
-- State scales for the learner: 0.05 rad and 0.05 rad/s; the four pushes then start
-  about one scale apart in each velocity (the decisions at the episode start differ only
-  in the push).
+- Initial Gaussians (reasonable guesses, not solutions: the means alone recover F = 10,
+  15 and 20 N s but fall at 25 N s, see tests/test_tasks.py):
+
+  * m0 starts from the rounded LQR gain of the linearised upright balancer with equal
+    torque weights, like the task's own cost (Q = diag(1, 1, 0.1, 0.1), R = 1e-4 I):
+    K1 = [[1400, 350], [300, 370]] N m/rad, K2 = [[510, 150], [130, 90]] N m s/rad.
+    It holds F = 10 and 15 N s with the ankle saturated and the hip nearly still
+    (|q2| < 0.03 rad: the ankle strategy), and never 20 or 25 N s.
+  * m1 starts from the LQR gain with Bryson's rule, torques normalised by their limits and
+    the state by 0.1 rad and 1 rad/s (Q = diag(100, 100, 1, 1), R = diag(1/70^2, 1/500^2)):
+    K1 = [[1640, 460], [-1500, 4900]], K2 = [[560, 170], [-150, 500]]. Why a different
+    design than m0: m1 has to move the body fast to a set-point far from upright, and
+    Bryson's weights let the hip use its 7x larger torque budget (a stiff hip servo,
+    ~20 rad/s), while m0's equal weights keep the hip still near upright. With m0's
+    gains in m1 as well, practically no (q_ref, d) on a grid recovers F = 25 N s (0.3 %
+    of the grid points, against 6-7 % with these), so the first batches hardly ever see a
+    recovered 25 N s push and the learner has nothing to climb.
+  * m1's set-points: ankle -0.4 rad (std 0.15), hip 1.0 rad (std 0.25), a bend forward
+    of about 60 degrees with the legs leaning back, for 0.6 s (std 0.2 s): "bend at the
+    hip, then stand up again". Picked from a coarse look at which postures the initial m0
+    can catch, not optimised: the mean itself falls at 25 N s. Initially m1 then m0
+    recovers about half of the 20 N s and 10 % of the 25 N s exploration episodes
+    (before: about a third and 2 %).
+  * Gains: std 15 % of each entry. Bounds: each gain within +-2 |its initial mean| of
+    the mean (e.g. m0's K1_11 in [-1400, 4200]). Why so and not a wide box like
+    +-5000: the learner adds (1 % of the box width)^2 to every exploration variance; with
+    +-5000 N m/rad that floor (std 100 N m/rad, 40 N m s/rad) exceeded the initial std
+    of most gains (K2_22 = 90 +- 13.5), and the exploration episodes of m0 then fell
+    in 20-40 % of the 10 N s pushes instead of 1 %.
+  * Set-points inside the joint ranges, d in [0.05, 2] s.
+- State scales for the learner: 0.2 rad on the angles, 0.5 rad/s on the velocities (the
+  four pushes start 0.06 rad/s apart, i.e. 0.12 scale units). The tree kernel does not
+  depend on them, but the local linear regressions of V and mu do: their slope ridge
+  (``ridge`` of the learner) acts in scaled units. With 0.05 everywhere the slopes were
+  barely damped, and V, fitted across neighbours that fell (-10000) and ones that did
+  not, was extrapolated to impossible positive values (up to +2900; every reward is
+  <= 0) at some states, which made the learner prefer m1 at 10 N s and made its greedy
+  choice flip from one update to the next.
+- Learner settings in config/balance2.yaml (the learner's own defaults are set for the
+  swing-ups): ``softmax_temperature`` 1e-4 instead of 0.05, because the template choice
+  temperature is a fraction of the mean |Q| of the data, which the falls make ~1e3 here:
+  0.05 made the choice between m0 and m1 uniform at every push (half the 10 N s
+  exploration episodes bent the hip and fell); ``ridge`` 10 (see above: no positive V
+  any more at the scales above; seed 1: greedy falls in the last 10 updates 3 -> 0); ``n_min`` 4 instead
+  of the paper's 8: finer leaves for m0's values after the bend, where a fall and a
+  recovery lie close together (on seed 0 the greedy 25 N s push fell in every update
+  with 8 and in none of the last 10 with 4).
+- Outcome (graph, scripts/bench_tasks.py, default 30 iterations): seeds 1 and 2 hold all
+  four pushes, with the ankle for 10 and 15 N s (|q2| <= 0.023 rad, m0 alone) and a hip
+  bend of ~1 and ~1.3 rad for 20 and 25 N s (m1 then m0); seed 0 still falls at 25 N s
+  after 30 updates and holds it from update 37 on (a 50-iteration run passes).
 - L = 20 exploration episodes per push (paper), so B = 4 * 21 = 84.
 """
 from __future__ import annotations
@@ -66,10 +103,14 @@ C1 = 1.0  #: [1/(rad^2 s)]
 C2 = 1e-5  #: [1/(N^2 m^2 s)]
 LQR_K1 = ((1400.0, 350.0), (300.0, 370.0))  #: [N m/rad] rounded LQR gain, module doc
 LQR_K2 = ((510.0, 150.0), (130.0, 90.0))  #: [N m s/rad]
-M1_SETPOINT = (-0.25, 0.8)  #: [rad] (ankle, hip) initial mean of m1's set-points
-M1_SETPOINT_STD = (0.15, 0.3)  #: [rad]
-M1_DURATION, M1_DURATION_STD = 0.7, 0.25  #: [s]
-STATE_SCALE = (0.05, 0.05, 0.05, 0.05)  #: (q1 [rad], q2 [rad], dq1 [rad/s], dq2 [rad/s])
+M1_K1 = ((1640.0, 460.0), (-1500.0, 4900.0))  #: [N m/rad] m1's initial gain (Bryson's-rule LQR)
+M1_K2 = ((560.0, 170.0), (-150.0, 500.0))  #: [N m s/rad]
+M1_SETPOINT = (-0.4, 1.0)  #: [rad] (ankle, hip) initial mean of m1's set-points
+M1_SETPOINT_STD = (0.15, 0.25)  #: [rad]
+M1_DURATION, M1_DURATION_STD = 0.6, 0.2  #: [s]
+GAIN_STD = 0.15  #: [-] initial std of each gain, relative to its mean
+GAIN_BOX = 2.0  #: [-] each gain within +- GAIN_BOX x |its initial mean| of that mean
+STATE_SCALE = (0.2, 0.2, 0.5, 0.5)  #: (q1 [rad], q2 [rad], dq1 [rad/s], dq2 [rad/s])
 
 
 def parameter_table(name: str = 'balance2') -> list[TaskParameter]:
@@ -100,19 +141,24 @@ class BalanceTask(Task):
         return mask
 
 
+def _gain_box(k1, k2):
+    mean = np.r_[np.ravel(k1), np.ravel(k2)]
+    return mean, GAIN_STD * np.abs(mean), mean - GAIN_BOX * np.abs(mean), \
+        mean + GAIN_BOX * np.abs(mean)
+
+
 def build(name: str, config: dict, table) -> BalanceTask:
-    k_mean = np.r_[np.ravel(LQR_K1), np.ravel(LQR_K2)]
-    k_std = 0.15 * np.abs(k_mean)
-    k_low = np.r_[np.full(4, -5000.0), np.full(4, -2000.0)]
-    k_up = -k_low
+    k_mean, k_std, k_low, k_up = _gain_box(LQR_K1, LQR_K2)
+    m1_mean, m1_std, m1_low, m1_up = _gain_box(M1_K1, M1_K2)
     scale = np.asarray(STATE_SCALE)
     m0 = LinearController('m0', 2, k_low, k_up, k_mean, k_std,
                           fixed_duration=float(config['balance_duration']), terminal=True,
                           state_scale=scale, description='hold upright (linear controller), '
                                                          'terminal')
-    m1 = LinearController('m1', 2, np.r_[k_low, JOINT_LOWER, 0.05],
-                          np.r_[k_up, JOINT_UPPER, 2.0],
-                          np.r_[k_mean, M1_SETPOINT, M1_DURATION], np.r_[k_std, M1_SETPOINT_STD, M1_DURATION_STD],
+    m1 = LinearController('m1', 2, np.r_[m1_low, JOINT_LOWER, 0.05],
+                          np.r_[m1_up, JOINT_UPPER, 2.0],
+                          np.r_[m1_mean, M1_SETPOINT, M1_DURATION],
+                          np.r_[m1_std, M1_SETPOINT_STD, M1_DURATION_STD],
                           setpoint=True, state_scale=scale,
                           description='linear controller to a set-point for a duration')
     pushes = [float(p) for p in config['pushes']]
