@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -67,8 +68,10 @@ def strategy(data: dict, torque_limit) -> dict:
 
 
 def run_one(task: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str]) -> dict:
+    # A domain of its own, so that other graphs on this machine cannot cross-talk with it.
+    domain = ['--domain-id', str(50 + os.getpid() % 50)] if '--domain-id' not in extra else []
     cmd = [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), task, '--seed', str(seed),
-           '--out', str(out), *(['--flat'] if flat else []), *extra]
+           '--out', str(out), *(['--flat'] if flat else []), *domain, *extra]
     print(f'$ {" ".join(cmd[1:])}', flush=True)
     started = time.monotonic()
     result = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -202,6 +202,26 @@ class Graph:
             proc.wait()
 
 
+def nodes_already_running(domain: str, listen: float = 1.0) -> list[str]:
+    """Names of this project's nodes already present in the ROS domain (discovery ~1 s)."""
+    import rclpy
+    from rclpy.context import Context
+    os.environ['ROS_DOMAIN_ID'] = domain
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node('mt_launcher_probe', context=context)
+        deadline = time.monotonic() + listen
+        found = set()
+        while time.monotonic() < deadline:
+            found |= {name for name, _ in node.get_node_names_and_namespaces()} & set(NODES)
+            time.sleep(0.1)
+        node.destroy_node()
+        return sorted(found)
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 class Progress:
     """A one-line progress bar fed from the learning curve the learner writes."""
 
@@ -250,6 +270,15 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
+    domain = env.get('ROS_DOMAIN_ID', '0')
+    running = nodes_already_running(domain)
+    if running:
+        raise SystemExit(f'another graph is running in ROS_DOMAIN_ID {domain} (nodes: '
+                         f'{", ".join(running)}); two graphs in one domain would answer each '
+                         'other\'s messages. Stop it, or give this run its own --domain-id N.')
     run_dir = prepare_run_dir(args)
     params_file = run_dir / 'params.yaml'
     if args.resume:
@@ -266,14 +295,11 @@ def run(args: argparse.Namespace) -> int:
     flat_params = _flat_parameters(params)
     iterations = int(flat_params.get('max_batches', 0))
 
-    env = dict(os.environ)
-    if args.domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(args.domain_id)
     graph = Graph(run_dir, params_file, env)
     names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
-    print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} '
-          f'(logs in {run_dir / "logs"}; inspect with ros2 topic list / '
-          f'python scripts/topics.py list)', file=sys.stderr)
+    print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in ROS_DOMAIN_ID '
+          f'{domain} (logs in {run_dir / "logs"}; inspect with ROS_DOMAIN_ID={domain} '
+          f'python scripts/topics.py list, or ros2 topic list)', file=sys.stderr)
     started = time.monotonic()
     progress = Progress(iterations if not args.policy else 1)
     code = 0
