@@ -104,3 +104,16 @@ def test_interrupted_run_resumes_without_losing_data(tmp_path):
     assert len({json.loads(line)['episode_id'] for line in episodes}) == 9
     assert len((out / 'data' / 'transitions.jsonl').read_text().splitlines()) >= received
     assert (out / 'policy' / 'policy_0003.npz').exists()
+
+
+def test_same_seed_same_run(short_run, tmp_path):
+    """Lockstep makes the whole graph deterministic: same data, curve and greedy rollout."""
+    out, _ = short_run
+    again = tmp_path / 'again'
+    result = launch('swingup1', '--iterations', '2', '--episodes', '3', '--seed', '1',
+                    '--out', str(again))
+    assert result.returncode == 0, result.stderr[-4000:]
+    for name in ('data/transitions.jsonl', 'data/episodes.jsonl', 'greedy_rollout.csv'):
+        assert (out / name).read_text() == (again / name).read_text(), name
+    strip = lambda path: [line.rsplit(",", 1)[0] for line in path.read_text().splitlines()]  # noqa: E731
+    assert strip(out / 'learning_curve.csv') == strip(again / 'learning_curve.csv')
