@@ -40,3 +40,4 @@ mt_learner:
     n_min: 4                     # paper: 8; smaller leaves resolve the post-bend states of m0 (tasks/balance.py)
     ridge: 10.0                  # LWR slope ridge (default 1): curbs linear extrapolation of V across falls (tasks/balance.py)
     softmax_temperature: 1.0e-4  # x mean|Q| (default 0.05): mean|Q| is ~1e3 with falls, so the default is a uniform template choice
+    keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

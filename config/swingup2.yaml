@@ -37,3 +37,4 @@ mt_learner:
     n_trees: 80
     k_splits: 20
     n_min: 8
+    keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

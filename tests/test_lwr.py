@@ -79,3 +79,38 @@ def test_bad_inputs_raise():
     reg.fit(np.zeros((3, 1)), np.zeros(3))
     with pytest.raises(ValueError, match='queries x support'):
         reg.predict_from_weights(sp.csr_matrix(np.ones((2, 4))), np.zeros((2, 1)))
+
+
+def test_interpolate_bounds_extrapolation_by_the_active_neighbours_targets():
+    # Two active neighbours on a steep line, the query far beyond them: the local linear fit
+    # extrapolates (here above every target), the interpolating fit stays within their
+    # range; the zero-weight sample (u = 0) does not widen the range.
+    Z = np.array([[0.0], [1.0], [50.0]])
+    y = np.array([-10.0, -2.0, 100.0])
+    u = np.array([1.0, 1.0, 0.0])
+    W = sp.csr_matrix(np.ones((2, 3)))
+    Zq = np.array([[10.0], [0.5]])
+    raw, _ = LocallyWeightedLinearRegression(0.0).fit(Z, y, u).predict_from_weights(W, Zq)
+    assert raw[0] > 0                                     # the extrapolation the bound removes
+    reg = LocallyWeightedLinearRegression(0.0, clamp=True).fit(Z, y, u)
+    pred, _ = reg.predict_from_weights(W, Zq)
+    assert pred[0] == pytest.approx(-2.0)
+    assert pred[1] == pytest.approx(raw[1])               # inside the range: unchanged
+    lo, hi = reg.bounds(W)
+    np.testing.assert_allclose(lo[:, 0], -10.0)
+    np.testing.assert_allclose(hi[:, 0], -2.0)
+
+
+def test_interpolate_bounds_with_a_factored_tree_kernel():
+    from mt_learner.kernels.tree import FactoredWeights
+    # 2 leaves x 4 samples; the query sits in leaf 0 only (one tree)
+    lt = sp.csr_matrix(np.array([[1, 1, 0, 0], [0, 0, 1, 1]], float))
+    q = sp.csr_matrix(np.array([[1.0, 0.0]]))
+    W = FactoredWeights(q, lt)
+    Z = np.array([[0.0], [1.0], [2.0], [3.0]])
+    y = np.array([-5.0, -1.0, 7.0, 9.0])
+    reg = LocallyWeightedLinearRegression(0.0, clamp=True).fit(Z, y)
+    lo, hi = reg.bounds(W)
+    assert (lo[0, 0], hi[0, 0]) == (-5.0, -1.0)
+    pred, _ = reg.predict_from_weights(W, np.array([[4.0]]))
+    assert pred[0] == pytest.approx(-1.0)                 # raw fit would give +11

@@ -25,6 +25,9 @@ these), warm starts reuse the previous policy's trees on the new support; from t
 trees follow V. Initial u (cold rows): u_i = min(1, eta / sum_j w_ij), so the summed
 activation starts at ~eta everywhere.
 
+Interpolation bound (``interpolate``, off by default): V, Q and mu never leave the range of the
+targets of the neighbours that carry weight at the query (:mod:`mt_learner.lwr`).
+
 Low-activation fallback (:class:`LocalLAWER`): where sum_i w_i(s) u_i < ``min_activation``
 the regression uses the kernel weights alone (u = 1: the local behaviour average, always
 well-posed where there are neighbours); where there are no neighbours at all (Gaussian
@@ -57,19 +60,19 @@ class LocalLAWER:
         kernel: fitted kernel on the support (``weights(Zq)``, ``n_support``).
         Z: (N, d) scaled support states; q: (N,) Q-values (FQI targets); u: (N,) goodness.
         theta: optional (N, k) parameters (for mu); u_exp: optional (N,) weights for Sigma.
-        ridge, min_activation: see :class:`mt_learner.config.LearnerConfig`.
+        ridge, min_activation, interpolate: see :class:`mt_learner.config.LearnerConfig`.
     """
 
     def __init__(self, kernel, Z, q, u, theta=None, u_exp=None, ridge=1.0,
-                 min_activation=1e-2):
+                 min_activation=1e-2, interpolate=False):
         self.kernel = kernel
         self.Z = np.asarray(Z, dtype=float)
         self.min_activation = float(min_activation)
         q = np.asarray(q, dtype=float).reshape(-1, 1)
         self.n_params = 0 if theta is None else np.shape(theta)[1]
         Y = q if theta is None else np.concatenate([q, np.asarray(theta, dtype=float)], axis=1)
-        self._reg = LocallyWeightedLinearRegression(ridge).fit(self.Z, Y, u)
-        self._reg1 = LocallyWeightedLinearRegression(ridge).fit(self.Z, Y)
+        self._reg = LocallyWeightedLinearRegression(ridge, interpolate).fit(self.Z, Y, u)
+        self._reg1 = LocallyWeightedLinearRegression(ridge, interpolate).fit(self.Z, Y)
         self._cov = self._cov1 = None
         if theta is not None:
             self._cov = LocalCovariance().fit(theta, u if u_exp is None else u_exp)
@@ -148,7 +151,7 @@ class TemplateLAWER:
                  tree_envelope=None, gauss_cutoff=1e-3, max_neighbors=100,
                  weighting='optimized', lam=0.025, eta=1.0, eta_exp=20.0, n_opt=100,
                  m_opt=150, n_opt_exp=100, tau=4.0, ridge=1.0, min_activation=1e-2,
-                 random_state=None):
+                 random_state=None, interpolate=False):
         self.kernel = kernel
         self.n_trees = n_trees
         self.k_splits = k_splits
@@ -167,6 +170,7 @@ class TemplateLAWER:
         self.tau = tau
         self.ridge = ridge
         self.min_activation = min_activation
+        self.interpolate = interpolate
         self.random_state = random_state
 
     @classmethod
@@ -178,7 +182,8 @@ class TemplateLAWER:
                    weighting=config.weighting, lam=config.lam, eta=config.eta,
                    eta_exp=config.eta_exp, n_opt=config.n_opt, m_opt=config.m_opt,
                    n_opt_exp=config.n_opt_exp, tau=config.tau, ridge=config.ridge,
-                   min_activation=config.min_activation, random_state=random_state)
+                   min_activation=config.min_activation, random_state=random_state,
+                   interpolate=config.interpolate)
 
     # -- fitting -------------------------------------------------------------------------
     def fit(self, Z, q, *, kernel=None, u_init=None, u_exp_init=None) -> 'TemplateLAWER':
@@ -302,7 +307,7 @@ class TemplateLAWER:
 
     def _local(self, u, theta=None, u_exp=None):
         return LocalLAWER(self.kernel_, self.support_, self.targets_, u, theta, u_exp,
-                          self.ridge, self.min_activation)
+                          self.ridge, self.min_activation, self.interpolate)
 
     def _recompute_values(self):
         self.values_ = self._local(self.u_).values(self.support_, self.W_)

@@ -43,7 +43,7 @@ DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
 #: LearnerConfig fields that the parameter file may set (see mt_learner/config.py).
 LEARNER_PARAMETERS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
                       'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
-                      'softmax_temperature', 'weighting', 'tau', 'max_samples')
+                      'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate')
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 

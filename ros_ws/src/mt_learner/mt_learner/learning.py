@@ -12,7 +12,9 @@ Choices the paper leaves open, and where they are made (each module explains why
 * Normalisation of the advantage for tau-LAWER: local w-weighted standardisation
   (:mod:`mt_learner.weights`).
 * LWR regularisation: ridge on the local slope, relative to the summed weight, in scaled
-  state units (:mod:`mt_learner.lwr`).
+  state units (:mod:`mt_learner.lwr`); optionally predictions bounded by the active
+  neighbours' targets (``LearnerConfig.interpolate``, off by default, see
+  :mod:`mt_learner.config`).
 * The tree kernel's V in the first iteration: the first FQI targets on a cold start, the
   previous policy's trees on a warm start (:mod:`mt_learner.lawer`). Its K and n_min map
   onto sklearn as described in :mod:`mt_learner.config`; an optional locality envelope
@@ -157,7 +159,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
         support = {'states': d.states.copy(), 'params': d.params.copy(),
                    'q': targets[p].copy(), 'u': model.u_.copy(), 'u_exp': model.u_exp_.copy()}
         entries.append(_Entry(spec, scales[p], support, model.kernel_, config.ridge,
-                              config.min_activation))
+                              config.min_activation, config.interpolate))
     live = [t for t, m in zip(targets, models) if m is not None]
     value_unexplored = max(float(t.max()) for t in live) if live else 0.0
     value_scale = float(np.mean(np.abs(np.concatenate(live)))) if live else 0.0
@@ -171,6 +173,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     policy = Policy(entries, kernel=config.kernel, weighting=config.weighting,
                     temperature=temperature, value_unexplored=value_unexplored,
                     ridge=config.ridge, min_activation=config.min_activation,
+                    interpolate=config.interpolate,
                     cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
                     max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
                     info=info)

@@ -29,6 +29,19 @@ All queries are solved at once: the moments sum_i c_i [1, z_i, z_i z_i^T, y_i, z
 are one sparse (queries x support) times dense (support x features) product, followed by a
 batched d x d solve, so the cost is O(nnz(W) * d^2 + n d^3): linear in N for a sparse kernel.
 
+Interpolation bound (``clamp=True``, ``LearnerConfig.interpolate``, off by default, see
+:mod:`mt_learner.config` for the measurement): the
+prediction is clipped per output to [min, max] of the targets y_i of the support samples
+with c_i > 0 at that query. A local linear fit evaluated at a query far from the
+c-weighted mean z_bar of its active neighbours extrapolates by b_1^T (z - z_bar); with the
+tree kernel in sparse regions (leaf-mates up to ~10 scaled units apart, one to a dozen
+active samples after Eq. 8) the ridge rho = 1 is small against Cov_zz and this produced
+values above every observed Q (+3.35 where all rewards are negative), which the max over
+templates in Eq. 4 then propagated backwards. The paper describes V and mu as
+interpolations between the neighbours' Q-values and actions; the bound enforces that
+without touching fits that stay inside the data. Cost: one pass over the nonzeros of W
+(CSR), or per-leaf bounds combined over the query's M leaves for a factored tree kernel.
+
 The exploration covariance (paper section 3.2/4.2) uses the same machinery:
 :class:`LocalCovariance` returns sum_i c_i (theta_i - mu)(theta_i - mu)^T / sum_i c_i around a
 given mean mu(z) (the LWR mean, not the weighted average of the neighbours).
@@ -87,8 +100,9 @@ class LocallyWeightedLinearRegression:
         features_: (N, f) per-sample moment features, multiplied by ``sample_weight``.
     """
 
-    def __init__(self, ridge: float = 1.0):
+    def __init__(self, ridge: float = 1.0, clamp: bool = False):
         self.ridge = ridge
+        self.clamp = bool(clamp)
 
     def fit(self, Z, Y, sample_weight=None) -> 'LocallyWeightedLinearRegression':
         """Store the support inputs ``Z`` (N, d), targets ``Y`` (N,) or (N, m) and optional
@@ -114,6 +128,9 @@ class LocallyWeightedLinearRegression:
                                axis=1)
         self.features_ = feats * sample_weight[:, None]
         self._lt_cache = None
+        self._Y = Y
+        self._active = sample_weight > 0
+        self._leaf_bounds = None
         self.n_inputs_, self.n_outputs_ = d, m
         self.n_support_ = n
         return self
@@ -160,7 +177,56 @@ class LocallyWeightedLinearRegression:
         if Zq.ndim != 2 or Zq.shape[1] != self.n_inputs_:
             raise ValueError(f'Zq must be (n, {self.n_inputs_}), got {Zq.shape}')
         W = _check_weights(W, Zq.shape[0], self.n_support_)
-        return self.predict_from_moments(_product(self, W), Zq)
+        pred, act = self.predict_from_moments(_product(self, W), Zq)
+        if self.clamp and Zq.shape[0]:
+            lo, hi = self.bounds(W)
+            p2 = pred.reshape(Zq.shape[0], -1)
+            ok = np.isfinite(lo[:, 0])
+            p2[ok] = np.minimum(np.maximum(p2[ok], lo[ok]), hi[ok])
+        return pred, act
+
+    def bounds(self, W):
+        """Per query, the smallest and largest target (n, m) among the support samples
+        with positive weight w_i(z) * u_i (+-inf where there is none)."""
+        m = self.n_outputs_
+        n = W.shape[0]
+        Y, act = self._Y, self._active
+        lt = getattr(W, 'lt', None)
+        if lt is not None:
+            # factored tree kernel W = Q Lt: bounds per leaf, then over the query's leaves
+            if self._leaf_bounds is None or self._leaf_bounds[0] is not lt:
+                lt = lt.tocsr()
+                keep = act[lt.indices] & (lt.data > 0)
+                rows = np.repeat(np.arange(lt.shape[0]), np.diff(lt.indptr))[keep]
+                cols = lt.indices[keep]
+                lo_l = np.full((lt.shape[0], m), np.inf)
+                hi_l = np.full((lt.shape[0], m), -np.inf)
+                np.minimum.at(lo_l, rows, Y[cols])
+                np.maximum.at(hi_l, rows, Y[cols])
+                self._leaf_bounds = (W.lt, lo_l, hi_l)
+            _, lo_l, hi_l = self._leaf_bounds
+            qm = W.q.tocsr()
+            lo = np.full((n, m), np.inf)
+            hi = np.full((n, m), -np.inf)
+            rows = np.repeat(np.arange(n), np.diff(qm.indptr))
+            keep = qm.data > 0
+            np.minimum.at(lo, rows[keep], lo_l[qm.indices[keep]])
+            np.maximum.at(hi, rows[keep], hi_l[qm.indices[keep]])
+            return lo, hi
+        W = W.tocsr()
+        keep = act[W.indices] & (W.data > 0)
+        rowid = np.repeat(np.arange(n), np.diff(W.indptr))
+        counts = np.bincount(rowid[keep], minlength=n)
+        lo = np.full((n, m), np.inf)
+        hi = np.full((n, m), -np.inf)
+        cols = W.indices[keep]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        has = counts > 0
+        if cols.size:
+            vals = Y[cols]
+            lo[has] = np.minimum.reduceat(vals, starts[has], axis=0)
+            hi[has] = np.maximum.reduceat(vals, starts[has], axis=0)
+        return lo, hi
 
 
 class LocalCovariance:

@@ -55,7 +55,7 @@ class _Entry:
     """One template of a policy (spec, support and its evaluation model)."""
 
     def __init__(self, spec: TemplateSpec, kernel_scale, support=None, kernel=None,
-                 ridge=1.0, min_activation=1e-2):
+                 ridge=1.0, min_activation=1e-2, interpolate=False):
         self.spec = spec
         self.kernel_scale = np.asarray(kernel_scale, dtype=float)
         self.support = support          # dict states, params, q, u, u_exp, or None
@@ -64,7 +64,8 @@ class _Entry:
         if support is not None:
             z = support['states'] / self.kernel_scale
             self.model = LocalLAWER(kernel, z, support['q'], support['u'],
-                                    support['params'], support['u_exp'], ridge, min_activation)
+                                    support['params'], support['u_exp'], ridge, min_activation,
+                                    interpolate)
 
     @property
     def has_data(self) -> bool:
@@ -79,6 +80,7 @@ class Policy:
 
     def __init__(self, entries, *, kernel='tree', weighting='optimized', temperature=1.0,
                  value_unexplored=0.0, ridge=1.0, min_activation=1e-2, cov_floor=0.01,
+                 interpolate=False,
                  gauss_cutoff=1e-3, max_neighbors=100, tree_envelope=None, info=None):
         self._entries = list(entries)
         self.kernel = kernel
@@ -87,6 +89,7 @@ class Policy:
         self.value_unexplored = float(value_unexplored)
         self.ridge = float(ridge)
         self.min_activation = float(min_activation)
+        self.interpolate = bool(interpolate)
         self.cov_floor = float(cov_floor)
         self.gauss_cutoff = float(gauss_cutoff)
         self.max_neighbors = int(max_neighbors)
@@ -108,6 +111,7 @@ class Policy:
         return cls(entries, kernel=config.kernel, weighting=config.weighting,
                    temperature=config.softmax_temperature, value_unexplored=0.0,
                    ridge=config.ridge, min_activation=config.min_activation,
+                   interpolate=config.interpolate,
                    cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
                    max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
                    info={'initial': True})
@@ -280,6 +284,7 @@ class Policy:
         meta = {'format': FORMAT, 'kernel': self.kernel, 'weighting': self.weighting,
                 'temperature': self.temperature, 'value_unexplored': self.value_unexplored,
                 'ridge': self.ridge, 'min_activation': self.min_activation,
+                'interpolate': self.interpolate,
                 'cov_floor': self.cov_floor, 'gauss_cutoff': self.gauss_cutoff,
                 'max_neighbors': self.max_neighbors, 'tree_envelope': self.tree_envelope,
                 'info': self.info, 'templates': []}
@@ -340,6 +345,8 @@ class Policy:
                         temperature=num('temperature', 1e-300),
                         value_unexplored=num('value_unexplored'), ridge=num('ridge', 0),
                         min_activation=num('min_activation', 0), cov_floor=num('cov_floor', 0),
+                        # policies written before the option existed did not interpolate
+                        interpolate=bool(meta.get('interpolate', False)),
                         gauss_cutoff=num('gauss_cutoff', 1e-300, 1),
                         max_neighbors=int(num('max_neighbors', 1)),
                         tree_envelope=(None if meta.get('tree_envelope') is None
@@ -408,7 +415,7 @@ class Policy:
                 kern = GaussianKernel(settings['gauss_cutoff'],
                                       settings['max_neighbors']).fit(z)
             entries.append(_Entry(spec, kscale, sup, kern, settings['ridge'],
-                                  settings['min_activation']))
+                                  settings['min_activation'], settings['interpolate']))
         return cls(entries, **settings)
 
     def save(self, path) -> None:
