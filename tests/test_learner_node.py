@@ -50,6 +50,7 @@ def spin_until(executor, predicate, timeout=TIMEOUT):
 
 
 def graph(context, run_dir, max_batches):
+    """Simulator, executor, learner and a watcher on one single-threaded executor."""
     task = make_task(TASK['task'], episodes=TASK['episodes'],
                      balance_duration=TASK['balance_duration'])
     sim = SimNode(context=context, parameter_overrides=[
@@ -59,16 +60,16 @@ def graph(context, run_dir, max_batches):
         Parameter(k, value=v) for k, v in {**TASK, 'max_batches': max_batches,
                                            'wait_for_policy': True,
                                            'rollout_dir': str(run_dir)}.items()])
-    return sim, executor_node
-
-
-def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, tmp_path):
-    sim, executor_node = graph(context, tmp_path, max_batches=2)
-    node = learner(context, tmp_path)
+    node = learner(context, run_dir)
     watcher = Watcher(context)
     executor = SingleThreadedExecutor(context=context)
     for n in (sim, executor_node, node, watcher.node):
         executor.add_node(n)
+    return executor, (sim, executor_node, node, watcher)
+
+
+def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, tmp_path):
+    executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=2)
     try:
         assert spin_until(executor, lambda: len(watcher.policies) >= 2), \
             f'policies seen: {[p.version for p in watcher.policies]}'
@@ -95,12 +96,7 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
 
 def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(context,
                                                                              tmp_path):
-    sim, executor_node = graph(context, tmp_path, max_batches=1)
-    node = learner(context, tmp_path)
-    watcher = Watcher(context)
-    executor = SingleThreadedExecutor(context=context)
-    for n in (sim, executor_node, node, watcher.node):
-        executor.add_node(n)
+    executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=1)
     try:
         assert spin_until(executor, lambda: len(watcher.policies) >= 1)
         bad = Transition(template_id=0, state=[0.0], params=[1.0, 2.0, 3.0])  # state too short
