@@ -24,6 +24,7 @@ mt_sim:
   ros__parameters:
     num_envs: 51                 # [-] B; run_graph.py sets it to (L + 1) x start conditions
     mode: lockstep               # lockstep (advance on each command) or free_running (real time)
+    substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
 
 mt_executor:
   ros__parameters:
