@@ -102,7 +102,8 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
     if not rollouts:
         return written
     names = _template_names(run_dir)
-    for kind, prefix, unit in (('torques', 'u', 'torque [N m]'), ('angles', 'q', 'angle [rad]')):
+    for kind, prefix, unit in (('torques', 'u', 'torque [N m]'),
+                               ('angles', 'q', 'angle [rad] (0, ±2π: upright)')):
         fig, axes = plt.subplots(len(rollouts), 1, figsize=(8, 1.0 + 2.8 * len(rollouts)),
                                  squeeze=False, sharex=True)
         for ax, (condition, data) in zip(axes[:, 0], rollouts.items()):
