@@ -10,7 +10,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from mt_msgs.msg import LearnerProgress, Policy as PolicyMsg, Transition
+from mt_msgs.msg import EpisodeSummary, LearnerProgress, Policy as PolicyMsg, Transition
 
 from mt_executor.executor_node import ExecutorNode
 from mt_executor.tasks import make_task
@@ -103,7 +103,10 @@ def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(con
         unknown = Transition(template_id=99)
         for msg in (bad, unknown):
             watcher.transitions.publish(msg)
-        assert spin_until(executor, lambda: node.rejected >= 2)
+        episodes = watcher.node.create_publisher(EpisodeSummary, '/mt/episodes', DATA_QOS)
+        episodes.publish(EpisodeSummary(batch_id=5, episodes_in_batch=1,
+                                        template_sequence=[42]))
+        assert spin_until(executor, lambda: node.rejected >= 3)
         stored = len(node.store.transitions)
     finally:
         executor.remove_node(node)

@@ -132,6 +132,18 @@ class LearnerNode(Node):
         self._maybe_learn(msg.batch_id)
 
     def on_episode(self, msg: EpisodeSummary) -> None:
+        problem = ''
+        if msg.episodes_in_batch == 0:
+            problem = 'episodes_in_batch is 0'
+        elif any(p >= len(self.task.templates) for p in msg.template_sequence):
+            problem = f'template_sequence {list(msg.template_sequence)} names an unknown template'
+        elif not np.isfinite(msg.episode_return):
+            problem = 'non-finite episode_return'
+        if problem:
+            self.rejected += 1
+            self.get_logger().warning(f'rejected episode {msg.episode_id}: {problem} '
+                                      f'[{self.rejected} so far]')
+            return
         self.store.add_episode(message_to_record(msg, EPISODE_FIELDS))
         self._maybe_learn(msg.batch_id)
 
@@ -167,9 +179,14 @@ class LearnerNode(Node):
             self.get_logger().warning(f'batch {batch_id} complete but batch {self.version} '
                                       'never was; learning from what is there')
         started = time.monotonic()
-        datasets = build_datasets(self.store, self.task.templates)
-        self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
-                            previous=self.policy)
+        try:
+            datasets = build_datasets(self.store, self.task.templates)
+            self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
+                                previous=self.policy)
+        except ValueError as error:  # bad data must not kill the node; the data stay logged
+            self.get_logger().error(f'update for batch {batch_id} failed: {error}; keeping '
+                                    f'policy version {self.version}')
+            return
         seconds = time.monotonic() - started
         self.version = batch_id + 1
         meta, arrays = self.policy.to_arrays()
