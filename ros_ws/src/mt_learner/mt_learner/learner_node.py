@@ -207,8 +207,9 @@ class LearnerNode(Node):
                                    mean_return=mean, update_seconds=seconds)
         progress.header.stamp = msg.header.stamp
         self.progress_pub.publish(progress)
-        (self.run_dir / 'timing.jsonl').open('a').write(json.dumps(
-            {'iteration': self.version, 'update_s': round(seconds, 3), 'sizes': sizes}) + '\n')
+        with open(self.run_dir / 'timing.jsonl', 'a') as f:
+            f.write(json.dumps({'iteration': self.version, 'update_s': round(seconds, 3),
+                                'sizes': sizes}) + '\n')
         self.get_logger().info(f'policy {self.version}: greedy return {greedy:.2f}, exploration '
                                f'mean {mean:.2f}, data {sizes}, update {seconds:.1f} s')
 
