@@ -122,30 +122,31 @@ class LearnerNode(Node):
 
     # -- callbacks ---------------------------------------------------------------------
     def on_transition(self, msg: Transition) -> None:
-        problem = self._check_transition(msg)
-        if problem:
-            self.rejected += 1
-            self.get_logger().warning(f'rejected transition (episode {msg.episode_id}, decision '
-                                      f'{msg.decision_index}): {problem} [{self.rejected} so far]')
-            return
-        self.store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
-        self._maybe_learn(msg.batch_id)
+        if not self._rejected(self._check_transition(msg), f'transition (episode '
+                              f'{msg.episode_id}, decision {msg.decision_index})'):
+            self.store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
+            self._maybe_learn(msg.batch_id)
 
     def on_episode(self, msg: EpisodeSummary) -> None:
-        problem = ''
-        if msg.episodes_in_batch == 0:
-            problem = 'episodes_in_batch is 0'
-        elif any(p >= len(self.task.templates) for p in msg.template_sequence):
-            problem = f'template_sequence {list(msg.template_sequence)} names an unknown template'
-        elif not np.isfinite(msg.episode_return):
-            problem = 'non-finite episode_return'
+        if not self._rejected(self._check_episode(msg), f'episode {msg.episode_id}'):
+            self.store.add_episode(message_to_record(msg, EPISODE_FIELDS))
+            self._maybe_learn(msg.batch_id)
+
+    def _rejected(self, problem: str, what: str) -> bool:
+        """Log and count a malformed message; it is never stored."""
         if problem:
             self.rejected += 1
-            self.get_logger().warning(f'rejected episode {msg.episode_id}: {problem} '
-                                      f'[{self.rejected} so far]')
-            return
-        self.store.add_episode(message_to_record(msg, EPISODE_FIELDS))
-        self._maybe_learn(msg.batch_id)
+            self.get_logger().warning(f'rejected {what}: {problem} [{self.rejected} so far]')
+        return bool(problem)
+
+    def _check_episode(self, msg: EpisodeSummary) -> str:
+        if msg.episodes_in_batch == 0:
+            return 'episodes_in_batch is 0'
+        if any(p >= len(self.task.templates) for p in msg.template_sequence):
+            return f'template_sequence {list(msg.template_sequence)} names an unknown template'
+        if not np.isfinite(msg.episode_return):
+            return 'non-finite episode_return'
+        return ''
 
     def _check_transition(self, msg: Transition) -> str:
         templates = self.task.templates
