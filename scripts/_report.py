@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import pathlib
 
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
@@ -150,12 +149,3 @@ def _interesting_end(spans) -> float:
 def _template_names(run_dir: pathlib.Path) -> list[str]:
     evaluation = read_evaluation(run_dir)
     return list(evaluation.get('template_names', []))
-
-
-def final_state_ok(data: dict[str, list[float]], q_tol: float = 0.1, dq_tol: float = 0.5) -> bool:
-    """The issue's success test: at the end |q| < q_tol and |dq| < dq_tol for every joint."""
-    qs = [k for k in data if k[0] == 'q' and k[1:].isdigit()]
-    dqs = [k for k in data if k.startswith('dq')]
-    wrap = lambda a: (a + math.pi) % (2 * math.pi) - math.pi  # noqa: E731
-    return all(abs(wrap(data[k][-1])) < q_tol for k in qs) and \
-        all(abs(data[k][-1]) < dq_tol for k in dqs)

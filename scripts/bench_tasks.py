@@ -6,7 +6,8 @@
 
 For every run it prints the final greedy return, whether the final greedy policy succeeds
 and where the wall time went:
-- swing-ups succeed when, at the end of the greedy episode, |q| < 0.1 rad and
+- success is read from the run's evaluation.json (mt_executor.evaluation): swing-ups
+  succeed when, at the end of the greedy episode, |q| < 0.1 rad and
   |dq| < 0.5 rad/s for every joint;
 - balance2 succeeds when no push makes the greedy policy fall; its strategy per push is
   read off the greedy rollout: the largest hip angle |q2| and the hip's share of the summed
@@ -94,8 +95,7 @@ def run_one(task: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str
     for condition, info in evaluation.items():
         data = rollouts['' if len(evaluation) == 1 else condition]
         entry = {'return': round(info['return'], 3), 'fallen': info['fallen'],
-                 'success': (not info['fallen']) if task == 'balance2'
-                 else _report.final_state_ok(data)}
+                 'success': info['success']}
         if task == 'balance2':
             entry.update(strategy(data, limits))
         row['conditions'][condition] = entry

@@ -6,7 +6,7 @@ import yaml
 
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import LearnerConfig
-from mt_learner.learner_node import LEARNER_PARAMETERS
+from mt_learner.config import PARAMETER_FIELDS as LEARNER_PARAMETERS
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config'
 FILES = sorted(CONFIG.glob('*.yaml'))

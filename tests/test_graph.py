@@ -117,3 +117,24 @@ def test_same_seed_same_run(short_run, tmp_path):
         assert (out / name).read_text() == (again / name).read_text(), name
     strip = lambda path: [line.rsplit(",", 1)[0] for line in path.read_text().splitlines()]  # noqa: E731
     assert strip(out / 'learning_curve.csv') == strip(again / 'learning_curve.csv')
+
+
+def test_pure_loop_gives_the_graphs_data_curve_and_rollout(short_run, tmp_path):
+    """scripts/_pure_loop.py (used by the comparison benchmarks) runs the same cores without
+    ROS: with the graph's own params.yaml it reproduces its run exactly."""
+    import yaml
+    sys.path.insert(0, str(ROOT / 'scripts'))
+    import _pure_loop
+    out, _ = short_run
+    params = {}
+    for section in yaml.safe_load((out / 'params.yaml').read_text()).values():
+        params.update(section['ros__parameters'])
+    pure = tmp_path / 'pure'
+    result = _pure_loop.run(params, pure)
+    assert [r['iteration'] for r in result['curve']] == [1, 2]
+    for name in ('data/transitions.jsonl', 'data/episodes.jsonl', 'greedy_rollout.csv'):
+        assert (out / name).read_text() == (pure / name).read_text(), name
+    strip = lambda path: [line.rsplit(",", 1)[0] for line in path.read_text().splitlines()]  # noqa: E731
+    assert strip(out / 'learning_curve.csv') == strip(pure / 'learning_curve.csv')
+    graph_eval = json.loads((out / 'evaluation.json').read_text())
+    assert graph_eval == result['evaluation']

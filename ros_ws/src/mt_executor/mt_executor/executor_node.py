@@ -38,7 +38,6 @@ the extra ones get zero torque and are not reset.
 from __future__ import annotations
 
 import array
-import json
 import math
 import os
 import pathlib
@@ -57,9 +56,9 @@ from rclpy.task import Future
 from mt_msgs.msg import EffortBatch, EpisodeSummary, Policy as PolicyMsg, StateBatch, Transition
 from mt_msgs.srv import ResetEnvs
 
-from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
+from mt_executor.evaluation import evaluation_record, write_evaluation
+from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
 from mt_executor.tasks import make_task, parameter_table, task_parameters
-from mt_executor.templates import wrap_angle
 
 NODE_NAME = 'mt_executor'
 STATE_TOPIC = '/mt/state_batch'
@@ -369,9 +368,8 @@ class ExecutorNode(Node):
         task = self.task
         greedy_only = self.replay or self._evaluating
         specs = task.episode_specs(0 if greedy_only else None)
-        key = [self.seed, self.batch_id] + ([1] if self._evaluating else [])
         self.rollout = BatchRollout(
-            task, self.policy, specs, np.random.default_rng(np.random.SeedSequence(key)),
+            task, self.policy, specs, batch_rng(self.seed, self.batch_id, self._evaluating),
             batch_id=self.batch_id, first_episode_id=self.batch_id * task.batch_size(),
             policy_version=self.policy_version, control_period=self._control_period)
         self._batch_started = time.monotonic()
@@ -479,41 +477,15 @@ class ExecutorNode(Node):
         self._next_batch()
 
     def _write_evaluation(self, episodes, trajectories) -> None:
-        """evaluation.json: per start condition the greedy return, templates, parameters,
-        the final state (after the last tick; ``balanced``: every |q| < 0.1 rad and
-        |dq| < 0.5 rad/s, issue 5's criterion) and the largest |q| and |u| per joint."""
-        by_condition = {}
-        trajs = {t.condition: t for t in trajectories}
-        last = {t.env_index: t for t in self.rollout.pop_transitions() if t.terminal}
-        for e in sorted(episodes, key=lambda e: e.env_index):
-            entry = {'return': e.episode_return, 'duration': e.duration,
-                     'template_sequence': e.template_sequence,
-                     'params': [p.tolist() for p in e.params], 'fallen': e.fallen,
-                     'diverged': e.diverged}
-            end = last.get(e.env_index)
-            if end is not None:
-                q, dq = wrap_angle(end.next_position), np.asarray(end.next_velocity)
-                entry['final_q'], entry['final_dq'] = q.tolist(), dq.tolist()
-                entry['balanced'] = bool(np.all(np.abs(q) < 0.1) and np.all(np.abs(dq) < 0.5))
-            traj = trajs.get(e.condition)
-            if traj is not None and traj.t.size:
-                entry['max_abs_q'] = np.abs(wrap_angle(traj.q)).max(axis=0).tolist()
-                entry['max_abs_u'] = np.abs(traj.u).max(axis=0).tolist()
-            by_condition[e.condition] = entry
-        returns = [v['return'] for v in by_condition.values()]
-        evaluation = {'task': self.task.name, 'flat': self.task.flat,
-                      'policy_version': self.policy_version,
-                      'mean_return': float(np.mean(returns)) if returns else None,
-                      'template_names': self.task.template_names, 'conditions': by_condition}
+        """evaluation.json (`mt_executor.evaluation`) of the final greedy batch."""
+        evaluation = evaluation_record(self.task, self.policy_version, episodes,
+                                       self.rollout.pop_transitions(), trajectories)
         self.evaluation = evaluation
         self.get_logger().info(
             f'evaluation with policy version {self.policy_version}: ' + ', '.join(
-                f'{c} {v["return"]:.3f}' for c, v in by_condition.items()))
+                f'{c} {v["return"]:.3f}' for c, v in evaluation['conditions'].items()))
         if self.rollout_dir:
-            path = pathlib.Path(self.rollout_dir) / 'evaluation.json'
-            tmp = path.with_name(path.name + '.tmp')
-            tmp.write_text(json.dumps(evaluation, indent=2))
-            tmp.replace(path)
+            write_evaluation(self.rollout_dir, evaluation)
 
     def _fail(self, why: str) -> None:
         self._phase = 'done'

@@ -45,6 +45,16 @@ from mt_executor.tasks.task import EpisodeSpec, Task
 from mt_executor.templates import wrap_angle
 
 
+def batch_rng(seed: int, batch_id: int, evaluation: bool = False) -> np.random.Generator:
+    """The random stream of one batch: (seed, batch id[, 1 for the final evaluation]).
+
+    Every batch has a stream of its own, so a resumed run draws exactly what an
+    uninterrupted one would, whoever drives the rollout (the executor node or a pure loop).
+    """
+    key = [int(seed), int(batch_id)] + ([1] if evaluation else [])
+    return np.random.default_rng(np.random.SeedSequence(key))
+
+
 class InitialPolicy:
     """The task's initial distributions as a policy (used before a learned one exists).
 

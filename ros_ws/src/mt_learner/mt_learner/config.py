@@ -54,7 +54,12 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-__all__ = ['LearnerConfig']
+__all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'config_from_parameters']
+
+#: LearnerConfig fields that a task parameter file (its ``mt_learner`` section) may set.
+PARAMETER_FIELDS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
+                    'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
+                    'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate')
 
 
 @dataclass(frozen=True)
@@ -217,3 +222,14 @@ class LearnerConfig:
                                  f'has {np.size(spec_scale)} state dimensions')
             return 1.0 / np.sqrt(d)
         return np.asarray(spec_scale, dtype=float)
+
+
+def config_from_parameters(values, flat: bool, beta: float) -> LearnerConfig:
+    """The learner settings of a run: ``LearnerConfig.flat()`` or the defaults, with the task's
+    discount ``beta`` and every :data:`PARAMETER_FIELDS` entry found in ``values`` applied.
+
+    The learner node and in-process loops both build their settings here.
+    """
+    base = LearnerConfig.flat() if flat else LearnerConfig()
+    return base.replace(beta=float(beta),
+                        **{k: values[k] for k in PARAMETER_FIELDS if k in values})

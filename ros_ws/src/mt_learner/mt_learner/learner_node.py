@@ -29,7 +29,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from mt_msgs.msg import EpisodeSummary, LearnerProgress, Transition, Policy as PolicyMsg
 
 from mt_learner import policy_msg
-from mt_learner.config import LearnerConfig
+from mt_learner.config import PARAMETER_FIELDS, LearnerConfig, config_from_parameters
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
@@ -40,10 +40,6 @@ POLICY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
 DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
-#: LearnerConfig fields that the parameter file may set (see mt_learner/config.py).
-LEARNER_PARAMETERS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
-                      'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
-                      'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate')
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 
@@ -90,12 +86,12 @@ class LearnerNode(Node):
         """The LearnerConfig fields as read-only parameters (defaults: mt_learner.config)."""
         base = LearnerConfig.flat() if self.task.flat else LearnerConfig()
         values = {}
-        for name in LEARNER_PARAMETERS:
+        for name in PARAMETER_FIELDS:
             default = getattr(base, name)
             values[name] = self.declare_parameter(
                 name, default, ParameterDescriptor(read_only=True)).value
         try:
-            return base.replace(beta=self.task.beta, **values)
+            return config_from_parameters(values, self.task.flat, self.task.beta)
         except ValueError as error:
             raise SystemExit(f'bad learner parameter: {error}') from None
 

@@ -1,0 +1,135 @@
+"""The learning loop of the graph, run in one process on the same pure cores (no ROS).
+
+What each node does per batch, called directly: the simulator's `mt_sim.batch.BatchSim`, the
+executor's `mt_executor.rollout.BatchRollout` (batch k draws from `batch_rng(seed, k)`), the
+learner's `RunStore` + `build_datasets` + `mt_learner.learn` (seed + k, warm-started from the
+previous policy), and the executor's final evaluation (`mt_executor.evaluation`). The
+executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
+and a parameter file this gives the same transitions, learning curve and final rollout as
+`run_graph.py` (tests/test_pure_loop.py checks it against the real graph), without the
+messaging: benchmarks with many runs (`bench_compare.py`) use it.
+
+The run folder has the graph's layout: learning_curve.csv, greedy_rollout*.csv,
+evaluation.json, data/, policy/ (the newest policy), timing.jsonl (learn and rollout seconds
+per iteration).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+import time
+
+import numpy as np
+
+from mt_executor.executor_node import episode_to_msg, transition_to_msg
+from mt_executor.evaluation import evaluation_record, write_evaluation
+from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
+from mt_executor.tasks import make_task, task_parameters
+from mt_learner import policy_msg
+from mt_learner.config import config_from_parameters
+from mt_learner.learning import learn
+from mt_learner.policy import Policy
+from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
+                                  message_to_record)
+from mt_sim.batch import BatchSim
+from mt_sim.dynamics import make_robot
+
+CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
+
+
+def _store(store: RunStore, rollout: BatchRollout) -> None:
+    """Hand the batch's records to the learner's store exactly as they travel: converted to
+    the ROS messages and back to the records the learner node logs."""
+    for t in rollout.pop_transitions():
+        store.add_transition(message_to_record(transition_to_msg(t), TRANSITION_FIELDS))
+    for e in rollout.pop_episodes():
+        store.add_episode(message_to_record(episode_to_msg(e), EPISODE_FIELDS))
+
+
+def collect(task, sim: BatchSim, policy, specs, rng, batch_id: int, version: int):
+    """Run one batch to its end; returns the finished BatchRollout (records not popped)."""
+    rollout = BatchRollout(task, policy, specs, rng, batch_id=batch_id,
+                           first_episode_id=batch_id * task.batch_size(),
+                           policy_version=version, control_period=sim.control_period)
+    req = rollout.reset_request()
+    B, n = rollout.num_envs, task.num_joints
+    why = sim.reset(() if B == sim.num_envs else list(range(B)), req.position.ravel(),
+                    req.velocity.ravel(), req.push if np.any(req.push) else ())
+    if why:
+        raise ValueError(f'reset refused: {why}')
+    torque = np.zeros((sim.num_envs, n))
+    while True:
+        x = sim.state
+        u = rollout.act(x[:B, :n], x[:B, n:], sim.fallen[:B], sim.applied[:B])
+        if rollout.done:
+            return rollout
+        torque[:B] = u
+        sim.advance(torque)
+
+
+def run(params: dict, run_dir, progress=None) -> dict:
+    """Learn with the merged parameters ``params`` (every node's section in one dict, as
+    ``run_graph.py`` writes params.yaml: task, seed, max_batches, task and learner
+    parameters). ``progress(row)`` is called after every iteration. Returns the summary
+    (curve rows, evaluation, seconds spent learning and rolling out)."""
+    run_dir = pathlib.Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    name, seed, iterations = params['task'], int(params['seed']), int(params['max_batches'])
+    task = make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
+    config = config_from_parameters(params, task.flat, task.beta)
+    model = make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    sim = BatchSim(model, task.batch_size(), task.control_period, int(params.get('substeps', 4)))
+    store = RunStore(run_dir)
+    specs = task.template_specs()
+    learned, acting, version = None, InitialPolicy(task), 0
+    curve_path = run_dir / 'learning_curve.csv'
+    with open(curve_path, 'w', newline='') as f:
+        csv.writer(f).writerow(CURVE_HEADER)
+    rows, learn_s, rollout_s, started = [], 0.0, 0.0, time.monotonic()
+    try:
+        for k in range(iterations):
+            t0 = time.monotonic()
+            rollout = collect(task, sim, acting, task.episode_specs(), batch_rng(seed, k), k,
+                              version)
+            _store(store, rollout)
+            t1 = time.monotonic()
+            learned = learn(build_datasets(store, task.templates), specs, config, seed=seed + k,
+                            previous=learned)
+            t2 = time.monotonic()
+            version = k + 1
+            meta, arrays = learned.to_arrays()
+            acting = Policy.from_arrays(meta, arrays)  # what the executor receives
+            greedy, mean = store.batch_returns(k)
+            row = {'iteration': version, 'episodes': store.num_episodes(),
+                   'greedy_return': greedy, 'mean_return': mean,
+                   'wall_s': time.monotonic() - started}
+            with open(curve_path, 'a', newline='') as f:
+                csv.writer(f).writerow([row['iteration'], row['episodes'], f'{greedy:.6g}',
+                                        f'{mean:.6g}', f'{row["wall_s"]:.2f}'])
+            with open(run_dir / 'timing.jsonl', 'a') as f:
+                f.write(json.dumps({'iteration': version, 'update_s': round(t2 - t1, 3),
+                                    'rollout_s': round(t1 - t0, 3)}) + '\n')
+            learn_s, rollout_s = learn_s + t2 - t1, rollout_s + t1 - t0
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+        if learned is not None:
+            (run_dir / 'policy').mkdir(exist_ok=True)
+            policy_msg.save(run_dir / 'policy' / f'policy_{version:04d}.npz', *learned.to_arrays(),
+                            version=version, task=task.name)
+        t0 = time.monotonic()
+        rollout = collect(task, sim, acting, task.episode_specs(0),
+                          batch_rng(seed, iterations, evaluation=True), iterations, version)
+        rollout_s += time.monotonic() - t0
+    finally:
+        store.close()
+    trajectories = rollout.pop_trajectories()
+    for traj in trajectories:
+        write_rollout_csv(run_dir / task.rollout_file_name(traj.condition), traj)
+    evaluation = evaluation_record(task, version, rollout.pop_episodes(),
+                                   rollout.pop_transitions(), trajectories)
+    write_evaluation(run_dir, evaluation)
+    return {'task': task.name, 'seed': seed, 'flat': task.flat, 'kernel': config.kernel,
+            'curve': rows, 'evaluation': evaluation, 'learn_s': learn_s,
+            'rollout_s': rollout_s, 'wall_s': time.monotonic() - started}
