@@ -15,7 +15,8 @@
     torque_limit: [70.0, 500.0]    # [N m] symmetric torque limit per joint (executor and simulator)
     episodes: 20                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
     flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
-    flat_horizon: 5.0              # [s] episode length of the flat baseline
+    flat_horizon: 5.0              # [s] length of the flat baseline's exploration episodes (a time limit: the learner bootstraps)
+    eval_horizon: 7.0              # [s] H: returns are the discounted reward of an episode's first H seconds (templates and flat alike)
     divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
     balance_duration: 5.0          # [s] how long m0 runs before the episode ends
     fall_penalty: -10000.0         # [-] reward when a joint limit is left (the episode ends)

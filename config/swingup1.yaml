@@ -15,7 +15,8 @@
     torque_limit: [3.0]            # [N m] symmetric torque limit per joint (executor and simulator)
     episodes: 50                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
     flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
-    flat_horizon: 10.0             # [s] episode length of the flat baseline
+    flat_horizon: 10.0             # [s] length of the flat baseline's exploration episodes (a time limit: the learner bootstraps)
+    eval_horizon: 20.0             # [s] H: returns are the discounted reward of an episode's first H seconds (templates and flat alike)
     divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
     balance_duration: 20.0         # [s] how long the balancer m5 runs before the episode ends
     max_peaks: 5                   # [-] torque peaks allowed after m0; then only m5

@@ -38,7 +38,7 @@ def run_batch(task, specs, seed=0, policy=None, corrupt=None, **kwargs):
 
 @pytest.fixture(scope='module')
 def swing_batch():
-    task = make_task('swingup1', episodes=5)
+    task = make_task('swingup1', episodes=5, eval_horizon=1e4)  # H beyond every episode
     rollout, commands = run_batch(task, task.episode_specs(), seed=3)
     return task, rollout, rollout.pop_transitions(), rollout.pop_episodes(), \
         rollout.pop_trajectories(), commands
@@ -178,9 +178,27 @@ def test_invalid_policy_choices_fall_back_to_the_initial_distributions():
     assert all(e.policy_version == 3 for e in episodes)
 
 
-def test_flat_task_runs_one_template_per_50_ms():
-    task = make_task('swingup1_flat', episodes=2, flat_horizon=1.0)
+def test_flat_task_runs_one_template_per_50_ms_until_its_time_limit():
+    task = make_task('swingup1_flat', episodes=2, flat_horizon=1.0, eval_horizon=2.0)
     rollout, _ = run_batch(task, task.episode_specs())
     transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
-    assert len(episodes) == 3 and len(transitions) == 3 * 20
+    assert len(episodes) == 3 and len(transitions) == 2 * 20 + 40, 'greedy: eval_horizon'
     assert all(t.duration == pytest.approx(0.05) for t in transitions)
+    last = [t for t in transitions if t.decision_index == (39 if t.greedy else 19)]
+    assert len(last) == 3
+    assert all(t.truncated and not t.terminal and t.next_allowed == (0,) for t in last)
+    assert sum(t.truncated for t in transitions) == 3
+
+
+def test_episode_return_is_the_discounted_reward_of_the_first_eval_horizon_seconds():
+    horizon = 1.5  # [s] inside m5, which runs 20 s
+    task = make_task('swingup1', episodes=1, eval_horizon=horizon)
+    rollout, _ = run_batch(task, task.episode_specs(), seed=2)
+    [traj] = rollout.pop_trajectories()
+    greedy = [e for e in rollout.pop_episodes() if e.greedy][0]
+    ticks = traj.t < horizon - 1e-9
+    x = (traj.q[ticks, 0] + np.pi) % (2 * np.pi) - np.pi
+    rate = -task.c1 * x ** 2 - task.c2 * traj.u[ticks, 0] ** 2
+    weight = np.exp(-0.2 * traj.t[ticks]) * (1 - math.exp(-0.2 * 0.01)) / 0.2
+    assert ticks.sum() == 150 and greedy.duration > 20.0
+    assert greedy.episode_return == pytest.approx(np.sum(rate * weight), rel=1e-12)

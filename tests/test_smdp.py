@@ -75,8 +75,9 @@ def test_constant_torque_rollout_matches_hand_computed_values():
         assert tr.start_time == pytest.approx(k * d)
         assert tr.reward == pytest.approx(rate * (1 - math.exp(-beta * d)) / beta, rel=1e-12)
         assert tr.policy_version == 7 and tr.decision_index == k
-        assert tr.terminal == (k == 3)
-        assert tr.next_allowed == (() if k == 3 else (0,))
+        assert not tr.terminal, 'the time limit is not absorbing'
+        assert tr.truncated == (k == 3)
+        assert tr.next_allowed == (0,)
     assert episode.episode_return == pytest.approx(
         rate * (1 - math.exp(-beta * 0.2)) / beta, rel=1e-12)
     assert episode.duration == pytest.approx(0.2)
@@ -112,3 +113,17 @@ def test_fall_penalty_is_discounted_to_the_instant_of_the_fall():
     assert tr.duration == pytest.approx(0.25)
     assert tr.reward == pytest.approx(-10000.0 * math.exp(-0.2 * 0.25))
     assert episode.episode_return == pytest.approx(tr.reward)
+
+
+def test_a_fall_after_the_evaluation_horizon_is_not_part_of_the_return():
+    task = make_task('balance2', c1=0.0, c2=0.0, pushes=[10.0], eval_horizon=0.2)
+    rollout = BatchRollout(task, ConstantPolicy(np.zeros(8)), [EpisodeSpec('F10', False)],
+                           np.random.default_rng(0))
+    tick = 0
+    while not rollout.done:
+        rollout.act(np.zeros((1, 2)), np.zeros((1, 2)), np.array([tick >= 25]))
+        tick += 1
+    [tr] = rollout.pop_transitions()
+    [episode] = rollout.pop_episodes()
+    assert tr.fallen and tr.reward == pytest.approx(-10000.0 * math.exp(-0.2 * 0.25))
+    assert episode.fallen and episode.episode_return == 0.0

@@ -128,12 +128,14 @@ def test_batches_are_L_exploration_plus_one_greedy_per_condition():
     assert swing.batch_size(0) == 1  # replay: greedy only
 
 
-def test_flat_variant_allows_decisions_until_the_horizon():
-    task = make_task('balance2_flat', flat_horizon=1.0)
+def test_flat_variant_stops_at_a_time_limit_that_is_not_absorbing():
+    task = make_task('balance2_flat', flat_horizon=1.0, eval_horizon=3.0)
     assert task.templates[0].fixed_duration == 0.05 and task.templates[0].num_params == 2
     np.testing.assert_allclose(task.templates[0].upper, [70.0, 500.0])
     mask = task.allowed_after(np.zeros(3, int), np.array([1, 19, 20]), np.array([0.05, 0.95, 1.0]))
-    assert mask[:, 0].tolist() == [True, True, False]
+    assert mask[:, 0].tolist() == [True, True, True], 'u may always follow: no absorbing end'
+    assert task.time_limit(np.array([False, True])).tolist() == [1.0, 3.0]
+    assert np.isinf(make_task('balance2').time_limit(np.array([False, True]))).all()
     assert task.fall_penalty == -10000.0
     assert list(task.conditions) == ['F10', 'F15', 'F20', 'F25']
 

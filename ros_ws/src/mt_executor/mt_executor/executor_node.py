@@ -97,8 +97,8 @@ def transition_to_msg(t) -> Transition:
         params=_doubles(t.params), reward=float(t.reward), duration=float(t.duration),
         start_time=float(t.start_time), next_position=_doubles(t.next_position),
         next_velocity=_doubles(t.next_velocity), next_last_effort=_doubles(t.next_last_effort),
-        next_allowed=list(t.next_allowed), terminal=t.terminal, fallen=t.fallen,
-        diverged=t.diverged)
+        next_allowed=list(t.next_allowed), terminal=t.terminal, truncated=t.truncated,
+        fallen=t.fallen, diverged=t.diverged)
 
 
 def episode_to_msg(e) -> EpisodeSummary:

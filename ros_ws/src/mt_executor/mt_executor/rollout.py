@@ -16,7 +16,10 @@ greedy or not) as a sequence of templates (paper section 2):
    accumulates the discounted reward (quadrature: `mt_executor.smdp`);
 3. when c_p(s, t; theta_p) holds after a tick (or the robot fell, or the state diverged) it
    records the SMDP transition and either decides again or ends the episode, writes the
-   episode summary, and from then on commands zero torque while the others finish.
+   episode summary, and from then on commands zero torque while the others finish. An
+   episode that reaches the task's time limit (`Task.time_limit`, the flat baseline's
+   horizon) ends too, but its last transition stays non-terminal (``truncated``, with its
+   next allowed set), so the learner bootstraps from where it stopped.
 
 Envs are grouped by their current template, so each template's policy and termination are
 evaluated once per tick for all envs running it; the per-tick path has no Python loop over
@@ -42,7 +45,7 @@ import numpy as np
 from mt_executor import smdp
 from mt_executor.smdp import EpisodeRecord, TransitionRecord
 from mt_executor.tasks.task import EpisodeSpec, Task
-from mt_executor.templates import wrap_angle
+from mt_executor.templates import TIME_EPS, wrap_angle
 
 
 def batch_rng(seed: int, batch_id: int, evaluation: bool = False) -> np.random.Generator:
@@ -192,7 +195,8 @@ class BatchRollout:
         self._sigma = np.zeros(B)                           # decision time sigma_k [s]
         self._episode_ticks = np.zeros(B, dtype=np.int64)   # ticks since the episode start
         self._decisions = np.zeros(B, dtype=np.int64)       # k: templates done
-        self._return = np.zeros(B)                          # sum_k exp(-beta sigma_k) r_k
+        self._return = np.zeros(B)                          # discounted reward up to H
+        self._time_limit = task.time_limit(self.greedy)     # [s] episodes stop here
         self._active = np.ones(B, dtype=bool)               # episode still running
         self._commanded = np.zeros((B, n))
         self._decision_state: list = [None] * B
@@ -275,6 +279,10 @@ class BatchRollout:
         rate = self._state_cost - task.c2 * np.sum(applied * applied, axis=1)
         weight = np.exp(-task.beta * self._ticks * dt) * self._tick_weight
         self._reward = np.where(run, self._reward + rate * weight, self._reward)
+        # the episode's return: the same tick, discounted from the episode start, up to H
+        counted = run & (self._episode_ticks * dt < task.eval_horizon - TIME_EPS)
+        self._return += np.where(counted, rate * np.exp(-task.beta * self._episode_ticks * dt)
+                                 * self._tick_weight, 0.0)
         self._ticks += run
         self._episode_ticks += run
 
@@ -293,6 +301,9 @@ class BatchRollout:
         if task.fall_penalty is not None and fell.any():
             # one-off penalty at the instant the fall is seen, discounted from sigma_k
             self._reward[fell] += task.fall_penalty * np.exp(-task.beta * elapsed[fell])
+            t_fall = self._episode_ticks[fell] * dt
+            self._return[fell] += np.where(t_fall <= task.eval_horizon + TIME_EPS,
+                                           task.fall_penalty * np.exp(-task.beta * t_fall), 0.0)
         if ended.any():
             self._close(np.flatnonzero(ended), q, dq, applied, fell, diverged)
 
@@ -366,13 +377,14 @@ class BatchRollout:
 
     def _close(self, envs: np.ndarray, q, dq, applied, fell, diverged) -> None:
         """Record the transitions of ``envs`` whose template just ended; decide or finish."""
-        task, beta = self.task, self.task.beta
+        task = self.task
         prev = self._template[envs]
         count = self._decisions[envs] + 1
         elapsed = self._episode_ticks[envs] * self.dt
         nxt = task.allowed_after(prev, count, elapsed)
         terminal = (~nxt.any(axis=1) | fell[envs] | diverged[envs]
                     | np.array([task.templates[p].terminal for p in prev], dtype=bool))
+        truncated = ~terminal & (elapsed >= self._time_limit[envs] - TIME_EPS)
         again = []  # rows of envs that decide again
         for j, e in enumerate(envs):
             self._transitions.append(TransitionRecord(
@@ -385,13 +397,13 @@ class BatchRollout:
                 start_time=float(self._sigma[e]), next_position=q[e].copy(),
                 next_velocity=dq[e].copy(), next_last_effort=applied[e].copy(),
                 next_allowed=() if terminal[j] else tuple(int(i) for i in np.flatnonzero(nxt[j])),
-                terminal=bool(terminal[j]), fallen=bool(fell[e]), diverged=bool(diverged[e])))
-            self._return[e] += np.exp(-beta * self._sigma[e]) * self._reward[e]
+                terminal=bool(terminal[j]), fallen=bool(fell[e]), diverged=bool(diverged[e]),
+                truncated=bool(truncated[j])))
             self._decisions[e] += 1
             self._num_transitions[e] += 1
             self._fell[e] |= fell[e]
             self._diverged[e] |= diverged[e]
-            if terminal[j]:
+            if terminal[j] or truncated[j]:
                 self._finish(int(e))
             else:
                 again.append(j)

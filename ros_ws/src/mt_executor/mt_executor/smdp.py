@@ -7,7 +7,10 @@ Paper sections 2.1, 3.1 and 5. Continuous-time SMDP with discount rate beta (pap
 - reward of a template that ran for d seconds from its decision time sigma_k:
   r_k = integral_0^d exp(-beta t) r(sigma_k + t) dt, discounted from the decision time;
 - episode return R = sum_k exp(-beta sigma_k) r_k (`episode_return`), which equals the
-  discounted integral over the whole episode because the templates tile it;
+  discounted integral over the whole episode because the templates tile it. What episodes
+  report is this integral over their first H = ``eval_horizon`` seconds (the rollout sums
+  the ticks that start before H, and a fall before H), so that templates and the flat
+  baseline, whose episodes have different lengths, are scored over the same horizon;
 - the learner's target uses exp(-beta d_k) (paper Eq. 4).
 
 Quadrature. The torque is piecewise constant over control ticks (zero-order hold), and the
@@ -96,6 +99,7 @@ class TransitionRecord:
     terminal: bool
     fallen: bool
     diverged: bool
+    truncated: bool = False   # the episode stopped here at a time limit (not absorbing)
 
 
 @dataclasses.dataclass
@@ -109,7 +113,7 @@ class EpisodeRecord:
     policy_version: int
     greedy: bool
     condition: str
-    episode_return: float     # sum_k exp(-beta sigma_k) r_k
+    episode_return: float     # discounted reward of the first eval_horizon seconds
     duration: float           # [s]
     template_sequence: list[int]
     params: list[np.ndarray]  # theta of each template in execution order

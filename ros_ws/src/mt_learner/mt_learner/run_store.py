@@ -18,7 +18,8 @@ import numpy as np
 TRANSITION_FIELDS = (
     'batch_id', 'episode_id', 'env_index', 'decision_index', 'policy_version', 'template_id',
     'greedy', 'state', 'params', 'reward', 'duration', 'start_time', 'next_position',
-    'next_velocity', 'next_last_effort', 'next_allowed', 'terminal', 'fallen', 'diverged')
+    'next_velocity', 'next_last_effort', 'next_allowed', 'terminal', 'truncated', 'fallen',
+    'diverged')
 EPISODE_FIELDS = (
     'batch_id', 'episodes_in_batch', 'episode_id', 'env_index', 'policy_version', 'greedy',
     'condition', 'episode_return', 'duration', 'template_sequence', 'params', 'params_offsets',

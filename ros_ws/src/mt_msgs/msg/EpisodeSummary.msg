@@ -7,7 +7,7 @@ uint32 env_index          # [-] environment of the batch that ran it
 uint32 policy_version     # [-] version of the policy used (0 = initial distributions)
 bool greedy               # [-] the greedy episode of the batch (no exploration)
 string condition          # [-] start condition, e.g. "start" or "F15" (push of 15 N s)
-float64 episode_return    # [-] sum_k exp(-beta sigma_k) r_k
+float64 episode_return    # [-] integral_0^H exp(-beta t) r(t) dt over the first H = eval_horizon seconds (fall penalty included)
 float64 duration          # [s] simulated length of the episode
 uint32[] template_sequence  # [-] template ids in execution order
 float64[] params          # [-] parameters of all templates, concatenated in execution order

@@ -99,6 +99,9 @@ JOINT_UPPER = (0.4, 1.5)  #: [rad]
 PUSHES = (10.0, 15.0, 20.0, 25.0)  #: [N s] paper
 FALL_PENALTY = -10000.0  #: [-] paper
 BALANCE_DURATION = 5.0  #: [s] m0's run time (the horizon after the last decision)
+#: [s] returns count the first 7 s: the longest template episode (m1 at most 2 s, then m0),
+#: so every fall of a template episode counts
+EVAL_HORIZON = 7.0
 C1 = 1.0  #: [1/(rad^2 s)]
 C2 = 1e-5  #: [1/(N^2 m^2 s)]
 LQR_K1 = ((1400.0, 350.0), (300.0, 370.0))  #: [N m/rad] rounded LQR gain, module doc
@@ -116,7 +119,8 @@ STATE_SCALE = (0.2, 0.2, 0.5, 0.5)  #: (q1 [rad], q2 [rad], dq1 [rad/s], dq2 [ra
 def parameter_table(name: str = 'balance2') -> list[TaskParameter]:
     return common_parameters(
         name, 'balancer2', 2, control_period=0.01, c1=C1, c2=C2, torque_limit=TORQUE_LIMIT,
-        episodes=20, flat_horizon=BALANCE_DURATION, divergence_velocity=100.0) + [
+        episodes=20, flat_horizon=BALANCE_DURATION,
+        eval_horizon=EVAL_HORIZON, divergence_velocity=100.0) + [
         TaskParameter('balance_duration', BALANCE_DURATION,
                       '[s] how long m0 runs before the episode ends', 0.01, 1e4),
         TaskParameter('fall_penalty', FALL_PENALTY,

@@ -6,9 +6,18 @@ u_1..u_n [N m] for ``flat_dt`` (default 0.05 s, a multiple of the control period
 the same state (wrapped angles and velocities, not extended), reward, discount, start
 conditions, fall penalty and robot as the motion-template task, so returns are comparable.
 
-Values the paper leaves open: the episode length ``flat_horizon`` (swing-ups 10 s, which
-is 200 decisions: the swing-up happens in the first few seconds and exp(-0.2 * 10) = 0.14
-is left of the discount; balance2 5 s like its m0), the torque bounds (the torque limits),
+The episode ends at a time limit, which is not an absorbing state: the last transition
+stays non-terminal (``truncated``) and allows ``u`` next, so the learner bootstraps from
+V(s') as for every other transition. (Time is not part of the state; an absorbing end would
+give the states reached after 10 s the value of one 50 ms step, better than any real state
+of the swing-up, which is what the learner then steered towards.)
+
+Values the paper leaves open: the length of the exploration episodes ``flat_horizon``
+(swing-ups 10 s, which is 200 decisions: the swing-up happens in the first few seconds and
+exp(-0.2 * 10) = 0.14 is left of the discount; balance2 5 s like its m0); greedy episodes
+run ``eval_horizon`` (swing-ups 20 s, balance2 5 s), the horizon over which every return
+of the task, flat or not, is counted, so flat and template returns compare directly. The
+torque bounds (the torque limits),
 the initial Gaussian (mean 0, std half the limit: undirected exploration) and the state
 scales (those of the task's non-extended templates; for swingup2 the paper's flat D).
 """
@@ -17,11 +26,11 @@ from __future__ import annotations
 import numpy as np
 
 from mt_executor.tasks.task import Task
-from mt_executor.templates import ConstantTorque, TIME_EPS
+from mt_executor.templates import ConstantTorque
 
 
 class FlatTask(Task):
-    """A task's flat variant: template 0 ``u`` until the episode reaches flat_horizon."""
+    """A task's flat variant: template 0 ``u`` again and again until the time limit."""
 
     def __init__(self, base: Task):
         config = dict(base.config)
@@ -43,8 +52,11 @@ class FlatTask(Task):
         self.base = base
 
     def allowed_after(self, prev, count, elapsed):
-        elapsed = np.asarray(elapsed, dtype=float).reshape(-1)
-        return (elapsed < self.horizon - TIME_EPS)[:, None]
+        return np.ones((np.size(prev), 1), dtype=bool)
+
+    def time_limit(self, greedy):
+        """Exploration episodes ``flat_horizon``, greedy ones ``eval_horizon`` [s]."""
+        return np.where(np.asarray(greedy, dtype=bool), self.eval_horizon, self.horizon)
 
 
 def make_flat(task: Task) -> FlatTask:

@@ -94,6 +94,9 @@ ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
 BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
+#: [s] returns count the first 20 s (every template episode lasts longer: m5 alone is 20 s;
+#: exp(-0.2 * 20) = 1.8 % of the discount is left beyond)
+EVAL_HORIZON = 20.0
 #: Paper Gaussian-kernel bandwidths D -> state scales 1/sqrt(D)
 STATE_SCALE_1 = 1.0 / np.sqrt([30.0, 3.0])  #: (theta [rad], theta' [rad/s])
 STATE_SCALE_2 = 1.0 / np.sqrt([6.36, 2.38, 3.18, 1.06])  #: (q1, q2, dq1, dq2)
@@ -108,7 +111,7 @@ def parameter_table(name: str, num_joints: int) -> list[TaskParameter]:
     return common_parameters(
         name, ROBOT[num_joints], num_joints, control_period=0.01, c1=C1, c2=C2,
         torque_limit=TORQUE_LIMIT[num_joints], episodes=50, flat_horizon=10.0,
-        divergence_velocity=100.0) + [
+        eval_horizon=EVAL_HORIZON, divergence_velocity=100.0) + [
         TaskParameter('balance_duration', BALANCE_DURATION,
                       '[s] how long the balancer m5 runs before the episode ends', 0.01, 1e4),
         TaskParameter('max_peaks', 5, '[-] torque peaks allowed after m0; then only m5',

@@ -106,7 +106,8 @@ class TaskParameter:
 
 def common_parameters(name: str, robot: str, num_joints: int, *, control_period: float,
                       c1: float, c2: float, torque_limit: Sequence[float], episodes: int,
-                      flat_horizon: float, divergence_velocity: float) -> list[TaskParameter]:
+                      flat_horizon: float, eval_horizon: float,
+                      divergence_velocity: float) -> list[TaskParameter]:
     """The parameters every task has (task-specific ones are appended by each task)."""
     return [
         TaskParameter('task', name, 'task name', read_only=True),
@@ -127,8 +128,12 @@ def common_parameters(name: str, robot: str, num_joints: int, *, control_period:
                       'condition and batch (plus one greedy episode each)', 0, 100000),
         TaskParameter('flat_dt', 0.05, '[s] decision interval of the flat baseline '
                       '(paper: 50 ms); a multiple of control_period', 1e-4, 10.0),
-        TaskParameter('flat_horizon', flat_horizon, '[s] episode length of the flat baseline',
-                      1e-3, 1e4),
+        TaskParameter('flat_horizon', flat_horizon, '[s] length of the flat baseline\'s '
+                      'exploration episodes; a time limit, not an absorbing end (the learner '
+                      'bootstraps from the state reached)', 1e-3, 1e4),
+        TaskParameter('eval_horizon', eval_horizon, '[s] H: an episode\'s return is the '
+                      'discounted reward of its first H seconds, for templates and flat alike '
+                      '(the flat baseline\'s greedy episodes run H seconds)', 1e-3, 1e4),
         TaskParameter('divergence_velocity', divergence_velocity, '[rad/s] a joint faster '
                       'than this (or a non-finite state) marks the episode as diverged',
                       1.0, 1e9),
@@ -204,6 +209,7 @@ class Task:
         self.c2 = float(config['c2'])
         self.torque_limit = np.asarray(config['torque_limit'], dtype=float)
         self.episodes = int(config['episodes'])
+        self.eval_horizon = float(config['eval_horizon'])
         self.divergence_velocity = float(config['divergence_velocity'])
 
     # -- sizes ----------------------------------------------------------------------------
@@ -237,6 +243,12 @@ class Task:
         all-false row means the episode ends (terminal).
         """
         raise NotImplementedError
+
+    def time_limit(self, greedy: np.ndarray) -> np.ndarray:
+        """(b,) [s] episode time after which an episode is stopped although its templates
+        would go on (a time limit: the last transition stays non-terminal). Motion-template
+        episodes end by their own rules: no limit (inf)."""
+        return np.full(np.shape(greedy), np.inf)
 
     # -- states, reward, torque ----------------------------------------------------------
     def template_states(self, q: np.ndarray, dq: np.ndarray,
