@@ -34,6 +34,7 @@ import yaml  # noqa: E402  (importable once the environment is set up)
 
 import _report  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
+from mt_learner.config import PARAMETER_FIELDS, LearnerConfig  # noqa: E402
 
 ROOT = _env.ROOT
 CONFIG = ROOT / 'config'
@@ -59,7 +60,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--seed', type=int, help='seed of the whole run (default 0)')
     parser.add_argument('--kernel', choices=('tree', 'gauss'), help='state-similarity kernel')
     parser.add_argument('--flat', action='store_true',
-                        help='the flat LAWER baseline (one torque every 50 ms) on the same task')
+                        help='the flat LAWER baseline (one torque every 50 ms) on the same task, '
+                             'with flat LAWER\'s learner settings (LearnerConfig.flat(); '
+                             '--kernel and --set still apply)')
     parser.add_argument('--out', type=pathlib.Path, help='run folder (default runs/TASK-<time>)')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='any node parameter of the task file, e.g. --set c2=0.075')
@@ -95,6 +98,11 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
     params = yaml.safe_load((CONFIG / f'{args.task}.yaml').read_text())
     common = params['/**']['ros__parameters']
     nodes = {name: params[name]['ros__parameters'] for name in NODES}
+    if args.flat:  # the task file's learner section is for templates; flat LAWER has its own
+        flat = LearnerConfig.flat()
+        for name in PARAMETER_FIELDS:
+            if name in nodes['mt_learner']:
+                nodes['mt_learner'][name] = getattr(flat, name)
     explicit = {'seed': args.seed, 'episodes': args.episodes, 'kernel': args.kernel,
                 'max_batches': args.iterations, 'flat': True if args.flat else None}
     for name, value in explicit.items():
