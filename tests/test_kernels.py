@@ -24,13 +24,29 @@ def test_gaussian_matches_formula_within_cutoff():
     np.testing.assert_allclose(W, W.T)
 
 
-def test_gaussian_neighbor_cap_keeps_rows_sparse():
-    Z = np.zeros((500, 2))  # all states identical: every pair has weight 1
+def test_gaussian_neighbor_cap_keeps_rows_sparse_by_distance():
+    rng = np.random.default_rng(4)
+    Z = 0.1 * rng.normal(size=(500, 2))  # distinct states, all within the cutoff radius
     k = GaussianKernel(max_neighbors=25).fit(Z)
-    W = k.gram()
+    W = k.gram().tocsr()
     assert sp.issparse(W) and W.nnz == 500 * 25
+    d = np.sqrt(((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1))
+    for i in (0, 17, 499):  # the kept ones are the 25 nearest
+        np.testing.assert_array_equal(np.sort(W[i].indices), np.sort(np.argsort(d[i])[:25]))
     Wq = k.weights(np.array([[50.0, 0.0]]))  # far away: no neighbour at all
     assert Wq.nnz == 0
+
+
+def test_gaussian_neighbor_cap_keeps_every_tie():
+    """500 identical states (a swing-up's start state): no tie is cut, so the newest rows
+    count as much as the first ones; a distinct state just beyond the ties is not kept."""
+    Z = np.vstack([np.zeros((500, 2)), [[0.01, 0.0]]])
+    k = GaussianKernel(max_neighbors=100).fit(Z)
+    W = k.gram().tocsr()
+    assert W[0].nnz == 500 and W[499].nnz == 500 and 500 not in W[0].indices
+    np.testing.assert_array_equal(W[:500, :500].toarray(), 1.0)
+    # seen from the distinct state, the 500 others all lie at the same distance: all kept
+    assert W[500].nnz == 501 and W[500, 500] == 1.0
 
 
 def test_gaussian_rejects_bad_input():

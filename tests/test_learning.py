@@ -150,3 +150,18 @@ def test_bad_calls_raise():
         learn(data, specs, LearnerConfig(kernel='gauss'), seed=0, previous=other)
     with pytest.raises(ValueError, match='gauss_bandwidth'):
         learn(data, specs, LearnerConfig(kernel='gauss', gauss_bandwidth=[[30.0]]), seed=0)
+
+
+@pytest.mark.parametrize('config', [
+    LearnerConfig(kernel='gauss', fqi_iterations=1, n_opt=300),
+    LearnerConfig.flat(fqi_iterations=1)], ids=['mt-gauss', 'flat-lawer'])
+def test_gaussian_kernel_uses_every_row_of_a_single_start_state(config):
+    """All rows share one state (a swing-up's m0); the good parameters are only in rows
+    150-299. A neighbour cap that cut ties would see rows 0-99 only and stay below 0."""
+    rng = np.random.default_rng(5)
+    a = np.r_[rng.uniform(-1, 0, 150), rng.uniform(0.6, 1.0, 150)][:, None]
+    s = np.zeros((300, 1))
+    data = TemplateData(s, a, -(a[:, 0] - 0.8) ** 2, np.ones(300), np.ones(300, bool),
+                        np.zeros((300, 1), bool), {})
+    policy = learn([data], [SPEC], config, seed=0)
+    assert policy.mean(0, np.zeros((1, 1)))[0, 0] > 0.6

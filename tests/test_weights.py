@@ -101,6 +101,18 @@ def test_normalised_advantages_are_locally_standardised():
     np.testing.assert_allclose(tau_weights(W, adv, 4.0)[8:], np.exp(4 * np.array([-1, 1, -1, 1])))
 
 
+def test_tau_weights_stay_bounded_for_an_outlier_in_a_flat_neighbourhood():
+    """A row far above neighbours that are all nearly equal (a near-zero local spread, e.g.
+    the absorbing time-limit rows that broke flat LAWER) gets at most exp(3 tau)."""
+    n = 200
+    W = sp.csr_matrix(np.ones((n, n)))
+    adv = np.r_[np.full(n - 1, -40.0) + 1e-9 * np.arange(n - 1), -0.3]
+    u = tau_weights(W, adv, 4.0)
+    assert np.all(np.isfinite(u))
+    assert u.max() == pytest.approx(np.exp(12.0)) and u.min() >= np.exp(-12.0) * (1 - 1e-12)
+    assert u.argmax() == n - 1
+
+
 def test_rows_without_similarity_are_rejected():
     W = sp.csr_matrix(np.array([[1.0, 0.0], [0.0, 0.0]]))
     with pytest.raises(ValueError, match='w_ii'):

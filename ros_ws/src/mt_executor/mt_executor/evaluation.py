@@ -35,7 +35,7 @@ def evaluation_record(task, policy_version: int, episodes, transitions, trajecto
     """
     by_condition = {}
     trajs = {t.condition: t for t in trajectories}
-    last = {t.env_index: t for t in transitions if t.terminal}
+    last = {t.env_index: t for t in transitions if t.terminal or t.truncated}
     for e in sorted(episodes, key=lambda e: e.env_index):
         entry = {'return': e.episode_return, 'duration': e.duration,
                  'template_sequence': e.template_sequence,

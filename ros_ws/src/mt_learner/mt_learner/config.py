@@ -59,7 +59,8 @@ __all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'config_from_parameters']
 #: LearnerConfig fields that a task parameter file (its ``mt_learner`` section) may set.
 PARAMETER_FIELDS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
                     'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
-                    'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate')
+                    'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate',
+                    'max_neighbors')
 
 
 @dataclass(frozen=True)
@@ -90,8 +91,9 @@ class LearnerConfig:
             (w = exp(-(s_i - s)^T D (s_i - s))). None uses D = diag(1/state_scale^2).
         gauss_cutoff: Gaussian weights below this are dropped (sparse kernel); the neighbour
             search uses the radius sqrt(-ln cutoff) in scaled units.
-        max_neighbors: at most this many nearest neighbours per state for the Gaussian kernel
-            (dense regions, e.g. flat LAWER at the balance point, stay sparse).
+        max_neighbors: 0 (default: every neighbour within the cutoff radius) or at most this
+            many nearest neighbours per state for the Gaussian kernel, ties with the last
+            one included (flat LAWER: dense regions such as the balance point stay sparse).
         ridge: ridge on the local slope of every LWR, in scaled state units (z = s/scale):
             the local covariance of z gets ``ridge * I`` added (1.0; see :mod:`mt_learner.lwr`
             for why not smaller).
@@ -132,7 +134,7 @@ class LearnerConfig:
     tree_envelope: float | None = None
     gauss_bandwidth: tuple | None = None
     gauss_cutoff: float = 1e-3
-    max_neighbors: int = 100
+    max_neighbors: int = 0
     ridge: float = 1.0
     min_activation: float = 1e-2
     interpolate: bool = False
@@ -167,7 +169,7 @@ class LearnerConfig:
         if not self.gauss_cutoff < 1:
             raise ValueError(f'gauss_cutoff must be in (0, 1), got {self.gauss_cutoff}')
         ints = {'n_opt': 0, 'm_opt': 1, 'n_opt_exp': 0, 'fqi_iterations': 1, 'n_trees': 1,
-                'k_splits': 1, 'n_min': 2, 'max_neighbors': 1, 'max_samples': 1}
+                'k_splits': 1, 'n_min': 2, 'max_neighbors': 0, 'max_samples': 1}
         for name, low in ints.items():
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
@@ -194,7 +196,8 @@ class LearnerConfig:
         More FQI iterations per update (10) than for templates: value must travel over
         hundreds of 50 ms decisions, and an iteration costs no optimisation.
         """
-        base = dict(kernel='gauss', weighting='tau', tau=4.0, fqi_iterations=10)
+        base = dict(kernel='gauss', weighting='tau', tau=4.0, fqi_iterations=10,
+                    max_neighbors=100)
         base.update(overrides)
         return cls(**base)
 

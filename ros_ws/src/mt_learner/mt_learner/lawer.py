@@ -148,7 +148,7 @@ class TemplateLAWER:
     """
 
     def __init__(self, kernel='tree', n_trees=80, k_splits=20, n_min=7, exact_k=False,
-                 tree_envelope=None, gauss_cutoff=1e-3, max_neighbors=100,
+                 tree_envelope=None, gauss_cutoff=1e-3, max_neighbors=0,
                  weighting='optimized', lam=0.025, eta=1.0, eta_exp=20.0, n_opt=100,
                  m_opt=150, n_opt_exp=100, tau=4.0, ridge=1.0, min_activation=1e-2,
                  random_state=None, interpolate=False):

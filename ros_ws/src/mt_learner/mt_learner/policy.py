@@ -81,7 +81,7 @@ class Policy:
     def __init__(self, entries, *, kernel='tree', weighting='optimized', temperature=1.0,
                  value_unexplored=0.0, ridge=1.0, min_activation=1e-2, cov_floor=0.01,
                  interpolate=False,
-                 gauss_cutoff=1e-3, max_neighbors=100, tree_envelope=None, info=None):
+                 gauss_cutoff=1e-3, max_neighbors=0, tree_envelope=None, info=None):
         self._entries = list(entries)
         self.kernel = kernel
         self.weighting = weighting
@@ -348,7 +348,7 @@ class Policy:
                         # policies written before the option existed did not interpolate
                         interpolate=bool(meta.get('interpolate', False)),
                         gauss_cutoff=num('gauss_cutoff', 1e-300, 1),
-                        max_neighbors=int(num('max_neighbors', 1)),
+                        max_neighbors=int(num('max_neighbors', 0)),
                         tree_envelope=(None if meta.get('tree_envelope') is None
                                        else num('tree_envelope', 1e-300)),
                         info=meta.get('info') if isinstance(meta.get('info'), dict) else {})

@@ -7,8 +7,11 @@ Original LAWER (Neumann & Peters, 2008), used by the flat baseline:
 with m_i and sd_i the w-weighted mean and standard deviation of the advantages A_j of the
 neighbours j of s_i (row i of W, s_i itself included). The paper skips this normalisation;
 ours is the local standardisation its Gaussian assumption calls for. sd_i is floored at
-1e-9 * mean|A| (a neighbourhood of equal advantages gets A_bar = 0, u = 1), and tau * A_bar
-is capped at 50 to avoid overflow (the weights only matter relative to each other).
+1e-9 * mean|A| (a neighbourhood of equal advantages gets A_bar = 0, u = 1), and A_bar is
+clipped to [-3, 3] (``A_BAR_CLIP``): under the Gaussian assumption 99.7 % of the normalised
+advantages lie there anyway, and one outlier whose neighbourhood is nearly constant
+(sd_i -> 0) can no longer get a weight of e^50 and alone decide V and mu across its
+neighbourhood. So u stays in [exp(-3 tau), exp(3 tau)] ([6e-6, 1.6e5] for tau = 4).
 
 Optimized LAWER maximises over u in [0, 1]^N
 
@@ -117,6 +120,10 @@ def normalized_advantages(W, advantages) -> np.ndarray:
     return (a - m) / np.maximum(np.sqrt(var), floor)
 
 
+A_BAR_CLIP = 3.0  #: normalised advantages are clipped to +-this (see the module docstring)
+
+
 def tau_weights(W, advantages, tau) -> np.ndarray:
-    """Original LAWER goodness u_i = exp(tau * A_bar_i) (exponent capped at 50)."""
-    return np.exp(np.minimum(tau * normalized_advantages(W, advantages), 50.0))
+    """Original LAWER goodness u_i = exp(tau * clip(A_bar_i, -3, 3))."""
+    a_bar = np.clip(normalized_advantages(W, advantages), -A_BAR_CLIP, A_BAR_CLIP)
+    return np.exp(tau * a_bar)

@@ -4,11 +4,14 @@ w_i(s) = exp(-(s_i - s)^T D (s_i - s)) with diagonal D. Callers pass scaled stat
 z = s * sqrt(diag D) (= s / state_scale), so here w_i(z) = exp(-|z_i - z|^2).
 
 Sparsity: weights below ``cutoff`` are set to zero, so only neighbours within the radius
-r = sqrt(-ln cutoff) count (cutoff = 1e-3 -> r = 2.63 bandwidths), and at most
-``max_neighbors`` nearest of them (a k-d tree query, O(n log N)). Without the cap, flat LAWER
-data, with thousands of 50 ms samples around the balance point, would make the Gram matrix
-dense. With the cap the kernel matrix is not exactly symmetric; code that needs w_ik by
-column (Eq. 9) uses the transpose explicitly.
+r = sqrt(-ln cutoff) count (cutoff = 1e-3 -> r = 2.63 bandwidths), and, if ``max_neighbors``
+is set, only the nearest of them (a k-d tree query, O(n log N)). The cap goes by distance
+alone: support states tied with the last neighbour kept (same distance) are all kept too.
+This matters where many states are identical, e.g. the single start state of a swing-up,
+where a plain k-nearest query would return the same first rows of the data forever and
+never see newer ones. Flat LAWER needs the cap: with thousands of 50 ms samples around the
+balance point its Gram matrix would be dense. With the cap the kernel matrix is not exactly
+symmetric; code that needs w_ik by column (Eq. 9) uses the transpose explicitly.
 """
 from __future__ import annotations
 
@@ -18,13 +21,16 @@ from scipy.spatial import cKDTree
 
 __all__ = ['GaussianKernel']
 
+_TIE = 1e-12  #: [scaled units] distances this close count as a tie
+
 
 class GaussianKernel:
     """Gaussian kernel on scaled states with a weight cutoff and a neighbour cap.
 
     Args:
         cutoff: weights below this are dropped, in (0, 1).
-        max_neighbors: at most this many nearest support states per query.
+        max_neighbors: None or 0 (every neighbour within the cutoff radius), or the number
+            of nearest support states kept per query (plus any tied with the last one).
 
     Attributes (after ``fit``):
         support_: (N, d) scaled support states.
@@ -34,7 +40,7 @@ class GaussianKernel:
     adaptive = False   #: the kernel does not depend on V (no refit in section 4.2's loop)
     symmetric = False  #: the neighbour cap may break w_ij == w_ji
 
-    def __init__(self, cutoff: float = 1e-3, max_neighbors: int = 100):
+    def __init__(self, cutoff: float = 1e-3, max_neighbors: int | None = None):
         self.cutoff = cutoff
         self.max_neighbors = max_neighbors
 
@@ -42,8 +48,9 @@ class GaussianKernel:
         """Store the scaled support states ``Z`` (N, d); ``y`` is ignored."""
         if not 0 < self.cutoff < 1:
             raise ValueError(f'cutoff must be in (0, 1), got {self.cutoff}')
-        if int(self.max_neighbors) < 1:
-            raise ValueError(f'max_neighbors must be >= 1, got {self.max_neighbors}')
+        if self.max_neighbors is not None and int(self.max_neighbors) < 0:
+            raise ValueError(f'max_neighbors must be None, 0 (no cap) or >= 1, got '
+                             f'{self.max_neighbors}')
         Z = np.asarray(Z, dtype=float)
         if Z.ndim != 2 or Z.shape[0] < 1 or not np.all(np.isfinite(Z)):
             raise ValueError(f'Z must be a finite (N >= 1, d) array, got shape {Z.shape}')
@@ -64,19 +71,37 @@ class GaussianKernel:
             raise ValueError(f'query states must be (n, {self.support_.shape[1]}), got '
                              f'{Zq.shape}')
         n, n_sup = Zq.shape[0], self.n_support
-        k = min(int(self.max_neighbors), n_sup)
         if n == 0:
             return sp.csr_matrix((0, n_sup))
-        dist, idx = self.tree_.query(Zq, k=k, distance_upper_bound=self.radius_)
-        dist = dist.reshape(n, k)
-        idx = idx.reshape(n, k)
-        valid = idx < n_sup
-        counts = valid.sum(axis=1)
-        indptr = np.concatenate(([0], np.cumsum(counts)))
-        w = np.exp(-dist[valid] ** 2)
-        w[w < self.cutoff] = 0.0
-        out = sp.csr_matrix((w, idx[valid], indptr), shape=(n, n_sup))
-        out.eliminate_zeros()
+        if not self.max_neighbors or int(self.max_neighbors) >= n_sup:
+            return self._matrix(*self._within(Zq, np.full(n, self.radius_)), n)
+        k = int(self.max_neighbors)
+        # one neighbour more than kept tells whether the last one kept has a tie
+        dist, idx = self.tree_.query(Zq, k=k + 1, distance_upper_bound=self.radius_)
+        tied = (dist[:, k] <= dist[:, k - 1] + _TIE) & (idx[:, k] < n_sup)
+        valid = (idx[:, :k] < n_sup) & ~tied[:, None]
+        rows = np.repeat(np.arange(n), k).reshape(n, k)[valid]
+        cols, d2 = idx[:, :k][valid], dist[:, :k][valid] ** 2
+        if tied.any():  # every support state as near as the last one kept counts too
+            t = np.flatnonzero(tied)
+            r2, c2, e2 = self._within(Zq[t], dist[t, k - 1] + _TIE)
+            rows, cols, d2 = np.r_[rows, t[r2]], np.r_[cols, c2], np.r_[d2, e2]
+        return self._matrix(rows, cols, d2, n)
+
+    def _within(self, Zq, radius):
+        """(rows, columns, squared distances) of every support state within ``radius`` (n,)
+        of each query (n, d)."""
+        lists = self.tree_.query_ball_point(Zq, r=np.minimum(radius, self.radius_))
+        counts = np.fromiter((len(c) for c in lists), dtype=np.int64, count=len(lists))
+        cols = np.fromiter((j for c in lists for j in c), dtype=np.int64, count=counts.sum())
+        rows = np.repeat(np.arange(len(lists)), counts)
+        return rows, cols, np.sum((Zq[rows] - self.support_[cols]) ** 2, axis=1)
+
+    def _matrix(self, rows, cols, d2, n) -> sp.csr_matrix:
+        w = np.exp(-d2)
+        keep = w >= self.cutoff
+        out = sp.csr_matrix((w[keep], (rows[keep], cols[keep])), shape=(n, self.n_support))
+        out.sort_indices()
         return out
 
     def gram(self) -> sp.csr_matrix:
