@@ -32,10 +32,10 @@ def test_optimised_u_is_in_unit_interval_and_activation_near_eta(kernel):
 def test_schedule_of_value_updates_and_kernel_refits():
     s, _, q = _bandit(300)
     m = TemplateLAWER(kernel='tree', n_trees=10, n_opt=100, m_opt=40, random_state=0)
-    m.fit(s / 0.2, q)                        # first kernel (to Q~) + refits at steps 40, 80
-    assert (m.n_gradient_steps_, m.n_kernel_fits_) == (100, 3)
+    m.fit(s / 0.2, q)   # first kernel (to Q~), refit to its V at step 0, then at 40 and 80
+    assert (m.n_gradient_steps_, m.n_kernel_fits_) == (100, 4)
     m.update(q + 1.0)                        # next FQI iteration: steps 100..199
-    assert (m.n_gradient_steps_, m.n_kernel_fits_) == (200, 5)   # refits at 120, 160
+    assert (m.n_gradient_steps_, m.n_kernel_fits_) == (200, 6)   # refits at 120, 160
     g = TemplateLAWER(kernel='gauss', n_opt=100, m_opt=40).fit(s / 0.2, q)
     assert g.n_kernel_fits_ == 1             # the Gaussian kernel does not depend on V
 

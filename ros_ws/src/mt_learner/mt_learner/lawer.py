@@ -21,8 +21,9 @@ FQI targets Q~_i (Eq. 4) and kernel w_ij:
 
 The tree kernel's V in the first iteration: the very first kernel of a cold start is fitted
 to the targets Q~_i themselves (no V exists yet; Ernst et al.'s FQI fits trees to exactly
-these), warm starts reuse the previous policy's trees on the new support; from then on the
-trees follow V. Initial u (cold rows): u_i = min(1, eta / sum_j w_ij), so the summed
+these), V is computed with it, and the trees are refitted to that V before the first
+gradient step; warm starts reuse the previous policy's trees on the new support; from then
+on the trees follow V. Initial u (cold rows): u_i = min(1, eta / sum_j w_ij), so the summed
 activation starts at ~eta everywhere.
 
 Interpolation bound (``interpolate``, off by default): V, Q and mu never leave the range of the
@@ -211,6 +212,7 @@ class TemplateLAWER:
         self.rng_ = np.random.default_rng(self.random_state)
         self.n_kernel_fits_ = 0
         self.n_gradient_steps_ = 0
+        self._kernel_on_targets = kernel is None
         if kernel is None:
             kernel = self._new_kernel(q)
         elif kernel.n_support != Z.shape[0]:
@@ -266,9 +268,13 @@ class TemplateLAWER:
             at_block = step % m_opt == 0
             if first or at_block:
                 self._recompute_values()
-                if at_block and step > 0 and self.kernel_.adaptive:
-                    # Section 4.2: w_ij recalculated with the new estimate of V(s_i).
+                if self.kernel_.adaptive and (
+                        (at_block and step > 0) or self._kernel_on_targets):
+                    # Section 4.2: w_ij recalculated with the new estimate of V(s_i); a cold
+                    # start's first trees (fitted to the targets, no V existed) at once.
                     self._set_kernel(self._new_kernel(self.values_))
+                    self._kernel_on_targets = False
+                    self._recompute_values()
                 adv = self.targets_ - self.values_
             chunk = min(remaining, m_opt - step % m_opt)
             self.u_ = projected_gradient_ascent(self.u_, self.W_, adv, self.z_, self.lam,
