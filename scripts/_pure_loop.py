@@ -131,5 +131,6 @@ def run(params: dict, run_dir, progress=None) -> dict:
                                    rollout.pop_transitions(), trajectories)
     write_evaluation(run_dir, evaluation)
     return {'task': task.name, 'seed': seed, 'flat': task.flat, 'kernel': config.kernel,
+            'params': dict(params),
             'curve': rows, 'evaluation': evaluation, 'learn_s': learn_s,
             'rollout_s': rollout_s, 'wall_s': time.monotonic() - started}

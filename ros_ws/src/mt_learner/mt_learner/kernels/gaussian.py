@@ -74,35 +74,41 @@ class GaussianKernel:
         if n == 0:
             return sp.csr_matrix((0, n_sup))
         if not self.max_neighbors or int(self.max_neighbors) >= n_sup:
-            return self._matrix(*self._within(Zq, np.full(n, self.radius_)), n)
+            return self._matrix(n, *self._within(Zq, np.full(n, self.radius_)))
         k = int(self.max_neighbors)
         # one neighbour more than kept tells whether the last one kept has a tie
         dist, idx = self.tree_.query(Zq, k=k + 1, distance_upper_bound=self.radius_)
         tied = (dist[:, k] <= dist[:, k - 1] + _TIE) & (idx[:, k] < n_sup)
         valid = (idx[:, :k] < n_sup) & ~tied[:, None]
-        rows = np.repeat(np.arange(n), k).reshape(n, k)[valid]
+        rows = np.broadcast_to(np.arange(n)[:, None], (n, k))[valid]
         cols, d2 = idx[:, :k][valid], dist[:, :k][valid] ** 2
         if tied.any():  # every support state as near as the last one kept counts too
             t = np.flatnonzero(tied)
             r2, c2, e2 = self._within(Zq[t], dist[t, k - 1] + _TIE)
             rows, cols, d2 = np.r_[rows, t[r2]], np.r_[cols, c2], np.r_[d2, e2]
-        return self._matrix(rows, cols, d2, n)
+        return self._matrix(n, rows, cols, d2)
 
     def _within(self, Zq, radius):
         """(rows, columns, squared distances) of every support state within ``radius`` (n,)
-        of each query (n, d)."""
+        of each query (n, d), rows in increasing order."""
         lists = self.tree_.query_ball_point(Zq, r=np.minimum(radius, self.radius_))
         counts = np.fromiter((len(c) for c in lists), dtype=np.int64, count=len(lists))
         cols = np.fromiter((j for c in lists for j in c), dtype=np.int64, count=counts.sum())
         rows = np.repeat(np.arange(len(lists)), counts)
         return rows, cols, np.sum((Zq[rows] - self.support_[cols]) ** 2, axis=1)
 
-    def _matrix(self, rows, cols, d2, n) -> sp.csr_matrix:
+    def _matrix(self, n, rows, cols, d2) -> sp.csr_matrix:
+        """CSR (n, N) from entries grouped by row (each group's rows contiguous and every
+        row in one group): placed by counting, no sort of the O(nnz) entries."""
         w = np.exp(-d2)
         keep = w >= self.cutoff
-        out = sp.csr_matrix((w[keep], (rows[keep], cols[keep])), shape=(n, self.n_support))
-        out.sort_indices()
-        return out
+        rows, cols, w = rows[keep], cols[keep], w[keep]
+        counts = np.bincount(rows, minlength=n)
+        indptr = np.concatenate(([0], np.cumsum(counts)))
+        order = np.argsort(rows, kind='stable') if np.any(np.diff(rows) < 0) else None
+        if order is not None:
+            cols, w = cols[order], w[order]
+        return sp.csr_matrix((w, cols, indptr), shape=(n, self.n_support))
 
     def gram(self) -> sp.csr_matrix:
         """(N, N) CSR matrix w_ij = w_i(s_j) between support states (w_ii = 1)."""

@@ -1,0 +1,200 @@
+"""The paper's comparisons: motion templates (tree and Gaussian kernel) against flat LAWER.
+
+    python scripts/bench_compare.py                     # the default grid below, 2 jobs
+    python scripts/bench_compare.py --tasks swingup1:c2=0.075 --methods mt-tree flat --seeds 0
+
+Default grid: swingup1 with c2 = 0.025 and 0.075 and swingup2 (c2 = 0.025), each learned by
+MT-Tree (the task file's settings), MT-Gauss (``--kernel gauss``) and flat LAWER
+(``--flat``), seeds 0-2, the task files' iteration counts. Every run goes through
+`_pure_loop` (the graph's cores in one process; tests/test_graph.py checks it reproduces
+the graph's run exactly), ``--jobs`` at a time.
+
+Prints per task and method, over the seeds (mean +- standard deviation, and the worst seed):
+- best and final greedy return, and the worst greedy return of the last 5 iterations;
+- episodes needed to get 90 % of the way from the first greedy return to the final one;
+- final policies that succeed (swing-ups: balanced at the end of the greedy episode);
+- the ratio MT/flat of the mean best greedy returns, next to the paper's (0.79 for swingup1
+  with c2 = 0.075, 0.54 for swingup2; a ratio below 1 means templates do better).
+Writes compare.json, one run folder per run and one PNG of the learning curves per task
+into runs/compare-<time>/.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import os
+import pathlib
+import sys
+import time
+
+import _env
+
+_env.ensure()
+
+import numpy as np  # noqa: E402
+
+import run_graph  # noqa: E402
+
+ROOT = _env.ROOT
+METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}
+DEFAULT_TASKS = ['swingup1:c2=0.025', 'swingup1:c2=0.075', 'swingup2']
+PAPER_RATIO = {'swingup1:c2=0.075': 0.79, 'swingup2': 0.54}
+
+
+def parse_task(spec: str) -> tuple[str, list[str]]:
+    """'swingup1:c2=0.075,torque_limit=[4.0]' -> ('swingup1', ['c2=0.075', ...])."""
+    name, _, sets = spec.partition(':')
+    return name, [s for s in sets.split(';' if ';' in sets else ',') if s] if sets else []
+
+
+def one_run(task_spec: str, method: str, seed: int, out: str, iterations: int | None,
+            extra: list[str]) -> dict:
+    """Learn one (task, method, seed) in this process; returns the pure loop's summary."""
+    import _pure_loop
+    name, sets = parse_task(task_spec)
+    argv = [name, '--seed', str(seed), '--out', out, *METHODS[method],
+            *[x for s in sets + extra for x in ('--set', s)]]
+    if iterations is not None:
+        argv += ['--iterations', str(iterations)]
+    params = run_graph._flat_parameters(
+        run_graph.build_parameters(run_graph.parse_args(argv), pathlib.Path(out)))
+    result = _pure_loop.run(params, out)
+    result.update(task_spec=task_spec, method=method)
+    return result
+
+
+def episodes_to_90(curve: list[dict], final: float) -> int | None:
+    """Episodes until the greedy return first got 90 % of the way from its first value to
+    ``final`` (returns are negative: 'closer to 0' is better)."""
+    first = curve[0]['greedy_return']
+    target = first + 0.9 * (final - first)
+    for row in curve:
+        if row['greedy_return'] >= target:
+            return int(row['episodes'])
+    return None
+
+
+def row_stats(runs: list[dict]) -> dict:
+    best = [max(r['greedy_return'] for r in run['curve']) for run in runs]
+    final = [run['evaluation']['mean_return'] for run in runs]
+    worst_last = [min(r['greedy_return'] for r in run['curve'][-5:]) for run in runs]
+    to90 = [episodes_to_90(run['curve'], f) for run, f in zip(runs, final)]
+    return {'seeds': [run['seed'] for run in runs], 'best': best, 'final': final,
+            'worst_last5': worst_last, 'episodes_to_90': to90,
+            'success': sum(bool(run['evaluation']['success']) for run in runs),
+            'wall_s': [run['wall_s'] for run in runs]}
+
+
+def _ms(values) -> str:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return '--'
+    return f'{v.mean():8.2f} +- {v.std():5.2f}'
+
+
+def plot(task_spec: str, groups: dict, path: pathlib.Path, command: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    for method, runs in groups.items():
+        n = min(len(r['curve']) for r in runs)
+        episodes = np.array([row['episodes'] for row in runs[0]['curve'][:n]])
+        g = np.array([[row['greedy_return'] for row in r['curve'][:n]] for r in runs])
+        line, = ax.plot(episodes, g.mean(axis=0), label=f'{method} (mean of {len(runs)})')
+        ax.fill_between(episodes, g.min(axis=0), g.max(axis=0), color=line.get_color(),
+                        alpha=0.2)
+    ax.set_xlabel('episodes')
+    ax.set_ylabel(f'greedy return (discounted, first {groups_horizon(groups):g} s)')
+    ax.set_title(f'{task_spec}: greedy return over seeds (band: min-max)', fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.text(0.01, 0.01, command, fontsize=7, alpha=0.7)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def groups_horizon(groups) -> float:
+    return float(next(iter(groups.values()))[0]['params']['eval_horizon'])
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--tasks', nargs='*', default=DEFAULT_TASKS,
+                        help='task[:NAME=VALUE,...] (default: %(default)s)')
+    parser.add_argument('--methods', nargs='*', default=list(METHODS), choices=list(METHODS))
+    parser.add_argument('--seeds', nargs='*', type=int, default=[0, 1, 2])
+    parser.add_argument('--iterations', type=int, help='learner updates (default: task file)')
+    parser.add_argument('--jobs', type=int, default=2, help='runs at a time (default 2)')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='a parameter for every run (e.g. --set max_neighbors=200)')
+    parser.add_argument('--out', type=pathlib.Path, help='folder (default runs/compare-<time>)')
+    args = parser.parse_args()
+    folder = args.out or ROOT / 'runs' / f'compare-{time.strftime("%Y%m%d-%H%M%S")}'
+    folder.mkdir(parents=True, exist_ok=True)
+    command = 'python scripts/bench_compare.py ' + ' '.join(sys.argv[1:])
+    # one BLAS thread per run: the runs themselves are the parallelism
+    os.environ.update(OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1', MKL_NUM_THREADS='1')
+    jobs = [(t, m, s) for t in args.tasks for m in args.methods for s in args.seeds]
+    results = []
+    started = time.monotonic()
+    with cf.ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = {}
+        for t, m, s in jobs:
+            out = folder / t.replace(':', '-').replace('=', '').replace(',', '-') / f'{m}-s{s}'
+            futures[pool.submit(one_run, t, m, s, str(out), args.iterations, args.set)] = \
+                (t, m, s, out)
+        for future in cf.as_completed(futures):
+            t, m, s, out = futures[future]
+            try:
+                result = future.result()
+            except Exception as error:  # noqa: BLE001 -- report it, keep the other runs
+                print(f'FAILED {t} {m} seed {s}: {type(error).__name__}: {error}', flush=True)
+                continue
+            result['run_dir'] = str(out)
+            results.append(result)
+            print(f'[{time.monotonic() - started:7.0f} s] {t:22} {m:9} seed {s}: final '
+                  f'{result["evaluation"]["mean_return"]:8.2f}, best '
+                  f'{max(r["greedy_return"] for r in result["curve"]):8.2f}, '
+                  f'{result["wall_s"]:6.0f} s', flush=True)
+
+    table = {}
+    print(f'\n{"task":22} {"method":9} {"best (mean +- sd)":>19} {"final":>19} '
+          f'{"worst of last 5":>19} {"episodes to 90 %":>17} {"ok":>5} {"wall s":>7}')
+    for t in args.tasks:
+        groups = {}
+        for m in args.methods:
+            runs = sorted((r for r in results if r['task_spec'] == t and r['method'] == m),
+                          key=lambda r: r['seed'])
+            if not runs:
+                continue
+            groups[m] = runs
+            st = table.setdefault(t, {})[m] = row_stats(runs)
+            to90 = [x for x in st['episodes_to_90'] if x is not None]
+            print(f'{t:22} {m:9} {_ms(st["best"]):>19} {_ms(st["final"]):>19} '
+                  f'{_ms(st["worst_last5"]):>19} {_ms(to90):>17} '
+                  f'{st["success"]:>2}/{len(runs):<2} {np.mean(st["wall_s"]):7.0f}')
+        if 'flat' in groups and any(m.startswith('mt-') for m in groups):
+            for m in (m for m in groups if m.startswith('mt-')):
+                ratio = np.mean(table[t][m]['best']) / np.mean(table[t]['flat']['best'])
+                table[t][f'ratio_{m}_flat'] = ratio
+                paper = PAPER_RATIO.get(t)
+                print(f'{"":22} {m}/flat ratio of best greedy returns: {ratio:.2f}'
+                      f'{f" (paper: {paper})" if paper else ""}')
+        if groups:
+            png = folder / f'curves-{t.replace(":", "-").replace("=", "")}.png'
+            plot(t, groups, png, command)
+            print(f'{"":22} curves: {png}')
+    (folder / 'compare.json').write_text(json.dumps(
+        {'command': command, 'table': table,
+         'runs': [{k: r[k] for k in ('task_spec', 'method', 'seed', 'curve', 'evaluation',
+                                     'learn_s', 'rollout_s', 'wall_s', 'run_dir')}
+                  for r in results]}, indent=1, default=float))
+    print(f'\nrun folders, compare.json and the curves in {folder}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
