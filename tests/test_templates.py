@@ -168,3 +168,17 @@ def test_importing_the_cores_does_not_import_rclpy():
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                             env=env, timeout=60)
     assert result.returncode == 0, result.stderr
+
+
+def test_sine_cosine_angles_are_continuous_at_the_bottom():
+    from mt_executor.tasks import make_task
+    task = make_task('swingup2', angle_features='sincos')
+    m0, m2 = task.templates[0], task.templates[2]
+    assert (m0.state_dim, m2.state_dim) == (6, 8) and m0.state_scale.size == 6
+    q = np.array([[np.pi - 1e-6, 0.3], [np.pi + 1e-6, 0.3]])  # either side of the bottom
+    s = m2.state(q, np.ones((2, 2)), np.full((2, 2), 2.0))
+    np.testing.assert_allclose(s[0], s[1], atol=1e-5)
+    np.testing.assert_allclose(s[0, 4:], [1, 1, 2, 2])
+    wrapped = make_task('swingup2').templates[0].state(q, np.ones((2, 2)), np.zeros((2, 2)))
+    assert abs(wrapped[0, 0] - wrapped[1, 0]) > 6.0  # the wrap jumps by 2 pi there
+    assert make_task('swingup2_flat', angle_features='sincos').templates[0].state_dim == 6

@@ -23,6 +23,9 @@ run the template, b of them, with n joints):
 A template's *state* (what the learner sees at a decision) is the wrapped joint angles and
 the joint velocities, ``[wrap(q_1..q_n), dq_1..dq_n]``, extended by the last torque
 ``u_1..u_n`` for templates whose outcome depends on it (``extended=True``, the paper's m2/m4).
+With ``angle_features='sincos'`` each angle enters as its sine and cosine instead,
+``[sin q_1..q_n, cos q_1..q_n, dq_1..dq_n (, u_1..u_n)]``: continuous all the way round,
+where the wrapped angle jumps from pi to -pi at the bottom.
 
 Adding a template: subclass `MotionTemplate`, implement `torque` and `done` with the array
 conventions above, and list an instance in a task (see `mt_executor.tasks`).
@@ -33,6 +36,8 @@ from typing import Sequence
 
 import numpy as np
 
+#: How joint angles enter a template's state (see the module docstring).
+ANGLE_FEATURES = ('wrap', 'sincos')
 #: Durations are compared with this slack so that k ticks of dt reach a duration of k * dt.
 TIME_EPS = 1e-9  #: [s]
 
@@ -69,6 +74,8 @@ class MotionTemplate:
         The template's state is extended by the last torque u_t (paper: m2, m4).
     terminal : bool
         The episode ends when this template ends (paper: m5 of the swing-up).
+    angle_features : {'wrap', 'sincos'}
+        How the joint angles enter the state (see the module docstring).
     state_scale : array-like (state_dim,), optional
         Length scale per state dimension for the learner's kernels; a Gaussian kernel with
         bandwidth matrix D = diag(d_j) corresponds to scale_j = 1 / sqrt(d_j). Default 1.
@@ -78,7 +85,7 @@ class MotionTemplate:
 
     def __init__(self, name: str, param_names: Sequence[str], lower, upper, init_mean,
                  init_std, num_joints: int, *, extended: bool = False, terminal: bool = False,
-                 state_scale=None, description: str = ''):
+                 angle_features: str = 'wrap', state_scale=None, description: str = ''):
         self.name = str(name)
         self.param_names = tuple(str(p) for p in param_names)
         k = len(self.param_names)
@@ -95,6 +102,10 @@ class MotionTemplate:
         self.num_joints = int(num_joints)
         self.extended = bool(extended)
         self.terminal = bool(terminal)
+        if angle_features not in ANGLE_FEATURES:
+            raise ValueError(f'{name}: angle_features must be one of {ANGLE_FEATURES}, got '
+                             f'{angle_features!r}')
+        self.angle_features = angle_features
         dim = self.state_dim
         self.state_scale = (np.ones(dim) if state_scale is None
                             else _as_vector(state_scale, dim, f'{name}: state_scale'))
@@ -110,12 +121,19 @@ class MotionTemplate:
 
     @property
     def state_dim(self) -> int:
-        """Dimension of the template's state: 2n, or 3n when extended by u_t."""
-        return (3 if self.extended else 2) * self.num_joints
+        """Dimension of the template's state: 2n, 3n when extended by u_t; one more n with
+        sine-cosine angles."""
+        blocks = 2 + self.extended + (self.angle_features == 'sincos')
+        return blocks * self.num_joints
 
     def state(self, q: np.ndarray, dq: np.ndarray, u_last: np.ndarray) -> np.ndarray:
-        """The template's state (b, state_dim): [wrap(q), dq] (+ u_last when extended)."""
-        parts = [wrap_angle(q), np.asarray(dq, dtype=float)]
+        """The template's state (b, state_dim): [wrap(q), dq] (+ u_last when extended), or
+        [sin q, cos q, dq] (+ u_last) with sine-cosine angles."""
+        if self.angle_features == 'sincos':
+            q = np.asarray(q, dtype=float)
+            parts = [np.sin(q), np.cos(q), np.asarray(dq, dtype=float)]
+        else:
+            parts = [wrap_angle(q), np.asarray(dq, dtype=float)]
         if self.extended:
             parts.append(np.asarray(u_last, dtype=float))
         return np.concatenate(parts, axis=1)

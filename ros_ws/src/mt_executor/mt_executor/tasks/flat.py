@@ -41,9 +41,10 @@ class FlatTask(Task):
                              f'control_period ({dt} s)')
         U = np.asarray(config['torque_limit'], dtype=float)
         plain = [t for t in base.templates if not t.extended]
-        scale = plain[0].state_scale if plain else np.ones(2 * U.size)
+        scale = plain[0].state_scale if plain else None
         template = ConstantTorque('u', U.size, -U, U, np.zeros(U.size), 0.5 * U,
                                   fixed_duration=flat_dt, state_scale=scale,
+                                  angle_features=base.templates[0].angle_features,
                                   description=f'constant torque for {flat_dt * 1e3:g} ms')
         super().__init__(config, base.table, [template], [0], list(base.conditions.values()),
                          fall_penalty=base.fall_penalty,

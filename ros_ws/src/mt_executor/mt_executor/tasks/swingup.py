@@ -82,7 +82,7 @@ from __future__ import annotations
 import numpy as np
 
 from mt_executor.tasks.task import StartCondition, Task, TaskParameter, common_parameters
-from mt_executor.templates import LinearController, SigmoidFall, SigmoidRise
+from mt_executor.templates import ANGLE_FEATURES, LinearController, SigmoidFall, SigmoidRise
 
 M0, M1, M2, M3, M4, M5 = range(6)
 #: The fixed cycle of peak templates: m0 -> m3 -> m4 -> m1 -> m2 -> m3 -> ...
@@ -94,6 +94,7 @@ ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
 BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
+ANGLE_FEATURES_DEFAULT = 'wrap'  #: see the module docstring
 #: [s] returns count the first 20 s (every template episode lasts longer: m5 alone is 20 s;
 #: exp(-0.2 * 20) = 1.8 % of the discount is left beyond)
 EVAL_HORIZON = 20.0
@@ -116,6 +117,10 @@ def parameter_table(name: str, num_joints: int) -> list[TaskParameter]:
                       '[s] how long the balancer m5 runs before the episode ends', 0.01, 1e4),
         TaskParameter('max_peaks', 5, '[-] torque peaks allowed after m0; then only m5',
                       0, 1000),
+        TaskParameter('angle_features', ANGLE_FEATURES_DEFAULT, 'how joint angles enter the '
+                      'learner\'s state: wrap (to [-pi, pi), the paper\'s bandwidths) or '
+                      'sincos (sine and cosine, continuous at the bottom)',
+                      choices=ANGLE_FEATURES),
     ]
 
 
@@ -155,6 +160,9 @@ def build(name: str, config: dict, table) -> SwingupTask:
 
     angle_scale = STATE_SCALE_1 if n == 1 else STATE_SCALE_2
     scale = np.asarray(angle_scale, dtype=float)
+    features = config['angle_features']
+    if features == 'sincos':  # sine and cosine of an angle share its scale
+        scale = np.r_[scale[:n], scale[:n], scale[n:]]
     scale_ext = np.concatenate([scale, U / 3.0])
     a2_low = np.zeros(n) if n == 1 else np.array([0.0, -1.0])  # channel 2 either sign
 
@@ -165,7 +173,8 @@ def build(name: str, config: dict, table) -> SwingupTask:
         upper=np.r_[per_channel(3 * U, 3.0), 2.0],
         init_mean=np.r_[per_channel(np.r_[1.5, np.zeros(n - 1)] * U, 0.45), 0.45],
         init_std=np.r_[per_channel(np.r_[0.4, np.full(n - 1, 0.4)] * U, 0.12), 0.12],
-        state_scale=scale, description='start: descending half of a positive peak')
+        angle_features=features, state_scale=scale,
+        description='start: descending half of a positive peak')
 
     def rise(name, sign):
         return SigmoidRise(
@@ -174,7 +183,7 @@ def build(name: str, config: dict, table) -> SwingupTask:
             upper=np.r_[per_channel(U, 3.0), 2.0],
             init_mean=np.r_[per_channel(np.r_[0.8, np.zeros(n - 1)] * U, 0.5), 0.4],
             init_std=np.r_[per_channel(np.r_[0.25, np.full(n - 1, 0.3)] * U, 0.15), 0.12],
-            state_scale=scale,
+            angle_features=features, state_scale=scale,
             description=f'ascending half of a {"positive" if sign > 0 else "negative"} peak')
 
     def fall(name, sign):
@@ -182,7 +191,7 @@ def build(name: str, config: dict, table) -> SwingupTask:
             name, n, amplitude_from_start=True,
             lower=np.r_[np.full(n, 0.05), 0.05], upper=np.r_[np.full(n, 3.0), 2.0],
             init_mean=np.r_[np.full(n, 0.3), 0.3], init_std=np.r_[np.full(n, 0.1), 0.1],
-            state_scale=scale_ext,
+            angle_features=features, state_scale=scale_ext,
             description=f'descending half of a {"positive" if sign > 0 else "negative"} peak '
                         f'from u_t')
 
@@ -196,6 +205,7 @@ def build(name: str, config: dict, table) -> SwingupTask:
         k_up = -k_low
     m5 = LinearController('m5', n, k_low, k_up, k_mean, k_std,
                           fixed_duration=float(config['balance_duration']), terminal=True,
-                          state_scale=scale, description='PD balancer at the top, terminal')
+                          angle_features=features, state_scale=scale,
+                          description='PD balancer at the top, terminal')
     templates = [m0, rise('m1', +1), fall('m2', +1), rise('m3', -1), fall('m4', -1), m5]
     return SwingupTask(config, table, templates, max_peaks=config['max_peaks'])

@@ -47,6 +47,7 @@ class TaskParameter:
     upper: float | None = None
     length: int | None = None
     read_only: bool = False
+    choices: tuple | None = None
 
     def validate(self, value) -> Any:
         """The value converted to the parameter's type; ValueError saying why if invalid."""
@@ -63,6 +64,9 @@ class TaskParameter:
         if isinstance(default, str):
             if not isinstance(value, str):
                 raise ValueError(f'{where} must be a string, got {value!r}')
+            if self.choices is not None and value not in self.choices:
+                raise ValueError(f'{where} must be one of {", ".join(self.choices)}, got '
+                                 f'{value!r}')
             return value
         if isinstance(default, int):
             if isinstance(value, (bool, np.bool_)) or not float(value).is_integer():
