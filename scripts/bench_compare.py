@@ -10,7 +10,8 @@ MT-Tree (the task file's settings), MT-Gauss (``--kernel gauss``) and flat LAWER
 the graph's run exactly), ``--jobs`` at a time.
 
 Prints per task and method, over the seeds (mean +- standard deviation, and the worst seed):
-- best and final greedy return, and the worst greedy return of the last 5 iterations;
+- best and final greedy return, and the worst greedy return of the last 10 policies (what
+  a user who stops a little earlier or later would take home);
 - episodes needed to get 90 % of the way from the first greedy return to the final one;
 - final policies that succeed (swing-ups: balanced at the end of the greedy episode);
 - the ratio MT/flat of the mean best greedy returns, next to the paper's (0.79 for swingup1
@@ -40,6 +41,7 @@ ROOT = _env.ROOT
 METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}
 DEFAULT_TASKS = ['swingup1:c2=0.025', 'swingup1:c2=0.075', 'swingup2']
 PAPER_RATIO = {'swingup1:c2=0.075': 0.79, 'swingup2': 0.54}
+LAST = 10  #: the worst greedy return of the last LAST policies is reported
 
 
 def parse_task(spec: str) -> tuple[str, list[str]]:
@@ -75,13 +77,19 @@ def episodes_to_90(curve: list[dict], final: float) -> int | None:
     return None
 
 
+def greedy_returns(run: dict) -> list[float]:
+    """The greedy return of every policy of a run: policy k - 1 in curve row k (the greedy
+    episode of batch k - 1), then the final policy's evaluation."""
+    return [r['greedy_return'] for r in run['curve']] + [run['evaluation']['mean_return']]
+
+
 def row_stats(runs: list[dict]) -> dict:
-    best = [max(r['greedy_return'] for r in run['curve']) for run in runs]
+    best = [max(greedy_returns(run)) for run in runs]
     final = [run['evaluation']['mean_return'] for run in runs]
-    worst_last = [min(r['greedy_return'] for r in run['curve'][-5:]) for run in runs]
+    worst_last = [min(greedy_returns(run)[-LAST:]) for run in runs]
     to90 = [episodes_to_90(run['curve'], f) for run, f in zip(runs, final)]
     return {'seeds': [run['seed'] for run in runs], 'best': best, 'final': final,
-            'worst_last5': worst_last, 'episodes_to_90': to90,
+            'worst_last': worst_last, 'episodes_to_90': to90,
             'success': sum(bool(run['evaluation']['success']) for run in runs),
             'wall_s': [run['wall_s'] for run in runs]}
 
@@ -162,7 +170,7 @@ def main() -> int:
 
     table = {}
     print(f'\n{"task":22} {"method":9} {"best (mean +- sd)":>19} {"final":>19} '
-          f'{"worst of last 5":>19} {"episodes to 90 %":>17} {"ok":>5} {"wall s":>7}')
+          f'{"worst of last 10":>19} {"episodes to 90 %":>17} {"ok":>5} {"wall s":>7}')
     for t in args.tasks:
         groups = {}
         for m in args.methods:
@@ -174,7 +182,7 @@ def main() -> int:
             st = table.setdefault(t, {})[m] = row_stats(runs)
             to90 = [x for x in st['episodes_to_90'] if x is not None]
             print(f'{t:22} {m:9} {_ms(st["best"]):>19} {_ms(st["final"]):>19} '
-                  f'{_ms(st["worst_last5"]):>19} {_ms(to90):>17} '
+                  f'{_ms(st["worst_last"]):>19} {_ms(to90):>17} '
                   f'{st["success"]:>2}/{len(runs):<2} {np.mean(st["wall_s"]):7.0f}')
         if 'flat' in groups and any(m.startswith('mt-') for m in groups):
             for m in (m for m in groups if m.startswith('mt-')):
