@@ -144,8 +144,15 @@ def _set(params: dict, name: str, value) -> None:
                 value = [float(v) for v in value]
             values[name] = value
             found = True
+    if not found and name in PARAMETER_FIELDS:  # a learner setting the file leaves at default
+        default = getattr(LearnerConfig(), name)
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        params['mt_learner']['ros__parameters'][name] = value
+        found = True
     if not found:
-        known = sorted({k for s in params.values() for k in s['ros__parameters']})
+        known = sorted({k for s in params.values() for k in s['ros__parameters']}
+                       | set(PARAMETER_FIELDS))
         raise SystemExit(f'unknown parameter {name!r} for this task; known: {", ".join(known)}')
 
 

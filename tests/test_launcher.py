@@ -28,3 +28,9 @@ def test_explicit_choices_still_win_over_the_flat_settings(tmp_path):
     cfg = learner_config(['swingup1', '--flat', '--kernel', 'tree', '--set', 'n_min=5'],
                          tmp_path)
     assert cfg.kernel == 'tree' and cfg.n_min == 5 and cfg.weighting == 'tau'
+
+
+def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it(tmp_path):
+    cfg = learner_config(['swingup1', '--set', 'warm_start=false', '--set', 'n_opt=1000',
+                          '--set', 'eta=2'], tmp_path)
+    assert cfg.warm_start is False and cfg.n_opt == 1000 and cfg.eta == 2.0
