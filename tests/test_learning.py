@@ -165,3 +165,60 @@ def test_gaussian_kernel_uses_every_row_of_a_single_start_state(config):
                         np.zeros((300, 1), bool), {})
     policy = learn([data], [SPEC], config, seed=0)
     assert policy.mean(0, np.zeros((1, 1)))[0, 0] > 0.6
+
+
+def test_flat_lawer_bandit_mean_approaches_the_optimum_as_data_grow():
+    """Original LAWER (tau = 4, the flat baseline's weights) on the continuous bandit."""
+    rng = np.random.default_rng(6)
+    config = LearnerConfig.flat(fqi_iterations=1)
+    errors = []
+    for n in (300, 1200, 4800):
+        s, a = rng.uniform(-1, 1, (n, 1)), rng.uniform(-1, 1, (n, 1))
+        errors.append(_errors(learn([bandit_data(s, a)], [SPEC], config, seed=0))[0])
+    assert errors[2] < errors[0] and errors[2] < 0.06, errors
+
+
+def _integrator_gains(absorbing_time_limit: bool):
+    """Flat LAWER in closed loop on x' = x + u dt with reward -(x^2 + c u^2) dt per 50 ms
+    step; episodes of 20 decisions from random x0, stopped by a time limit. Returns the
+    discounted-LQR gain K and the learned gains -mu(x)/x at four probe states."""
+    dt, c, beta = 0.05, 0.1, 0.2
+    gamma = np.exp(-beta * dt)
+    P = 1.0
+    for _ in range(5000):  # discounted Riccati equation
+        P = dt + gamma * P - (gamma * dt * P) ** 2 / (c * dt + gamma * dt ** 2 * P)
+    K = gamma * dt * P / (c * dt + gamma * dt ** 2 * P)
+    spec = TemplateSpec('u', 1, [-5.0], [5.0], [0.0], [2.0], [0.1])
+    config = LearnerConfig.flat(fqi_iterations=10, beta=beta)
+    rng = np.random.default_rng(7)
+    policy = Policy.initial([spec], config)
+    rows = []
+    for it in range(8):
+        x = rng.uniform(-1, 1, 40)
+        for k in range(20):
+            _, u = policy.select({0: x[:, None]}, np.ones((40, 1), bool), np.zeros(40, bool),
+                                 rng)
+            u = np.array(u)[:, 0]
+            x_next = x + dt * u
+            rows.append(np.column_stack([x, u, -(x ** 2 + c * u ** 2) * dt, x_next,
+                                         np.full(40, float(k == 19))]))
+            x = x_next
+        data = np.concatenate(rows)
+        n = len(data)
+        end = data[:, 4] > 0 if absorbing_time_limit else np.zeros(n, bool)
+        td = TemplateData(data[:, :1], data[:, 1:2], data[:, 2], np.full(n, dt), end,
+                          ~end[:, None], {0: data[:, 3:4]})
+        policy = learn([td], [spec], config, seed=it, previous=policy)
+    probe = np.array([[-0.5], [-0.25], [0.25], [0.5]])
+    return K, -policy.mean(0, probe)[:, 0] / probe[:, 0]
+
+
+def test_flat_lawer_learns_the_lqr_gain_when_the_time_limit_bootstraps():
+    """Known answer: the discounted LQR gain (about 2.8). With the time limit stored as an
+    absorbing end (the old flat baseline) the last rows look like the best states there
+    are, and the learned gain is far too small."""
+    K, gains = _integrator_gains(absorbing_time_limit=False)
+    assert K == pytest.approx(2.83, abs=0.01)
+    np.testing.assert_allclose(gains, K, rtol=0.25)
+    _, absorbing = _integrator_gains(absorbing_time_limit=True)
+    assert np.all(absorbing < 0.6 * K), absorbing
