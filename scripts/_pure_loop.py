@@ -47,6 +47,18 @@ def _store(store: RunStore, rollout: BatchRollout) -> None:
         store.add_episode(message_to_record(episode_to_msg(e), EPISODE_FIELDS))
 
 
+def save_policy(run_dir, meta, arrays, version: int, task: str, keep_every: int) -> None:
+    """policy/policy_NNNN.npz; of the older ones keep version 1 and every keep_every-th
+    (0 keeps all), as the learner node does."""
+    folder = pathlib.Path(run_dir) / 'policy'
+    folder.mkdir(exist_ok=True)
+    policy_msg.save(folder / f'policy_{version:04d}.npz', meta, arrays, version=version,
+                    task=task)
+    previous = version - 1
+    if previous > 1 and keep_every > 0 and previous % keep_every:
+        (folder / f'policy_{previous:04d}.npz').unlink(missing_ok=True)
+
+
 def collect(task, sim: BatchSim, policy, specs, rng, batch_id: int, version: int):
     """Run one batch to its end; returns the finished BatchRollout (records not popped)."""
     rollout = BatchRollout(task, policy, specs, rng, batch_id=batch_id,
@@ -100,6 +112,8 @@ def run(params: dict, run_dir, progress=None) -> dict:
             version = k + 1
             meta, arrays = learned.to_arrays()
             acting = Policy.from_arrays(meta, arrays)  # what the executor receives
+            save_policy(run_dir, meta, arrays, version, task.name,
+                        int(params.get('keep_policy_every', 10)))
             greedy, mean = store.batch_returns(k)
             row = {'iteration': version, 'episodes': store.num_episodes(),
                    'greedy_return': greedy, 'mean_return': mean,
@@ -114,10 +128,6 @@ def run(params: dict, run_dir, progress=None) -> dict:
             rows.append(row)
             if progress is not None:
                 progress(row)
-        if learned is not None:
-            (run_dir / 'policy').mkdir(exist_ok=True)
-            policy_msg.save(run_dir / 'policy' / f'policy_{version:04d}.npz', *learned.to_arrays(),
-                            version=version, task=task.name)
         t0 = time.monotonic()
         rollout = collect(task, sim, acting, task.episode_specs(0),
                           batch_rng(seed, iterations, evaluation=True), iterations, version)

@@ -60,7 +60,7 @@ __all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'config_from_parameters']
 PARAMETER_FIELDS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
                     'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
                     'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate',
-                    'max_neighbors', 'warm_start')
+                    'max_neighbors', 'warm_start', 'tree_target')
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,8 @@ class LearnerConfig:
         cov_floor: the exploration covariance gets (cov_floor * (upper - lower))^2 added on
             its diagonal so it stays positive definite with few neighbours.
         warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
+        tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
+            (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
     """
 
     kernel: str = 'tree'
@@ -144,12 +146,15 @@ class LearnerConfig:
     max_samples: int = 50_000
     cov_floor: float = 0.01
     warm_start: bool = True
+    tree_target: str = 'value'
 
     def __post_init__(self):
         if self.kernel not in ('tree', 'gauss'):
             raise ValueError(f"kernel must be 'tree' or 'gauss', got {self.kernel!r}")
         if self.weighting not in ('optimized', 'tau'):
             raise ValueError(f"weighting must be 'optimized' or 'tau', got {self.weighting!r}")
+        if self.tree_target not in ('value', 'target'):
+            raise ValueError(f"tree_target must be 'value' or 'target', got {self.tree_target!r}")
         positive = ('beta', 'eta', 'eta_exp', 'gauss_cutoff', 'softmax_temperature')
         nonneg = ('lam', 'ridge', 'min_activation', 'tau', 'cov_floor')
         for name in positive:

@@ -152,8 +152,9 @@ class TemplateLAWER:
                  tree_envelope=None, gauss_cutoff=1e-3, max_neighbors=0,
                  weighting='optimized', lam=0.025, eta=1.0, eta_exp=20.0, n_opt=100,
                  m_opt=150, n_opt_exp=100, tau=4.0, ridge=1.0, min_activation=1e-2,
-                 random_state=None, interpolate=False):
+                 random_state=None, interpolate=False, tree_target='value'):
         self.kernel = kernel
+        self.tree_target = tree_target
         self.n_trees = n_trees
         self.k_splits = k_splits
         self.n_min = n_min
@@ -184,7 +185,7 @@ class TemplateLAWER:
                    eta_exp=config.eta_exp, n_opt=config.n_opt, m_opt=config.m_opt,
                    n_opt_exp=config.n_opt_exp, tau=config.tau, ridge=config.ridge,
                    min_activation=config.min_activation, random_state=random_state,
-                   interpolate=config.interpolate)
+                   interpolate=config.interpolate, tree_target=config.tree_target)
 
     # -- fitting -------------------------------------------------------------------------
     def fit(self, Z, q, *, kernel=None, u_init=None, u_exp_init=None) -> 'TemplateLAWER':
@@ -250,7 +251,7 @@ class TemplateLAWER:
         self.z_ = advantage_scale(q)
         if self.weighting == 'tau':
             if not first and self.kernel_.adaptive:
-                self._set_kernel(self._new_kernel(self.values_))
+                self._set_kernel(self._new_kernel(self._tree_fit_target()))
             base = self._local(np.ones_like(q)).values(self.support_, self.W_)
             self.u_ = tau_weights(self.W_, q - base, self.tau)
             self._recompute_values()
@@ -272,7 +273,7 @@ class TemplateLAWER:
                         (at_block and step > 0) or self._kernel_on_targets):
                     # Section 4.2: w_ij recalculated with the new estimate of V(s_i); a cold
                     # start's first trees (fitted to the targets, no V existed) at once.
-                    self._set_kernel(self._new_kernel(self.values_))
+                    self._set_kernel(self._new_kernel(self._tree_fit_target()))
                     self._kernel_on_targets = False
                     self._recompute_values()
                 adv = self.targets_ - self.values_
@@ -296,6 +297,10 @@ class TemplateLAWER:
         return self
 
     # -- helpers -------------------------------------------------------------------------
+    def _tree_fit_target(self):
+        """What the trees are fitted to: V(s_i) (paper) or the FQI targets Q~_i."""
+        return self.values_ if self.tree_target == 'value' else self.targets_
+
     def _new_kernel(self, y):
         self.n_kernel_fits_ += 1
         if self.kernel == 'gauss':
