@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from _report import CURVE_HEADER
 from mt_executor.executor_node import episode_to_msg, transition_to_msg
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
@@ -34,8 +35,6 @@ from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, b
                                   message_to_record)
 from mt_sim.batch import BatchSim
 from mt_sim.dynamics import make_robot
-
-CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 
 def _store(store: RunStore, rollout: BatchRollout) -> None:

@@ -9,6 +9,8 @@ import csv
 import json
 import pathlib
 
+from mt_executor.evaluation import read_evaluation
+
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 
@@ -30,11 +32,6 @@ def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:
         if rows:
             rollouts[condition] = {k: [float(r[k]) for r in rows] for k in rows[0]}
     return rollouts
-
-
-def read_evaluation(run_dir: pathlib.Path) -> dict:
-    path = pathlib.Path(run_dir) / 'evaluation.json'
-    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: float,
