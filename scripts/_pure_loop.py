@@ -10,8 +10,8 @@ and a parameter file this gives the same transitions, learning curve and final r
 messaging: benchmarks with many runs (`bench_compare.py`) use it.
 
 The run folder has the graph's layout: learning_curve.csv, greedy_rollout*.csv,
-evaluation.json, data/, policy/ (the newest policy), timing.jsonl (learn and rollout seconds
-per iteration).
+evaluation.json, summary.json, data/, policy/ (with best.npz), timing.jsonl (learn and
+rollout seconds per iteration).
 """
 from __future__ import annotations
 
@@ -22,15 +22,15 @@ import time
 
 import numpy as np
 
-from _report import CURVE_HEADER
+from _report import CURVE_HEADER, write_summary
 from mt_executor.executor_node import episode_to_msg, transition_to_msg
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
 from mt_executor.tasks import make_task, task_parameters
-from mt_learner import policy_msg
 from mt_learner.config import config_from_parameters
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
+from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
                                   message_to_record)
 from mt_sim.batch import BatchSim
@@ -44,18 +44,6 @@ def _store(store: RunStore, rollout: BatchRollout) -> None:
         store.add_transition(message_to_record(transition_to_msg(t), TRANSITION_FIELDS))
     for e in rollout.pop_episodes():
         store.add_episode(message_to_record(episode_to_msg(e), EPISODE_FIELDS))
-
-
-def save_policy(run_dir, meta, arrays, version: int, task: str, keep_every: int) -> None:
-    """policy/policy_NNNN.npz; of the older ones keep version 1 and every keep_every-th
-    (0 keeps all), as the learner node does."""
-    folder = pathlib.Path(run_dir) / 'policy'
-    folder.mkdir(exist_ok=True)
-    policy_msg.save(folder / f'policy_{version:04d}.npz', meta, arrays, version=version,
-                    task=task)
-    previous = version - 1
-    if previous > 1 and keep_every > 0 and previous % keep_every:
-        (folder / f'policy_{previous:04d}.npz').unlink(missing_ok=True)
 
 
 def collect(task, sim: BatchSim, policy, specs, rng, batch_id: int, version: int):
@@ -92,6 +80,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
     model = make_robot(task.robot, torque_limit=tuple(task.torque_limit))
     sim = BatchSim(model, task.batch_size(), task.control_period, int(params.get('substeps', 4)))
     store = RunStore(run_dir)
+    policies = PolicyFolder(run_dir, task.name, int(params.get('keep_policy_every', 10)))
     specs = task.template_specs()
     learned, acting, version = None, InitialPolicy(task), 0
     curve_path = run_dir / 'learning_curve.csv'
@@ -109,11 +98,11 @@ def run(params: dict, run_dir, progress=None) -> dict:
                             previous=learned)
             t2 = time.monotonic()
             version = k + 1
+            greedy, mean = store.batch_returns(k)
+            policies.record(store.batch_policy_version(k), greedy)
             meta, arrays = learned.to_arrays()
             acting = Policy.from_arrays(meta, arrays)  # what the executor receives
-            save_policy(run_dir, meta, arrays, version, task.name,
-                        int(params.get('keep_policy_every', 10)))
-            greedy, mean = store.batch_returns(k)
+            policies.save(meta, arrays, version)
             row = {'iteration': version, 'episodes': store.num_episodes(),
                    'greedy_return': greedy, 'mean_return': mean,
                    'wall_s': time.monotonic() - started}
@@ -139,7 +128,8 @@ def run(params: dict, run_dir, progress=None) -> dict:
     evaluation = evaluation_record(task, version, rollout.pop_episodes(),
                                    rollout.pop_transitions(), trajectories)
     write_evaluation(run_dir, evaluation)
+    summary = write_summary(run_dir, task.name, params, time.monotonic() - started)
     return {'task': task.name, 'seed': seed, 'flat': task.flat, 'kernel': config.kernel,
-            'params': dict(params),
-            'curve': rows, 'evaluation': evaluation, 'learn_s': learn_s,
-            'rollout_s': rollout_s, 'wall_s': time.monotonic() - started}
+            'params': dict(params), 'curve': rows, 'evaluation': evaluation,
+            'best_policy': summary['best_policy'], 'learn_s': learn_s, 'rollout_s': rollout_s,
+            'wall_s': time.monotonic() - started}

@@ -10,6 +10,7 @@ import json
 import pathlib
 
 from mt_executor.evaluation import read_evaluation
+from mt_learner.policy_folder import PolicyFolder
 
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
@@ -41,6 +42,12 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
     greedy = [float(r['greedy_return']) for r in curve]
     evaluation = read_evaluation(run_dir)
     final = evaluation.get('mean_return', greedy[-1] if greedy else None)
+    best_policy = None
+    if replay is None and (run_dir / 'policy').is_dir():
+        policies = PolicyFolder(run_dir, task)
+        if final is not None and 'policy_version' in evaluation:
+            policies.record(int(evaluation['policy_version']), float(final))
+        best_policy = policies.best()
     summary = {
         'task': task,
         'seed': parameters.get('seed'),
@@ -52,6 +59,7 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'final_greedy_return': final,
         'final_evaluation': evaluation,
         'best_greedy_return': max(greedy + ([final] if final is not None else []), default=None),
+        'best_policy': best_policy,
         'wall_s': round(wall_s, 2),
         'parameters': parameters,
     }

@@ -138,3 +138,13 @@ def test_pure_loop_gives_the_graphs_data_curve_and_rollout(short_run, tmp_path):
     assert strip(out / 'learning_curve.csv') == strip(pure / 'learning_curve.csv')
     graph_eval = json.loads((out / 'evaluation.json').read_text())
     assert graph_eval == result['evaluation']
+
+
+def test_best_policy_is_kept_and_named_in_the_summary(short_run):
+    out, _ = short_run
+    summary = json.loads((out / 'summary.json').read_text())
+    best = summary['best_policy']
+    assert best['file'] == 'policy/best.npz' and (out / 'policy' / 'best.npz').exists()
+    # the curve CSV holds 6 significant digits
+    assert best['greedy_return'] == pytest.approx(summary['best_greedy_return'], rel=1e-5)
+    assert best['version'] >= 1

@@ -32,6 +32,7 @@ from mt_learner import policy_msg
 from mt_learner.config import PARAMETER_FIELDS, LearnerConfig, config_from_parameters
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
+from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
                                   message_to_record)
 
@@ -62,7 +63,7 @@ class LearnerNode(Node):
         self.config = self._declare_learner_config()
         self.specs = self.task.template_specs()
         self.run_dir = pathlib.Path(run_dir or f'runs/{task_name}-learner').resolve()
-        (self.run_dir / 'policy').mkdir(parents=True, exist_ok=True)
+        self.policies = PolicyFolder(self.run_dir, task_name, self.keep_policy_every)
         self.store = RunStore(self.run_dir, log=self.get_logger().warning)
         self.curve_path = self.run_dir / 'learning_curve.csv'
         self.learned = self._read_curve()
@@ -105,7 +106,7 @@ class LearnerNode(Node):
             return [r for r in csv.DictReader(f) if r.get('wall_s')]
 
     def _republish_latest(self) -> None:
-        path = self.run_dir / 'policy' / f'policy_{self.version:04d}.npz'
+        path = self.policies.path(self.version)
         try:
             meta, arrays, _ = policy_msg.load(path)
             self.policy = Policy.from_arrays(meta, arrays)
@@ -185,14 +186,16 @@ class LearnerNode(Node):
                                     f'policy version {self.version}')
             return
         seconds = time.monotonic() - started
+        greedy, mean = self.store.batch_returns(batch_id)
+        # the batch's greedy episode evaluated the policy it ran with: the best so far?
+        self.policies.record(self.store.batch_policy_version(batch_id), greedy)
         self.version = batch_id + 1
         meta, arrays = self.policy.to_arrays()
-        self._save_policy(meta, arrays)
+        self.policies.save(meta, arrays, self.version)
         msg = policy_msg.to_msg(meta, arrays, self.version, self.task.name)
         msg.header.stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(msg)
 
-        greedy, mean = self.store.batch_returns(batch_id)
         wall = self.wall_offset + time.monotonic() - self.started
         row = [self.version, self.store.num_episodes(), f'{greedy:.6g}', f'{mean:.6g}',
                f'{wall:.2f}']
@@ -209,17 +212,6 @@ class LearnerNode(Node):
                                 'sizes': sizes}) + '\n')
         self.get_logger().info(f'policy {self.version}: greedy return {greedy:.2f}, exploration '
                                f'mean {mean:.2f}, data {sizes}, update {seconds:.1f} s')
-
-    def _save_policy(self, meta: dict, arrays: dict) -> None:
-        """Write policy_NNNN.npz; of the older ones keep version 1 and every
-        keep_policy_every-th (a late swingup2 policy is ~8 MB; all 50 would be ~200 MB)."""
-        folder = self.run_dir / 'policy'
-        policy_msg.save(folder / f'policy_{self.version:04d}.npz', meta, arrays,
-                        version=self.version, task=self.task.name)
-        previous = self.version - 1
-        every = self.keep_policy_every
-        if previous > 1 and every > 0 and previous % every:
-            (folder / f'policy_{previous:04d}.npz').unlink(missing_ok=True)
 
     def destroy_node(self):
         self.store.close()

@@ -116,6 +116,12 @@ class RunStore:
         return (float(np.mean(greedy)) if greedy else float('nan'),
                 float(np.mean(explore)) if explore else float('nan'))
 
+    def batch_policy_version(self, batch_id: int) -> int:
+        """The policy version the batch's greedy episodes ran with."""
+        versions = {e['policy_version'] for e in self.batches[batch_id].episodes.values()
+                    if e['greedy']}
+        return max(versions) if versions else -1
+
     def num_episodes(self) -> int:
         return len(self.episodes)
 

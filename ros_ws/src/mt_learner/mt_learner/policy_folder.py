@@ -1,0 +1,70 @@
+"""The policy files of a run folder: every published policy, and the best one so far.
+
+``policy/policy_NNNN.npz`` is written for every version the learner publishes; of the older
+ones the first, the newest and every ``keep_every``-th are kept (a late swingup2 policy is
+~8 MB; all 50 would be ~200 MB). ``policy/best.npz`` is a copy of the policy whose greedy
+evaluation scored best so far, and ``policy/best.json`` says which version that is and its
+greedy return: what a user takes home even when learning ends on a worse update. Replay it
+with ``run_graph.py TASK --policy RUN/policy/best.npz``. No rclpy here.
+"""
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import shutil
+
+from . import policy_msg
+
+__all__ = ['PolicyFolder']
+
+
+class PolicyFolder:
+    """``RUN/policy``: save versions, prune old ones, keep the best (see the module doc)."""
+
+    def __init__(self, run_dir, task: str, keep_every: int = 10):
+        self.dir = pathlib.Path(run_dir) / 'policy'
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.task = task
+        self.keep_every = int(keep_every)
+
+    def path(self, version: int) -> pathlib.Path:
+        return self.dir / f'policy_{int(version):04d}.npz'
+
+    def save(self, meta: dict, arrays: dict, version: int) -> pathlib.Path:
+        """Write policy ``version``; drop the previous version unless it is kept."""
+        path = self.path(version)
+        policy_msg.save(path, meta, arrays, version=int(version), task=self.task)
+        previous = int(version) - 1
+        if previous > 1 and self.keep_every > 0 and previous % self.keep_every:
+            self.path(previous).unlink(missing_ok=True)
+        return path
+
+    def best(self) -> dict | None:
+        """``{'version', 'greedy_return', 'file'}`` of the best policy so far, or None."""
+        path = self.dir / 'best.json'
+        if not path.exists():
+            return None
+        try:
+            best = json.loads(path.read_text())
+            return best if math.isfinite(best['greedy_return']) else None
+        except (ValueError, KeyError, TypeError):
+            return None
+
+    def record(self, version: int, greedy_return: float) -> bool:
+        """The greedy evaluation of ``version`` scored ``greedy_return``; if it is the best
+        so far (and the version's file exists), copy that file to best.npz. True if it was."""
+        best = self.best()
+        source = self.path(version)
+        if version < 1 or not math.isfinite(greedy_return) or not source.exists():
+            return False
+        if best is not None and greedy_return <= best['greedy_return']:
+            return False
+        tmp = self.dir / 'best.npz.tmp'
+        shutil.copyfile(source, tmp)
+        tmp.replace(self.dir / 'best.npz')
+        (self.dir / 'best.json.tmp').write_text(json.dumps(
+            {'version': int(version), 'greedy_return': float(greedy_return),
+             'file': 'policy/best.npz'}))
+        (self.dir / 'best.json.tmp').replace(self.dir / 'best.json')
+        return True

@@ -1,0 +1,33 @@
+"""mt_learner.policy_folder: pruning of old policy files and the best policy so far."""
+import numpy as np
+
+from mt_learner.policy_folder import PolicyFolder
+
+
+def _save(folder, version):
+    folder.save({'format': 'x', 'v': version}, {'a': np.full(2, float(version))}, version)
+
+
+def test_old_versions_are_pruned_but_the_first_newest_and_every_nth_stay(tmp_path):
+    folder = PolicyFolder(tmp_path, 'swingup1', keep_every=3)
+    for v in range(1, 8):
+        _save(folder, v)
+    names = sorted(p.name for p in (tmp_path / 'policy').glob('policy_*.npz'))
+    assert names == ['policy_0001.npz', 'policy_0003.npz', 'policy_0006.npz',
+                     'policy_0007.npz']
+
+
+def test_best_npz_follows_the_best_greedy_return_only(tmp_path):
+    folder = PolicyFolder(tmp_path, 'swingup1', keep_every=0)
+    assert folder.best() is None
+    for v in (1, 2, 3):
+        _save(folder, v)
+    assert folder.record(1, -20.0) and folder.best()['version'] == 1
+    assert folder.record(2, -9.0)
+    assert not folder.record(3, -30.0), 'a worse policy does not replace the best'
+    assert not folder.record(0, 5.0), 'version 0 (initial distributions) has no file'
+    assert not folder.record(3, float('nan'))
+    best = folder.best()
+    assert best == {'version': 2, 'greedy_return': -9.0, 'file': 'policy/best.npz'}
+    with np.load(tmp_path / 'policy' / 'best.npz') as f:
+        np.testing.assert_array_equal(f['a'], [2.0, 2.0])
