@@ -321,7 +321,7 @@ class Transcription:
     """
 
     def __init__(self, problem: Problem, *, jit: Optional[bool] = None,
-                 ipopt_options: Optional[dict] = None):
+                 shoulder_sign: int = 0, ipopt_options: Optional[dict] = None):
         self.problem = p = problem
         n, N = p.n, p.ticks
         self.nx, self.nu = 2 * n, n
@@ -363,9 +363,17 @@ class Transcription:
             'x': w, 'p': ca.vertcat(ca.vec(offsets), tau, exact), 'f': cost,
             'g': ca.vec(defects)}, options)
         self.ng = self.nx * N
-        lim = p.torque_limit
-        self._lbu = np.tile(-lim, N)
-        self._ubu = np.tile(lim, N)
+        lower, upper = -p.torque_limit.copy(), p.torque_limit.copy()
+        #: +1 / -1: u1 may not go below / above -/+ REVERSAL_FRACTION of its limit (a single
+        #: push of one sign, no reversal counted by `shoulder_pushes`); 0: free
+        self.shoulder_sign = int(np.sign(shoulder_sign))
+        if self.shoulder_sign > 0:
+            lower[0] = -REVERSAL_FRACTION * p.torque_limit[0]
+        elif self.shoulder_sign < 0:
+            upper[0] = REVERSAL_FRACTION * p.torque_limit[0]
+        self.torque_bounds = (lower, upper)
+        self._lbu = np.tile(lower, N)
+        self._ubu = np.tile(upper, N)
         x, u = ca.MX.sym('x', self.nx), ca.MX.sym('u', self.nu)
         x_next = self.F(x, u)
         self.jacobians = ca.Function('AB', [x, u], [ca.jacobian(x_next, x),
@@ -395,7 +403,7 @@ class Transcription:
         lbx[N] = ubx[N] = target
         X = np.array(X, dtype=float)
         X[0], X[N] = p.x0, target
-        U = np.clip(U, -p.torque_limit, p.torque_limit)
+        U = np.clip(U, *self.torque_bounds)
         params = np.r_[np.asarray(offsets, dtype=float).reshape(-1), tau, 0.0 if tau > 0 else 1.0]
         sol = self.solver(x0=self.pack(X, U), p=params,
                           lbx=np.r_[lbx.reshape(-1), self._lbu],
@@ -661,6 +669,7 @@ class Result:
     max_feedback_correction: float  #: [N m] largest stabilising correction in the horizon
     starts: list  #: one dict per start: label, status, iterations, rounds, return, wall_s
     wall_s: float
+    shoulder_sign: int = 0  #: +-1: optimised as a single push (`optimal_return`)
 
     def summary(self) -> dict:
         """A JSON-ready dict of everything but the arrays."""
@@ -682,7 +691,8 @@ class Result:
                          'control_period_s': p.dt, 'substeps': p.substeps,
                          'torque_limit_Nm': p.torque_limit.tolist(), 'c1': p.c1, 'c2': p.c2,
                          'beta': p.beta, 'x0': p.x0.tolist(),
-                         'gravity': p.model.gravity},
+                         'gravity': p.model.gravity,
+                         'single_push_sign': self.shoulder_sign},
             'starts': self.starts, 'wall_s': self.wall_s,
         }
 
@@ -836,7 +846,7 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
                    seed: int = 0, warm_start=None, tail: float = DEFAULT_TAIL,
                    robot_overrides: Optional[dict] = None, x0=None,
                    guesses: Optional[Sequence[Guess]] = None, jit: Optional[bool] = None,
-                   log=None) -> Result:
+                   shoulder_sign: int = 0, log=None) -> Result:
     """The best discounted return of ``task_name`` (with task parameter ``overrides``) from
     its start state (or ``x0``) by multi-start trajectory optimisation (module docstring).
 
@@ -844,12 +854,14 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
     ``warm_start``: a greedy_rollout.csv path, its folder, or `read_rollout_csv`'s dict,
     used as one more initial guess (first); ``guesses``: more, own `Guess` objects.
     ``jit``: compile the derivatives to C (`Transcription`; None: if a compiler exists).
+    ``shoulder_sign`` +1 (or -1): the best *single push*, u1 >= -10 % of its limit (or
+    <= +10 %) on every tick, so no shoulder reversal is possible (`Transcription`).
     ``log(str)`` receives a line per start. Raises RuntimeError if no start converges.
     """
     started = time.perf_counter()
     problem = make_problem(task_name, overrides, horizon=horizon,
                            robot_overrides=robot_overrides, x0=x0)
-    tr = Transcription(problem, jit=jit)
+    tr = Transcription(problem, jit=jit, shoulder_sign=shoulder_sign)
     candidates: list[Guess] = []
     if warm_start is not None:
         rollout = warm_start if isinstance(warm_start, dict) else read_rollout_csv(warm_start)
@@ -899,7 +911,7 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
         states=states, torques=applied, label=guess.label, target=target,
         swingup_time=None if k_s is None else k_s * problem.dt, reversals=reversals,
         segments=segments, horizontal_time=horizontal, reversals_below_horizontal=below,
-        max_feedback_correction=correction, starts=report,
+        max_feedback_correction=correction, starts=report, shoulder_sign=tr.shoulder_sign,
         wall_s=round(time.perf_counter() - started, 3))
 
 
@@ -1007,6 +1019,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                              'rollout and print its own return')
     parser.add_argument('--out', type=pathlib.Path, metavar='DIR',
                         help='output folder (default runs/optimal-TASK-<time>)')
+    parser.add_argument('--single-push', action='store_true',
+                        help='only single pushes: u1 >= -10%% of its limit throughout, so the '
+                             'shoulder torque cannot reverse (is one push enough?)')
     parser.add_argument('--no-jit', action='store_true',
                         help='do not compile the derivatives to C (slower, no compiler needed)')
     args = parser.parse_args(argv)
@@ -1042,12 +1057,15 @@ def main(argv=None) -> int:
         rollout = read_rollout_csv(path)
     out = args.out or ROOT / 'runs' / f'optimal-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
-    print(f'{args.task} ({describe_overrides(args.overrides)}): horizon {args.horizon:g} s, '
+    print(f'{args.task} ({describe_overrides(args.overrides)})'
+          f'{" single push (u1 >= -10 % of its limit)" if args.single_push else ""}: '
+          f'horizon {args.horizon:g} s, '
           f'{args.starts} start(s){" + warm start" if rollout is not None else ""}, '
           f'seed {args.seed}', flush=True)
     result = optimal_return(args.task, args.overrides, horizon=args.horizon, starts=args.starts,
                             seed=args.seed, warm_start=rollout, tail=args.tail,
                             jit=False if args.no_jit else None,
+                            shoulder_sign=1 if args.single_push else 0,
                             log=lambda line: print(line, flush=True))
     summary = result.summary()
     summary['command'] = ' '.join(['python', 'scripts/optimal_reference.py', *sys.argv[1:]])

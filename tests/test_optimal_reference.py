@@ -108,6 +108,22 @@ def test_a_binding_torque_limit_costs_return():
     assert tight.return_ < free.return_ - 1e-3
 
 
+def test_single_push_bounds_the_shoulder_torque_on_one_side():
+    x0 = np.array([0.5, -1.0])  # moving towards upright too fast: the free optimum brakes
+    kwargs = dict(horizon=4.0, starts=1, x0=x0, tail=0.0, robot_overrides={'gravity': 0.0},
+                  jit=False)
+    free = opt.optimal_return('swingup1', {'torque_limit': [2.0]}, **kwargs)
+    results = {s: opt.optimal_return('swingup1', {'torque_limit': [2.0]}, shoulder_sign=s,
+                                     **kwargs) for s in (+1, -1)}
+    assert results[+1].torques[:, 0].min() >= -0.2 - 1e-9
+    assert results[-1].torques[:, 0].max() <= 0.2 + 1e-9
+    for s, result in results.items():
+        assert result.reversals == 0 and result.summary()['settings']['single_push_sign'] == s
+        assert result.return_ <= free.return_ + 1e-10
+    assert free.reversals >= 1  # brake, then stop the return swing
+    assert min(r.return_ for r in results.values()) < free.return_ - 1e-3
+
+
 def test_two_link_near_upright_approaches_its_linearised_lq_optimum():
     model = opt.make_problem('swingup2').model
     eps = 1e-6
