@@ -899,7 +899,7 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
     k_s = balanced_from(problem, states)
     reversals, segments = shoulder_pushes(problem, applied, k_s)
     above = np.flatnonzero(np.abs(dynamics.wrap_angle(states[:, 0])) < 0.5 * math.pi)
-    horizontal = None if above.size == 0 else float(above[0] * problem.dt)
+    horizontal = None if above.size == 0 else round(float(above[0] * problem.dt), 10)
     below = sum(1 for a, b in zip(segments, segments[1:])
                 if horizontal is None or b['start_s'] < horizontal)
     return Result(
@@ -909,7 +909,7 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
         math.exp(-problem.beta * N * problem.dt) if tail_ticks else 0.0,
         objective_return=-sol['objective'], t=np.arange(len(applied)) * problem.dt,
         states=states, torques=applied, label=guess.label, target=target,
-        swingup_time=None if k_s is None else k_s * problem.dt, reversals=reversals,
+        swingup_time=None if k_s is None else round(k_s * problem.dt, 10), reversals=reversals,
         segments=segments, horizontal_time=horizontal, reversals_below_horizontal=below,
         max_feedback_correction=correction, starts=report, shoulder_sign=tr.shoulder_sign,
         wall_s=round(time.perf_counter() - started, 3))
