@@ -4,6 +4,7 @@
     python scripts/optimal_reference.py swingup1 --set c2=0.075        # a paper variant
     python scripts/optimal_reference.py swingup2 --set torque_limit=[6.0,3.0]
     python scripts/optimal_reference.py swingup2 --warm-start runs/swingup2-...  # refine a run
+    python scripts/optimal_reference.py swingup2 --single-push   # no shoulder torque reversal
 
 What it computes: the best discounted return of an open-loop torque sequence from the task's
 start state (hanging at rest, q = (pi[, 0]), dq = 0), i.e. the value the learner's motion
@@ -30,20 +31,27 @@ infinite-horizon optimum up to how much better a trajectory could do by arriving
 T (exponentially little once T is well past the swing-up; check by a longer ``--horizon``).
 
 The angle cost wrap(q)^2 is non-smooth where a joint passes the bottom (q = pi mod 2 pi).
-Each solve therefore fixes the branch 2 pi m_k of every joint and tick, minimises the
-smooth cost c1 |q_k - 2 pi m_k|^2 (an upper bound of the true cost, equal to it when m_k is
-the nearest multiple), re-reads the branches from the solution and solves again until they
-no longer change (a majorise-minimise loop: the true cost never increases). Which way the
-pendulum turns (and how often it pumps) is left to multi-start: energy-pumping controllers
-of either direction and gain, linear interpolations to either upright, and seeded random
-torque sequences; the best local optimum is kept.
+Each start is first solved with a smoothed cost (a soft minimum of the distances to the two
+uprights around q, widths ``SMOOTHING``), then with the exact cost of fixed branches,
+c1 |q_k - 2 pi m_k|^2 (an upper bound of the true cost, equal to it when m_k is the
+nearest multiple), re-reading the branches from the solution until they no longer change
+(a majorise-minimise loop: the true cost never increases). If the optimum passes through
+another upright at rest before the target, it is solved again for that upright. Which way
+the pendulum turns (and how often it pumps) is left to multi-start: the best episodes of
+the task's own motion templates with their initial parameter distributions, energy-pumping
+controllers of either direction and gain, linear interpolations to either upright, and
+seeded random torque sequences; the best local optimum is kept. It is a local method:
+different seeds can find different optima (for swingup2 at (8, 4) N m seed 0 found a
+pumping -12.50, seed 1 a single push -10.70). ``--warm-start`` also takes an
+``optimal_torques.csv``, so an optimum can be carried to a neighbouring setting
+(continuation in the torque limit, c2, ...).
 
 The reported number is never the optimiser's objective: the optimal torques are run through
 `mt_sim.dynamics.step` (numpy) from the start state, and the project's reward
 (`mt_executor.smdp.reward_rate`, `discounted_integral`) is summed over the simulated ticks.
 Because the upright is unstable, a 1e-10 defect would grow by e^(lambda t) over seconds of
 open-loop simulation, so the simulation applies the optimal torques plus a time-varying LQR
-correction towards the optimised states (corrections of order 1e-9 N m, reported as
+correction towards the optimised states (corrections below 1e-10 N m, reported as
 ``max_feedback_correction``) and, after the horizon, a ``--tail`` of seconds of upright LQR
 hold (its reward, about 0, is included and reported). The CSV holds exactly the simulated
 states and the applied torques whose reward is the reported return.
@@ -68,9 +76,11 @@ import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
+import os  # noqa: E402
 import pathlib  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from typing import Optional, Sequence  # noqa: E402
 
@@ -304,6 +314,15 @@ def _lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
 _FB_Q_ANGLE, _FB_Q_SPEED, _FB_R = 10.0, 1.0, 0.01
 
 
+def _jit_directory() -> pathlib.Path:
+    """Where the JIT writes its C sources and libraries: a folder in the system's temporary
+    directory, not the working directory. casadi removes its files when it unloads them;
+    a killed run leaves them there, not in the repository."""
+    path = pathlib.Path(tempfile.gettempdir()) / 'mt-optref-jit'
+    path.mkdir(exist_ok=True)
+    return path
+
+
 class Transcription:
     """Direct multiple shooting of one `Problem` with IPOPT (built once, solved per start).
 
@@ -334,8 +353,10 @@ class Transcription:
         if self.jit:
             if compiler is None:
                 raise RuntimeError('jit=True needs a C compiler (gcc or cc) on PATH')
-            compiled = {'jit': True, 'compiler': 'shell', 'jit_options': {
-                'compiler': compiler, 'linker': compiler, 'flags': ['-O2']}}
+            scratch = _jit_directory()
+            compiled = {'jit': True, 'compiler': 'shell',
+                        'jit_options': {'compiler': compiler, 'linker': compiler,
+                                        'flags': ['-O2'], 'directory': f'{scratch}{os.sep}'}}
             x, u = ca.SX.sym('x', self.nx), ca.SX.sym('u', self.nu)
             F_nlp = ca.Function('F', [x, u], [self.F(x, u)], {**compiled, 'der_options': compiled})
         else:
@@ -604,6 +625,29 @@ def default_guesses(problem: Problem, tr: Transcription, count: int, seed: int) 
     return out
 
 
+def first_push(problem: Problem, U: np.ndarray) -> int:
+    """Sign of the first shoulder torque above ``REVERSAL_FRACTION`` of its limit (0: none)."""
+    big = np.flatnonzero(np.abs(U[:, 0]) > REVERSAL_FRACTION * problem.torque_limit[0])
+    return int(np.sign(U[big[0], 0])) if big.size else 0
+
+
+def mirror_guess(problem: Problem, guess: Guess) -> Guess:
+    """The mirror image of a guess, q -> 2 pi m - q (m keeps the start), dq -> -dq,
+    u -> -u: the chains are left-right symmetric, so it is as good as the original. Returns
+    the guess unchanged if the start state has no mirror image among its own branches."""
+    n = problem.n
+    shift = TWO_PI * np.round(problem.x0[:n] / math.pi)  # 2 pi m that maps x0 onto itself
+    mirrored_x0 = np.r_[shift - problem.x0[:n], -problem.x0[n:]]
+    if not np.allclose(mirrored_x0, problem.x0, atol=1e-12):
+        return guess
+
+    def flip(X):
+        return np.hstack([shift - X[:, :n], -X[:, n:]])
+
+    return Guess(guess.label + '-mirrored', flip(guess.X), -guess.U,
+                 flip(guess.target[None, :])[0])
+
+
 def read_rollout_csv(path) -> dict[str, np.ndarray]:
     """A greedy_rollout.csv (`mt_executor.rollout.write_rollout_csv`): t (K,), template (K,),
     q, dq, u (K, n) per control tick (state at the tick start, torque of the tick)."""
@@ -870,6 +914,9 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
     candidates += default_guesses(problem, tr, starts, seed)
     if not candidates:
         raise ValueError('no initial guess: give starts > 0, warm_start or guesses')
+    if tr.shoulder_sign:  # a single push: turn guesses that push the other way round
+        candidates = [mirror_guess(problem, g) if first_push(problem, g.U) == -tr.shoulder_sign
+                      else g for g in candidates]
     tail_ticks = int(round(tail / problem.dt))
     n, N = problem.n, problem.ticks
     best = None
@@ -1089,6 +1136,9 @@ def main(argv=None) -> int:
               f'{learned["duration_s"]:.2f} s (largest one-tick defect against mt_sim '
               f'{learned["max_step_defect"]:.1e}); optimum - learned = '
               f'{result.return_ - learned["return"]:+.6f}')
+        if learned['max_step_defect'] > 1e-6:
+            print('  (its rows do not follow this setting\'s dynamics: it was run with other '
+                  'parameters or torque limits, so its return here means little)')
     write_csv(out / 'optimal_torques.csv', result)
     write_plot(out / 'optimal.png', result)
     (out / 'optimal.json').write_text(json.dumps(summary, indent=2) + '\n')

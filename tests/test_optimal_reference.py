@@ -186,6 +186,21 @@ def test_mirrored_starts_reach_the_same_optimum():
     assert values[0] == pytest.approx(values[1], abs=1e-9)
 
 
+def test_mirrored_guess_is_the_mirror_trajectory_of_the_simulator():
+    problem = opt.make_problem('swingup2', {}, horizon=2.0)
+    rng = np.random.default_rng(2)
+    guess = opt.random_guess(problem, rng, +1, 0)
+    mirrored = opt.mirror_guess(problem, guess)
+    np.testing.assert_array_equal(mirrored.X[0], problem.x0)
+    states, _ = opt.simulate(problem, mirrored.U)
+    np.testing.assert_allclose(states, mirrored.X, atol=1e-9)
+    assert opt.project_return(problem, states[:-1, :2], mirrored.U) == pytest.approx(
+        opt.project_return(problem, guess.X[:-1, :2], guess.U), rel=1e-12)
+    assert opt.first_push(problem, mirrored.U) == -opt.first_push(problem, guess.U) != 0
+    np.testing.assert_allclose(mirrored.target, [2 * math.pi - guess.target[0], 0, 0, 0],
+                               atol=1e-12)
+
+
 def test_evaluator_reproduces_batch_rollout_returns(tmp_path):
     task = make_task('swingup1', balance_duration=1.0, max_peaks=2)
     problem = opt.make_problem('swingup1', {'balance_duration': 1.0, 'max_peaks': 2})
