@@ -12,6 +12,8 @@ import pathlib
 from mt_executor.evaluation import read_evaluation
 from mt_learner.policy_folder import PolicyFolder
 
+from _optima import fraction_of_optimum, known_optimum
+
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 
@@ -42,6 +44,7 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
     greedy = [float(r['greedy_return']) for r in curve]
     evaluation = read_evaluation(run_dir)
     final = evaluation.get('mean_return', greedy[-1] if greedy else None)
+    optimum = known_optimum(task, parameters)
     best_policy = None
     if replay is None and (run_dir / 'policy').is_dir():
         policies = PolicyFolder(run_dir, task)
@@ -60,6 +63,10 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'final_evaluation': evaluation,
         'best_greedy_return': max(greedy + ([final] if final is not None else []), default=None),
         'best_policy': best_policy,
+        'optimal_return': None if optimum is None else optimum['return'],
+        'optimum': None if optimum is None else optimum['folder'],
+        'final_fraction_of_optimum': None if optimum is None or final is None
+        else fraction_of_optimum(final, optimum['return']),
         'wall_s': round(wall_s, 2),
         'parameters': parameters,
     }
@@ -92,8 +99,12 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         ax.plot(episodes, [float(r['greedy_return']) for r in curve], 'o-', label='greedy')
         ax.plot(episodes, [float(r['mean_return']) for r in curve], '.--', alpha=0.7,
                 label='exploration mean')
+        optimal = _summary(run_dir).get('optimal_return')
+        if optimal is not None:
+            ax.axhline(optimal, color='k', lw=1, ls=':',
+                       label=f'optimum {optimal:.2f} (trajectory optimisation)')
         ax.set_xlabel('episodes')
-        ax.set_ylabel('return')
+        ax.set_ylabel('discounted return (first eval_horizon s)')
         ax.set_title(f'learning curve ({run_dir.name})')
         ax.grid(alpha=0.3)
         ax.legend()
@@ -149,6 +160,11 @@ def _interesting_end(spans) -> float:
     if len(spans) > 1 and spans[-1][1] - spans[-1][0] > 0.6 * total:
         return min(total, spans[-1][0] + 3.0)
     return total
+
+
+def _summary(run_dir: pathlib.Path) -> dict:
+    path = pathlib.Path(run_dir) / 'summary.json'
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def _template_names(run_dir: pathlib.Path) -> list[str]:

@@ -89,6 +89,7 @@ import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
 
 from mt_executor import smdp  # noqa: E402
+from mt_executor.evaluation import BALANCED_ANGLE, BALANCED_SPEED  # noqa: E402
 from mt_executor.tasks import make_task  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
 from mt_sim.robots import RobotModel, make_robot  # noqa: E402
@@ -98,8 +99,6 @@ TWO_PI = 2.0 * math.pi
 DEFAULT_HORIZON = 8.0  #: [s] optimised horizon, ends upright at rest
 DEFAULT_TAIL = 2.0  #: [s] upright LQR hold simulated after the horizon (reward ~0)
 DEFAULT_STARTS = 8  #: [-] initial guesses of the multi-start
-BALANCED_ANGLE = 0.1  #: [rad] |wrap(q_j)| below this ... (the project's success box)
-BALANCED_SPEED = 0.5  #: [rad/s] ... and |dq_j| below this: balanced
 REVERSAL_FRACTION = 0.1  #: [-] u1 counts for sign reversals when |u1| > this x its limit
 MAX_BRANCH_ROUNDS = 10  #: [-] re-solves with updated angle branches (module docstring)
 MAX_ITERATIONS = 1000  #: [-] IPOPT iterations per solve
