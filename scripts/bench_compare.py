@@ -26,6 +26,7 @@ import concurrent.futures as cf
 import json
 import os
 import pathlib
+import re
 import sys
 import time
 
@@ -45,9 +46,10 @@ LAST = 10  #: the worst greedy return of the last LAST policies is reported
 
 
 def parse_task(spec: str) -> tuple[str, list[str]]:
-    """'swingup1:c2=0.075,torque_limit=[4.0]' -> ('swingup1', ['c2=0.075', ...])."""
+    """'swingup2:c2=0.075,torque_limit=[6.0,3.0]' -> ('swingup2', ['c2=0.075',
+    'torque_limit=[6.0,3.0]']): commas inside brackets belong to the value."""
     name, _, sets = spec.partition(':')
-    return name, [s for s in sets.split(';' if ';' in sets else ',') if s] if sets else []
+    return name, [s for s in re.split(r',(?![^\[]*\])', sets) if s]
 
 
 def one_run(task_spec: str, method: str, seed: int, out: str, iterations: int | None,

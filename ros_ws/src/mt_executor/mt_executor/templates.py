@@ -235,11 +235,16 @@ class SigmoidFall(DurationTemplate):
     for two, and its state is extended by u_t. The sign of the peak then comes from u_t, so
     m2 and m4 share this form. Without it (m0, which starts the episode at rest) a_j is a
     parameter: (a, o, d) or (a_1, o_1, a_2, o_2, d), and u_j(0) = a_j tanh(o_j / (2 d)).
+
+    ``one_sided`` (m0): the torque ends at its zero crossing instead of overshooting,
+    u_j(t) = a_j tanh(max(o_j - t, 0) / (2 d)): the template is the descending half of one
+    peak and never the start of the next one of opposite sign (that is a template of its own).
     """
 
     def __init__(self, name, num_joints, lower, upper, init_mean, init_std, *,
-                 amplitude_from_start: bool, **kwargs):
+                 amplitude_from_start: bool, one_sided: bool = False, **kwargs):
         self.amplitude_from_start = bool(amplitude_from_start)
+        self.one_sided = bool(one_sided)
         if self.amplitude_from_start:
             names = _channel_names(('o',), num_joints) + ['d']
             kwargs.setdefault('extended', True)
@@ -260,7 +265,8 @@ class SigmoidFall(DurationTemplate):
             return np.asarray(u_start, dtype=float) * ratio
         a = theta[:, 0:2 * n:2]
         o = theta[:, 1:2 * n:2]
-        return a * np.tanh((o - t) / (2.0 * d))
+        left = np.maximum(o - t, 0.0) if self.one_sided else o - t
+        return a * np.tanh(left / (2.0 * d))
 
 
 class LinearController(DurationTemplate):

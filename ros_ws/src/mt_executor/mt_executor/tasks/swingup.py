@@ -168,11 +168,11 @@ def build(name: str, config: dict, table) -> SwingupTask:
 
     # m0: a_j, o_j per joint, then d
     m0 = SigmoidFall(
-        'm0', n, amplitude_from_start=False,
-        lower=np.r_[per_channel(a2_low * 3 * U, 0.05), 0.05],
-        upper=np.r_[per_channel(3 * U, 3.0), 2.0],
-        init_mean=np.r_[per_channel(np.r_[1.5, np.zeros(n - 1)] * U, 0.45), 0.45],
-        init_std=np.r_[per_channel(np.r_[0.4, np.full(n - 1, 0.4)] * U, 0.12), 0.12],
+        'm0', n, amplitude_from_start=False, one_sided=True,
+        lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
+        upper=np.r_[per_channel(U, 3.0), 2.0],
+        init_mean=np.r_[per_channel(np.r_[0.9, np.zeros(n - 1)] * U, 0.9), 0.45],
+        init_std=np.r_[per_channel(np.r_[0.15, np.full(n - 1, 0.4)] * U, 0.2), 0.12],
         angle_features=features, state_scale=scale,
         description='start: descending half of a positive peak')
 
