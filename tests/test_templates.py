@@ -182,3 +182,17 @@ def test_sine_cosine_angles_are_continuous_at_the_bottom():
     wrapped = make_task('swingup2').templates[0].state(q, np.ones((2, 2)), np.zeros((2, 2)))
     assert abs(wrapped[0, 0] - wrapped[1, 0]) > 6.0  # the wrap jumps by 2 pi there
     assert make_task('swingup2_flat', angle_features='sincos').templates[0].state_dim == 6
+
+
+def test_start_template_ends_at_its_zero_crossing_and_stays_within_the_limit():
+    from mt_executor.tasks import make_task
+    task = make_task('swingup2', torque_limit=[6.0, 3.0])
+    m0 = task.templates[0]
+    np.testing.assert_allclose(m0.upper[[0, 2]], [6.0, 3.0])  # heights a_j <= U_j
+    theta = np.array([[6.0, 0.3, -3.0, 0.2, 0.8]])  # zero crossings before the end (0.8 s)
+    t = np.linspace(0.0, 0.8, 81)
+    u = np.vstack([m0.torque(None, None, np.array([ti]), theta, None) for ti in t])
+    assert np.all(u[:, 0] >= 0) and np.all(u[:, 1] <= 0), 'no overshoot to the other sign'
+    np.testing.assert_array_equal(u[t > 0.3 + 1e-9, 0], 0.0)
+    np.testing.assert_array_equal(u[t > 0.2 + 1e-9, 1], 0.0)
+    assert u[0, 0] == pytest.approx(6.0 * np.tanh(0.3 / 1.6))

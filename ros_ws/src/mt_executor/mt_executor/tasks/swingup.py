@@ -41,30 +41,39 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   the pendulum cannot be lifted directly and must be swung up (the paper's "number of
   swing-up motions" to learn); with 3 N m, m0 and one more peak can bring it up (found
   by search; random initial episodes mostly need two or more peaks), and the
-  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (10, 5) N m:
-  below the shoulder's 14.7 N m, so it must swing too, while the elbow can hold its own
-  link (4.9 N m) and help catch the top.
+  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (6, 3) N m,
+  chosen with `scripts/optimal_reference.py` so that the best swing-up pumps as in the
+  paper's Figure 4: with (10, 5) or (8, 4) N m the optimum is a single shoulder push
+  (-9.26 at (10, 5)), from (7, 3.5) N m down it reverses the shoulder torque before
+  balancing. At (6, 3) the optimum (-12.84) pushes +6 N m for 0.5 s, then -6 N m for 1.6 s,
+  and the best swing-up without a reversal costs 24 % more (-15.94), so pumping clearly
+  pays; (6, 3) keeps the (10, 5) ratio of shoulder to elbow. (10, 5) N m stays available as
+  ``torque_limit=[10.0, 5.0]``.
 - c1 = 1 [1/(rad^2 s)] (the paper does not give c1; x is the vector of wrapped joint
   angles), c2 = 0.025 default with the paper's variants 0.005, 0.025, 0.075
   (``make_task('swingup1', c2=0.075)``).
 - Control period 10 ms (the simulator's default): the sigmoid templates last 0.1-2 s,
   i.e. 10-200 ticks, and 10 ms keeps the PD balancer's zero-order hold harmless.
-- Bounds: heights a in [0, U] for the ascending templates (U the joint's limit; beyond U
-  the torque only saturates) and [0, 3 U] for m0 (its torque at t = 0 is
-  a tanh(o / 2d), about half of a for o ~ d); offsets o in [0.05, 3] (m1/m3, unitless
-  shape factor: the rise reaches tanh(3 o) of a) and [0.05, 3] s (m0, m2, m4: the zero
-  crossing); durations d in [0.05, 2] s; balancer gains k1 in [0, 60] N m/rad, k2 in
-  [0, 20] N m s/rad (2-link: every gain in [-150, 150] resp. [-50, 50]).
+- Bounds: heights a in [0, U] (U the joint's limit; beyond U the torque only saturates;
+  the elbow's a_2 in [-U_2, U_2]) for every template with a height, m0 included (Table 1's
+  a_i is the height of the peak); offsets o in [0.05, 3] (m1/m3, unitless shape factor:
+  the rise reaches tanh(3 o) of a) and [0.05, 3] s (m0, m2, m4: the zero crossing);
+  durations d in [0.05, 2] s; balancer gains k1 in [0, 60] N m/rad, k2 in [0, 20]
+  N m s/rad (2-link: every gain in [-150, 150] resp. [-50, 50]). m0 is one-sided: its
+  torque ends at the zero crossing (`SigmoidFall` ``one_sided``) instead of overshooting
+  into a push of the other sign, which is the next template's job; earlier versions let
+  m0 reach 3 U and overshoot, so m0 alone did the work of a peak.
 - Initial Gaussians: the pendulum's natural half period at the bottom is
   pi / sqrt(4.9 / (1/3)) = 0.82 s (1-link), so peaks of about that length, pushing at
-  most of the limit: m0 a = 1.5 U, o = d = 0.45 s; m1/m3 a = 0.8 U, o = 0.5, d = 0.4 s;
-  m2/m4 o = d = 0.3 s. Standard deviations: heights 0.4 U (m0) and 0.25 U (m1/m3;
-  the elbow's a_2 0.4 U_2 resp. 0.3 U_2 around 0), offsets and durations 0.1-0.15 s.
-  Measured with `mt_sim` (800 episodes): 13 % of the initial swingup1 episodes and 6 %
-  of the swingup2 ones already end balanced (|q| < 0.1 rad, |dq| < 0.5 rad/s), most after
-  two or more peaks, while the best returns are far from the optimum (swingup1 best
-  -8.9 against about -7.9 for m0, m3, m4, m5 tuned by search; swingup2 -17 against
-  about -11.6), so there is something to learn and something to learn from.
+  most of the limit: m0 a = 0.9 U, o = 0.9 s, d = 0.45 s (torque 0.69 U at the start,
+  0.41 U at the end); m1/m3 a = 0.8 U, o = 0.5, d = 0.4 s; m2/m4 o = d = 0.3 s. Standard
+  deviations: heights 0.15 U (m0) and 0.25 U (m1/m3; the elbow's a_2 0.4 U_2 resp.
+  0.3 U_2 around 0), offsets and durations 0.1-0.2 s. Measured with `mt_sim` (800
+  episodes): 15 % of the initial swingup1 episodes end balanced (|q| < 0.1 rad,
+  |dq| < 0.5 rad/s), most after two or more peaks, best -8.81 against the optimum -7.88;
+  of the swingup2 ones at (6, 3) N m only 0.2 % (best -27.7 against -12.84; at
+  (10, 5) N m 6 %, best -15.3 against -9.26): there is something to learn, and for
+  swingup2 little to learn from at first.
   m5: the rounded LQR gain of the linearised
   upright pendulum (Q = diag(1, 0.1), R = 0.025: k = (12.9, 3.5)), mean (13, 3.5) with
   std (3, 1). 2-link m5: rounded LQR gains of the linearised double pendulum
@@ -89,7 +98,7 @@ M0, M1, M2, M3, M4, M5 = range(6)
 NEXT_PEAK = {M0: M3, M3: M4, M4: M1, M1: M2, M2: M3}
 DESCENDING = (M0, M2, M4)
 
-TORQUE_LIMIT = {1: (3.0,), 2: (10.0, 5.0)}  #: [N m] per joint
+TORQUE_LIMIT = {1: (3.0,), 2: (6.0, 3.0)}  #: [N m] per joint (see the module docstring)
 ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
