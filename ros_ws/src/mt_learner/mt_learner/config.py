@@ -60,7 +60,7 @@ __all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'config_from_parameters']
 PARAMETER_FIELDS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
                     'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
                     'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate',
-                    'max_neighbors', 'warm_start', 'tree_target')
+                    'max_neighbors', 'warm_start', 'tree_target', 'cold_targets')
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,9 @@ class LearnerConfig:
         warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
+        cold_targets: the first FQI targets without a previous policy: ``'rewards'``
+            (Eq. 4 with V = 0: every continuation worth 0) or ``'returns'`` (the discounted
+            reward each row's episode really collected from there on, ``TemplateData.returns``).
     """
 
     kernel: str = 'tree'
@@ -147,12 +150,16 @@ class LearnerConfig:
     cov_floor: float = 0.01
     warm_start: bool = True
     tree_target: str = 'value'
+    cold_targets: str = 'rewards'
 
     def __post_init__(self):
         if self.kernel not in ('tree', 'gauss'):
             raise ValueError(f"kernel must be 'tree' or 'gauss', got {self.kernel!r}")
         if self.weighting not in ('optimized', 'tau'):
             raise ValueError(f"weighting must be 'optimized' or 'tau', got {self.weighting!r}")
+        if self.cold_targets not in ('rewards', 'returns'):
+            raise ValueError(f"cold_targets must be 'rewards' or 'returns', got "
+                             f"{self.cold_targets!r}")
         if self.tree_target not in ('value', 'target'):
             raise ValueError(f"tree_target must be 'value' or 'target', got {self.tree_target!r}")
         positive = ('beta', 'eta', 'eta_exp', 'gauss_cutoff', 'softmax_temperature')

@@ -178,7 +178,7 @@ class LearnerNode(Node):
                                       'never was; learning from what is there')
         started = time.monotonic()
         try:
-            datasets = build_datasets(self.store, self.task.templates)
+            datasets = build_datasets(self.store, self.task.templates, self.task.beta)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
                                 previous=self.policy)
         except ValueError as error:  # bad data must not kill the node; the data stay logged

@@ -135,16 +135,18 @@ class RunStore:
             f.close()
 
 
-def build_datasets(store: RunStore, templates) -> list:
+def build_datasets(store: RunStore, templates, beta: float) -> list:
     """One `TemplateData` per template from the logged transitions.
 
     ``templates`` are the task's motion templates (`mt_executor.templates.MotionTemplate`):
     their ``state(q, dq, u_last)`` maps the logged next joint state into each template's own
-    state space, so the log itself stays task-independent.
+    state space, so the log itself stays task-independent. ``beta`` [1/s] discounts the
+    Monte-Carlo returns (`monte_carlo_returns`).
     """
     from mt_learner.data import TemplateData
 
     n_templates = len(templates)
+    returns = monte_carlo_returns(store.transitions, beta)
     datasets = []
     for p, template in enumerate(templates):
         rows = store.records_for(p)
@@ -165,5 +167,23 @@ def build_datasets(store: RunStore, templates) -> list:
                        for k in np.flatnonzero(allowed.any(axis=0))}
         datasets.append(TemplateData(column('state'), column('params'), column('reward'),
                                      column('duration'), terminal, allowed,
-                                     {int(k): v for k, v in next_states.items()}))
+                                     {int(k): v for k, v in next_states.items()},
+                                     np.array([returns[(r['episode_id'], r['decision_index'])]
+                                               for r in rows])))
     return datasets
+
+
+def monte_carlo_returns(transitions: dict, beta: float) -> dict:
+    """(episode_id, decision_index) -> the discounted reward the episode collected from that
+    decision on: r_k + exp(-beta d_k) (r_k+1 + ...). The sum stops (0) after a terminal
+    transition, a time limit, or where the episode's next transition is missing or diverged
+    (not learned from)."""
+    out = {}
+    for key in sorted(transitions, reverse=True):  # within an episode: last decision first
+        r = transitions[key]
+        after = out.get((key[0], key[1] + 1), 0.0)
+        if r['terminal'] or r.get('truncated', False):
+            after = 0.0
+        reward = r['reward'] if not r['diverged'] and np.isfinite(r['reward']) else 0.0
+        out[key] = float(reward + np.exp(-beta * r['duration']) * after)
+    return out
