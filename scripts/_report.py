@@ -99,12 +99,14 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         ax.plot(episodes, [float(r['greedy_return']) for r in curve], 'o-', label='greedy')
         ax.plot(episodes, [float(r['mean_return']) for r in curve], '.--', alpha=0.7,
                 label='exploration mean')
-        optimal = _summary(run_dir).get('optimal_return')
+        summary = _summary(run_dir)
+        optimal = summary.get('optimal_return')
         if optimal is not None:
             ax.axhline(optimal, color='k', lw=1, ls=':',
                        label=f'optimum {optimal:.2f} (trajectory optimisation)')
         ax.set_xlabel('episodes')
-        ax.set_ylabel('discounted return (first eval_horizon s)')
+        horizon = summary.get('parameters', {}).get('eval_horizon')
+        ax.set_ylabel(f'discounted return (first {horizon:g} s)' if horizon else 'return')
         ax.set_title(f'learning curve ({run_dir.name})')
         ax.grid(alpha=0.3)
         ax.legend()
