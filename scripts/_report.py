@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import pathlib
 
 from mt_executor.evaluation import read_evaluation
 from mt_learner.policy_folder import PolicyFolder
 
+import _optima
 from _optima import fraction_of_optimum, known_optimum
 
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
@@ -119,6 +121,9 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
     if not rollouts:
         return written
     names = _template_names(run_dir)
+    optimal = _optimal_trajectory(run_dir) if len(rollouts) == 1 else None
+    if optimal is not None:
+        optimal = _same_direction(optimal, next(iter(rollouts.values())))
     for kind, prefix, unit in (('torques', 'u', 'torque [N m]'),
                                ('angles', 'q', 'angle [rad] (0, ±2π: upright)')):
         fig, axes = plt.subplots(len(rollouts), 1, figsize=(8, 1.0 + 2.8 * len(rollouts)),
@@ -126,8 +131,12 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         for ax, (condition, data) in zip(axes[:, 0], rollouts.items()):
             t = data['t']
             channels = sorted(k for k in data if k[0] == prefix and k[1:].isdigit())
-            for k in channels:
-                ax.plot(t, data[k], label=k)
+            lines = {k: ax.plot(t, data[k], label=k)[0] for k in channels}
+            if optimal is not None:  # the trajectory-optimisation optimum, same axes
+                for k in channels:
+                    if k in optimal:
+                        ax.plot(optimal['t'], optimal[k], ls=':', lw=1.2,
+                                color=lines[k].get_color(), label=f'{k} optimum')
             spans = _template_spans(t, data['template'])
             shown_end = _interesting_end(spans)
             colours = plt.get_cmap('tab10')
@@ -146,6 +155,8 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
                 ax.set_title(condition, loc='left', fontsize=9)
         axes[-1, 0].set_xlabel('time [s]')
         what = 'torques and motion templates' if kind == 'torques' else 'joint angles'
+        if optimal is not None:
+            what += ', dotted: the optimum'
         fig.suptitle(f'greedy policy: {what} ({run_dir.name}; axis cut 3 s into a long '
                      f'final template)', fontsize=9)
         fig.tight_layout(rect=(0, 0, 1, 0.95))
@@ -162,6 +173,32 @@ def _interesting_end(spans) -> float:
     if len(spans) > 1 and spans[-1][1] - spans[-1][0] > 0.6 * total:
         return min(total, spans[-1][0] + 3.0)
     return total
+
+
+def _optimal_trajectory(run_dir: pathlib.Path) -> dict | None:
+    """{column: values} of the stored optimum of the run's problem (results/optimal)."""
+    folder = _summary(run_dir).get('optimum')
+    path = _optima.ROOT / folder / 'optimal_torques.csv' if folder else None
+    if path is None or not path.exists():
+        return None
+    with open(path, newline='') as f:
+        rows = list(csv.DictReader(f))
+    return {k: [float(r[k]) for r in rows] for k in rows[0]} if rows else None
+
+
+def _same_direction(optimal: dict, rollout: dict) -> dict:
+    """The optimum mirrored (q1 -> 2 pi - q1, q2 -> -q2, u -> -u) if the rollout ends at the
+    other upright (q1 near 0 instead of 2 pi, or back): by symmetry both are optimal."""
+    end, opt_end = rollout['q1'][-1], optimal['q1'][-1]
+    if abs(opt_end - end) <= abs(2 * math.pi - opt_end - end):
+        return optimal
+    out = {'t': optimal['t']}
+    for k, v in optimal.items():
+        if k == 'q1':
+            out[k] = [2 * math.pi - x for x in v]
+        elif k != 't':
+            out[k] = [-x for x in v]
+    return out
 
 
 def _summary(run_dir: pathlib.Path) -> dict:
