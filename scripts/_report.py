@@ -9,6 +9,7 @@ import csv
 import json
 import math
 import pathlib
+import re
 
 from mt_executor.evaluation import read_evaluation
 from mt_learner.policy_folder import PolicyFolder
@@ -17,6 +18,20 @@ import _optima
 from _optima import fraction_of_optimum, known_optimum
 
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
+LAST = 10  #: summaries report the worst greedy return of the last LAST policies
+
+
+def parse_task_spec(spec: str) -> tuple[str, list[str]]:
+    """'swingup2:c2=0.075,torque_limit=[6.0,3.0]' -> ('swingup2', ['c2=0.075',
+    'torque_limit=[6.0,3.0]']): commas inside brackets belong to the value."""
+    name, _, sets = spec.partition(':')
+    return name, [s for s in re.split(r',(?![^\[]*\])', sets) if s]
+
+
+def policy_returns(greedy: list[float], final: float | None) -> list[float]:
+    """The greedy return of every policy of a run: policy k - 1 in curve row k (the greedy
+    episode of batch k - 1), then the final policy's evaluation."""
+    return list(greedy) + ([final] if final is not None else [])
 
 
 def read_curve(run_dir: pathlib.Path) -> list[dict]:
@@ -63,7 +78,8 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'episodes': int(curve[-1]['episodes']) if curve else 0,
         'final_greedy_return': final,
         'final_evaluation': evaluation,
-        'best_greedy_return': max(greedy + ([final] if final is not None else []), default=None),
+        'best_greedy_return': max(policy_returns(greedy, final), default=None),
+        f'worst_of_last_{LAST}': min(policy_returns(greedy, final)[-LAST:], default=None),
         'best_policy': best_policy,
         'optimal_return': None if optimum is None else optimum['return'],
         'optimum': None if optimum is None else optimum['folder'],

@@ -26,7 +26,6 @@ import concurrent.futures as cf
 import json
 import os
 import pathlib
-import re
 import sys
 import time
 
@@ -36,27 +35,21 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
+import _report  # noqa: E402
 import run_graph  # noqa: E402
 
 ROOT = _env.ROOT
 METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}
 DEFAULT_TASKS = ['swingup1:c2=0.025', 'swingup1:c2=0.075', 'swingup2']
 PAPER_RATIO = {'swingup1:c2=0.075': 0.79, 'swingup2': 0.54}
-LAST = 10  #: the worst greedy return of the last LAST policies is reported
-
-
-def parse_task(spec: str) -> tuple[str, list[str]]:
-    """'swingup2:c2=0.075,torque_limit=[6.0,3.0]' -> ('swingup2', ['c2=0.075',
-    'torque_limit=[6.0,3.0]']): commas inside brackets belong to the value."""
-    name, _, sets = spec.partition(':')
-    return name, [s for s in re.split(r',(?![^\[]*\])', sets) if s]
+LAST = _report.LAST
 
 
 def one_run(task_spec: str, method: str, seed: int, out: str, iterations: int | None,
             extra: list[str]) -> dict:
     """Learn one (task, method, seed) in this process; returns the pure loop's summary."""
     import _pure_loop
-    name, sets = parse_task(task_spec)
+    name, sets = _report.parse_task_spec(task_spec)
     argv = [name, '--seed', str(seed), '--out', out, *METHODS[method],
             *[x for s in sets + extra for x in ('--set', s)]]
     if iterations is not None:
@@ -80,9 +73,8 @@ def episodes_to_90(curve: list[dict], final: float) -> int | None:
 
 
 def greedy_returns(run: dict) -> list[float]:
-    """The greedy return of every policy of a run: policy k - 1 in curve row k (the greedy
-    episode of batch k - 1), then the final policy's evaluation."""
-    return [r['greedy_return'] for r in run['curve']] + [run['evaluation']['mean_return']]
+    return _report.policy_returns([r['greedy_return'] for r in run['curve']],
+                                  run['evaluation']['mean_return'])
 
 
 def row_stats(runs: list[dict]) -> dict:

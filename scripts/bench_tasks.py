@@ -1,11 +1,15 @@
 """What the graph achieves: full runs of the paper's tasks through the real launcher.
 
     python scripts/bench_tasks.py                       # swingup1 x seeds 0-2, swingup2 x 0-2, balance2
-    python scripts/bench_tasks.py --tasks swingup2 --seeds 0
+    python scripts/bench_tasks.py --tasks swingup2 --seeds 0 1 2 3 4 --jobs 2
+    python scripts/bench_tasks.py --tasks swingup1:c2=0.005 swingup1:c2=0.075 --seeds 0
     python scripts/bench_tasks.py --flat                # the flat LAWER baseline on the same tasks
 
-For every run it prints the final greedy return, whether the final greedy policy succeeds
-and where the wall time went:
+A task is ``NAME[:PARAM=VALUE,...]`` (task parameters as for ``run_graph.py --set``). For
+every run it prints the final greedy return, the best and the worst of the last 10 policies'
+greedy returns, the optimal reference where one is stored (results/optimal) and the final
+return as a fraction of it (1 = optimal), whether the final greedy policy succeeds and where
+the wall time went:
 - success is read from the run's evaluation.json (mt_executor.evaluation): swing-ups
   succeed when, at the end of the greedy episode, |q| < 0.1 rad and
   |dq| < 0.5 rad/s for every joint;
@@ -15,11 +19,13 @@ and where the wall time went:
 - time: learning = the learner's update times (timing.jsonl); rollouts = the same batches
   simulated by the pure cores in this process (mt_sim + mt_executor, no ROS), scaled to the
   run's batches; messaging = the rest of the wall time (DDS, process start, waiting).
-Run folders go to runs/bench-<time>/.
+  With ``--jobs`` above 1 the runs share the cores, so the times grow.
+Run folders go to runs/bench-<time>/ with bench_tasks.json.
 """
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import os
 import pathlib
@@ -35,7 +41,7 @@ import numpy as np  # noqa: E402
 
 import _report  # noqa: E402
 from mt_executor.rollout import BatchRollout, InitialPolicy  # noqa: E402
-from mt_executor.tasks import make_task  # noqa: E402
+from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
 
 ROOT = _env.ROOT
@@ -43,9 +49,10 @@ DEFAULT = [('swingup1', s) for s in (0, 1, 2)] + [('swingup2', s) for s in (0, 1
     [('balance2', 0)]
 
 
-def pure_batch_seconds(task_name: str, flat: bool) -> float:
+def pure_batch_seconds(task_name: str, parameters: dict) -> float:
     """Wall time of one batch of the initial policy, simulated without ROS."""
-    task = make_task(task_name, flat=flat)
+    names = task_parameters(task_name)
+    task = make_task(task_name, **{k: v for k, v in parameters.items() if k in names})
     model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
     started = time.perf_counter()
     rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
@@ -68,27 +75,34 @@ def strategy(data: dict, torque_limit) -> dict:
             'strategy': 'ankle' if hip < 0.1 else 'ankle-hip'}
 
 
-def run_one(task: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str]) -> dict:
+def run_one(spec: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str],
+            domain_id: int) -> dict:
+    task, sets = _report.parse_task_spec(spec)
     # A domain of its own, so that other graphs on this machine cannot cross-talk with it.
-    domain = ['--domain-id', str(50 + os.getpid() % 50)] if '--domain-id' not in extra else []
+    domain = ['--domain-id', str(domain_id)] if '--domain-id' not in extra else []
     cmd = [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), task, '--seed', str(seed),
-           '--out', str(out), *(['--flat'] if flat else []), *domain, *extra]
+           '--out', str(out), *(['--flat'] if flat else []), *domain,
+           *[x for s in sets for x in ('--set', s)], *extra]
     print(f'$ {" ".join(cmd[1:])}', flush=True)
     started = time.monotonic()
     result = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wall = time.monotonic() - started
     if result.returncode != 0:
-        return {'task': task, 'seed': seed, 'error': result.stdout[-2000:]}
+        return {'task': spec, 'seed': seed, 'error': result.stdout[-2000:]}
     summary = json.loads((out / 'summary.json').read_text())
     evaluation = summary['final_evaluation']['conditions']
     rollouts = _report.read_rollouts(out)
     learning = sum(json.loads(line)['update_s']
                    for line in (out / 'timing.jsonl').read_text().splitlines())
     batches = summary['iterations'] + 1  # + the final evaluation batch (greedy only: less)
-    rollout_s = pure_batch_seconds(task, flat) * batches
-    row = {'task': task, 'seed': seed, 'flat': flat, 'iterations': summary['iterations'],
+    rollout_s = pure_batch_seconds(task, summary['parameters']) * batches
+    row = {'task': spec, 'seed': seed, 'flat': flat, 'iterations': summary['iterations'],
+           'c2': summary['parameters'].get('c2'),
            'final_return': summary['final_greedy_return'],
-           'best_return': summary['best_greedy_return'], 'wall_s': round(wall, 1),
+           'best_return': summary['best_greedy_return'],
+           'worst_last': summary[f'worst_of_last_{_report.LAST}'],
+           'optimal_return': summary['optimal_return'],
+           'fraction': summary['final_fraction_of_optimum'], 'wall_s': round(wall, 1),
            'learning_s': round(learning, 1), 'rollouts_s': round(rollout_s, 1),
            'messaging_s': round(wall - learning - rollout_s, 1), 'conditions': {}}
     limits = summary['parameters']['torque_limit']
@@ -103,11 +117,38 @@ def run_one(task: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str
     return row
 
 
+def _number(value, width: int, digits: int = 2) -> str:
+    return f'{value:>{width}.{digits}f}' if value is not None else f'{"--":>{width}}'
+
+
+def print_table(rows: list[dict]) -> None:
+    print(f'\n{"task":24} {"c2":>6} {"seed":>4} {"final":>8} {"best":>8} {"optimum":>8} '
+          f'{"fraction":>8} {"worst10":>8} {"ok":>4} {"wall s":>7} {"learn":>6} {"roll":>6} '
+          f'{"msg":>6}  details')
+    for r in rows:
+        if 'error' in r:
+            print(f'{r["task"]:24} {"":>6} {r["seed"]:>4}  FAILED: {r["error"][-300:]}')
+            continue
+        details = '; '.join(
+            f'{c}: {v.get("strategy", "")} hip {v.get("max_hip_rad", "")} '
+            f'{"fell" if v["fallen"] else ""}'.strip() for c, v in r['conditions'].items()) \
+            if r['task'].startswith('balance2') else ''
+        print(f'{r["task"]:24} {_number(r["c2"], 6, 3)} {r["seed"]:>4} '
+              f'{_number(r["final_return"], 8)} {_number(r["best_return"], 8)} '
+              f'{_number(r["optimal_return"], 8)} {_number(r["fraction"], 8, 3)} '
+              f'{_number(r["worst_last"], 8)} {"yes" if r["success"] else "NO":>4} '
+              f'{r["wall_s"]:>7.0f} {r["learning_s"]:>6.0f} {r["rollouts_s"]:>6.0f} '
+              f'{r["messaging_s"]:>6.0f}  {details}')
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--tasks', nargs='*', help='tasks (default: all three)')
+    parser.add_argument('--tasks', nargs='*', help='tasks, NAME[:PARAM=VALUE,...] '
+                        '(default: all three)')
     parser.add_argument('--seeds', nargs='*', type=int, help='seeds (default 0 1 2; balance2 0)')
     parser.add_argument('--flat', action='store_true', help='flat LAWER baseline')
+    parser.add_argument('--jobs', type=int, default=1, help='runs at a time, each in its own '
+                        'ROS domain (default 1)')
     parser.add_argument('extra', nargs='*', help='passed to run_graph.py after --, '
                         'e.g. -- --iterations 10')
     args = parser.parse_args()
@@ -116,25 +157,17 @@ def main() -> int:
         runs = [(t, s) for t in (args.tasks or ['swingup1', 'swingup2', 'balance2'])
                 for s in (args.seeds if args.seeds is not None else (0, 1, 2))]
     folder = ROOT / 'runs' / f'bench-{time.strftime("%Y%m%d-%H%M%S")}'
-    rows = []
-    for task, seed in runs:
-        row = run_one(task, seed, args.flat, folder / f'{task}{"-flat" if args.flat else ""}-s{seed}',
-                      args.extra)
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-    print(f'\n{"task":10} {"seed":>4} {"iters":>5} {"final":>9} {"best":>9} {"ok":>4} '
-          f'{"wall s":>7} {"learn":>6} {"roll":>6} {"msg":>6}  details')
-    for r in rows:
-        if 'error' in r:
-            print(f'{r["task"]:10} {r["seed"]:>4}  FAILED: {r["error"][-300:]}')
-            continue
-        details = '; '.join(
-            f'{c}: {v.get("strategy", "")} hip {v.get("max_hip_rad", "")} '
-            f'{"fell" if v["fallen"] else ""}'.strip() for c, v in r['conditions'].items()) \
-            if r['task'] == 'balance2' else ''
-        print(f'{r["task"]:10} {r["seed"]:>4} {r["iterations"]:>5} {r["final_return"]:>9.2f} '
-              f'{r["best_return"]:>9.2f} {"yes" if r["success"] else "NO":>4} {r["wall_s"]:>7.0f} '
-              f'{r["learning_s"]:>6.0f} {r["rollouts_s"]:>6.0f} {r["messaging_s"]:>6.0f}  {details}')
+    suffix = '-flat' if args.flat else ''
+    with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(
+            run_one, spec, seed, args.flat,
+            folder / f'{spec.replace(":", "-").replace("=", "").replace(",", "-")}{suffix}-s{seed}',
+            args.extra, 50 + (os.getpid() + i) % 50) for i, (spec, seed) in enumerate(runs)]
+        rows = []
+        for future in futures:  # in the order asked, each printed when it is there
+            rows.append(future.result())
+            print(json.dumps(rows[-1]), flush=True)
+    print_table(rows)
     (folder / 'bench_tasks.json').write_text(json.dumps(rows, indent=2))
     print(f'\nrun folders and bench_tasks.json in {folder}')
     return 0 if all(r.get('success') for r in rows) else 1

@@ -148,3 +148,13 @@ def test_best_policy_is_kept_and_named_in_the_summary(short_run):
     # the curve CSV holds 6 significant digits
     assert best['greedy_return'] == pytest.approx(summary['best_greedy_return'], rel=1e-5)
     assert best['version'] >= 1
+
+
+def test_replaying_best_npz_gives_the_return_it_was_kept_for(short_run, tmp_path):
+    out, _ = short_run
+    best = json.loads((out / 'summary.json').read_text())['best_policy']
+    result = launch('swingup1', '--policy', str(out / best['file']), '--out', str(tmp_path / 'replay'))
+    assert result.returncode == 0, result.stderr[-4000:]
+    replay = json.loads((tmp_path / 'replay' / 'summary.json').read_text())
+    # the swing-up starts from one state and the greedy episode is deterministic
+    assert replay['final_greedy_return'] == pytest.approx(best['greedy_return'], rel=1e-5)
