@@ -40,5 +40,6 @@ mt_learner:
     n_trees: 80
     k_splits: 20
     n_min: 7
+    tree_target: target          # fit the Extra-Trees to the FQI targets, not to V (README, "A learner that keeps its policy")
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)
     interpolate: true            # cap local estimates to their neighbours' targets (mt_learner/config.py): 3/3 seeds here, worse on swingup2

@@ -12,7 +12,7 @@
     beta: 0.2                      # [1/s] continuous-time discount rate
     c1: 1.0                        # [1/rad^2/s] weight of |q - q_G|^2 in the reward rate
     c2: 0.025                      # [1/(N m)^2/s] weight of |u|^2 in the reward rate
-    torque_limit: [10.0, 5.0]      # [N m] symmetric torque limit per joint (executor and simulator)
+    torque_limit: [10.0, 5.0]      # [N m] symmetric torque limit per joint (executor and simulator); the pumping variant: --set torque_limit=[6.0,3.0] (README)
     episodes: 50                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
     flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
     flat_horizon: 10.0             # [s] length of the flat baseline's exploration episodes (a time limit: the learner bootstraps)

@@ -60,7 +60,7 @@ __all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'config_from_parameters']
 PARAMETER_FIELDS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
                     'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
                     'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate',
-                    'max_neighbors', 'warm_start', 'tree_target', 'cold_targets')
+                    'max_neighbors', 'warm_start', 'tree_target', 'cold_targets', 'cov_floor')
 
 
 @dataclass(frozen=True)

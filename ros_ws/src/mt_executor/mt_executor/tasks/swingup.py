@@ -41,14 +41,13 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   the pendulum cannot be lifted directly and must be swung up (the paper's "number of
   swing-up motions" to learn); with 3 N m, m0 and one more peak can bring it up (found
   by search; random initial episodes mostly need two or more peaks), and the
-  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (6, 3) N m,
-  chosen with `scripts/optimal_reference.py` so that the best swing-up pumps as in the
-  paper's Figure 4: with (10, 5) or (8, 4) N m the optimum is a single shoulder push
-  (-9.26 at (10, 5)), from (7, 3.5) N m down it reverses the shoulder torque before
-  balancing. At (6, 3) the optimum (-12.84) pushes +6 N m for 0.5 s, then -6 N m for 1.6 s,
-  and the best swing-up without a reversal costs 24 % more (-15.94), so pumping clearly
-  pays; (6, 3) keeps the (10, 5) ratio of shoulder to elbow. (10, 5) N m stays available as
-  ``torque_limit=[10.0, 5.0]``.
+  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (10, 5) N m
+  by default, where the learner succeeds; there, `scripts/optimal_reference.py` finds, the
+  best swing-up is a single shoulder push (-9.26). The task as the paper's Figure 4 shows
+  it, several torque peaks, is ``torque_limit=[6.0, 3.0]``: the optimum (-12.84) pushes
+  +6 N m for 0.5 s, then -6 N m for 1.6 s, and the best swing-up without a reversal costs
+  24 % more (-15.94), so pumping clearly pays ((6, 3) keeps the (10, 5) ratio of shoulder
+  to elbow). It becomes the default once the learner learns it reliably (README).
 - c1 = 1 [1/(rad^2 s)] (the paper does not give c1; x is the vector of wrapped joint
   angles), c2 = 0.025 default with the paper's variants 0.005, 0.025, 0.075
   (``make_task('swingup1', c2=0.075)``).
@@ -98,7 +97,7 @@ M0, M1, M2, M3, M4, M5 = range(6)
 NEXT_PEAK = {M0: M3, M3: M4, M4: M1, M1: M2, M2: M3}
 DESCENDING = (M0, M2, M4)
 
-TORQUE_LIMIT = {1: (3.0,), 2: (6.0, 3.0)}  #: [N m] per joint (see the module docstring)
+TORQUE_LIMIT = {1: (3.0,), 2: (10.0, 5.0)}  #: [N m] per joint (see the module docstring)
 ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
