@@ -13,6 +13,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/NamedArray.msg"
   "msg/Policy.msg"
   "msg/LearnerProgress.msg"
+  "msg/TemplateSpec.msg"
+  "msg/TaskTemplates.msg"
   "srv/ResetEnvs.srv"
   DEPENDENCIES std_msgs
 )

@@ -53,8 +53,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
-from mt_msgs.msg import EffortBatch, EpisodeSummary, Policy as PolicyMsg, StateBatch, Transition
+from mt_msgs.msg import (EffortBatch, EpisodeSummary, Policy as PolicyMsg, StateBatch,
+                         TaskTemplates, Transition)
 from mt_msgs.srv import ResetEnvs
+
+from mt_learner import policy_msg, spec_msg
+from mt_learner.policy import Policy
 
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
@@ -67,6 +71,7 @@ RESET_SERVICE = '/mt/reset_envs'
 POLICY_TOPIC = '/mt/policy'
 TRANSITION_TOPIC = '/mt/transitions'
 EPISODE_TOPIC = '/mt/episodes'
+TEMPLATES_TOPIC = '/mt/templates'
 BATCH_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 POLICY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -97,7 +102,8 @@ def transition_to_msg(t) -> Transition:
         params=_doubles(t.params), reward=float(t.reward), duration=float(t.duration),
         start_time=float(t.start_time), next_position=_doubles(t.next_position),
         next_velocity=_doubles(t.next_velocity), next_last_effort=_doubles(t.next_last_effort),
-        next_allowed=list(t.next_allowed), terminal=t.terminal, truncated=t.truncated,
+        next_allowed=list(t.next_allowed),
+        next_states=_doubles(t.next_states), terminal=t.terminal, truncated=t.truncated,
         fallen=t.fallen, diverged=t.diverged)
 
 
@@ -148,6 +154,10 @@ class ExecutorNode(Node):
         self.effort_pub = self.create_publisher(EffortBatch, EFFORT_TOPIC, BATCH_QOS)
         self.transition_pub = self.create_publisher(Transition, TRANSITION_TOPIC, TRANSITION_QOS)
         self.episode_pub = self.create_publisher(EpisodeSummary, EPISODE_TOPIC, EPISODE_QOS)
+        # latched: what the template ids of the transitions mean, for the learner
+        self.templates_pub = self.create_publisher(TaskTemplates, TEMPLATES_TOPIC, POLICY_QOS)
+        self.templates_pub.publish(
+            spec_msg.to_msg(self.task.name, self.task.beta, self.task.template_specs()))
         self.create_subscription(StateBatch, STATE_TOPIC, self._on_state, BATCH_QOS)
         if not self.replay:
             self.create_subscription(PolicyMsg, POLICY_TOPIC, self._on_policy, POLICY_QOS)
@@ -213,7 +223,6 @@ class ExecutorNode(Node):
 
     # ------------------------------------------------------------------ policies
     def _load_policy_file(self, path: str) -> None:
-        from mt_learner import policy_msg
         try:
             meta, arrays, info = policy_msg.load(pathlib.Path(path))
             version = int(info.get('version', 0)) if isinstance(info, dict) else 0
@@ -226,7 +235,6 @@ class ExecutorNode(Node):
 
     def _validated_policy(self, meta, arrays, task: str):
         """A learned Policy from (meta, arrays); ValueError saying what is wrong."""
-        from mt_learner.policy import Policy
         if task != self.task.name:
             raise ValueError(f'it is for task {task!r}, this executor runs {self.task.name!r}')
         policy = Policy.from_arrays(meta, arrays)
@@ -270,7 +278,6 @@ class ExecutorNode(Node):
                                  f'{task.templates[p].name}')
 
     def _on_policy(self, msg: PolicyMsg) -> None:
-        from mt_learner import policy_msg
         if msg.version <= self.policy_version:
             if msg.version < self.policy_version:
                 self.get_logger().info(f'ignored policy version {msg.version}: version '

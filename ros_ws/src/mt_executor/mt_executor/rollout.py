@@ -387,6 +387,10 @@ class BatchRollout:
         truncated = ~terminal & (elapsed >= self._time_limit[envs] - TIME_EPS)
         again = []  # rows of envs that decide again
         for j, e in enumerate(envs):
+            allowed = () if terminal[j] else tuple(int(i) for i in np.flatnonzero(nxt[j]))
+            end = (q[e:e + 1], dq[e:e + 1], applied[e:e + 1])
+            next_states = np.concatenate([np.zeros(0)] + [task.templates[k].state(*end)[0]
+                                                          for k in allowed])
             self._transitions.append(TransitionRecord(
                 batch_id=self.batch_id, episode_id=self.first_episode_id + int(e),
                 env_index=int(e), decision_index=int(self._decisions[e]),
@@ -396,7 +400,7 @@ class BatchRollout:
                 reward=float(self._reward[e]), duration=float(self._ticks[e] * self.dt),
                 start_time=float(self._sigma[e]), next_position=q[e].copy(),
                 next_velocity=dq[e].copy(), next_last_effort=applied[e].copy(),
-                next_allowed=() if terminal[j] else tuple(int(i) for i in np.flatnonzero(nxt[j])),
+                next_allowed=allowed, next_states=next_states,
                 terminal=bool(terminal[j]), fallen=bool(fell[e]), diverged=bool(diverged[e]),
                 truncated=bool(truncated[j])))
             self._decisions[e] += 1

@@ -96,6 +96,7 @@ class TransitionRecord:
     next_velocity: np.ndarray   # [rad/s]
     next_last_effort: np.ndarray  # [N m] torque applied in the template's last tick
     next_allowed: tuple[int, ...]  # A(sigma_{k+1}); empty when terminal
+    next_states: np.ndarray   # s' in each next_allowed template's state space, concatenated
     terminal: bool
     fallen: bool
     diverged: bool

@@ -337,11 +337,3 @@ class TemplateLAWER:
                 self._query_cache[cache_key] = W
         return self._local(self.u_).values(Zq, W)
 
-
-def __getattr__(name):
-    # ``from mt_learner.lawer import learn`` (the learner node's import) without an import
-    # cycle: learning.py imports this module.
-    if name == 'learn':
-        from .learning import learn
-        return learn
-    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

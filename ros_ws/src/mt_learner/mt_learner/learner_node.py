@@ -9,8 +9,9 @@ also written to run_dir/policy/policy_NNNN.npz and the learning curve to
 run_dir/learning_curve.csv. Started in an existing run folder it resumes: it reloads the
 logged transitions and re-publishes the newest policy.
 
-The task definitions (template state spaces, parameter boxes, initial Gaussians) come from
-mt_executor.tasks, the same code the executor runs.
+What the template ids mean (state sizes, parameter boxes, initial Gaussians) arrives from the
+executor on /mt/templates (latched); the learner imports nothing of the executor's tasks.
+Transitions that arrive before it wait in memory.
 """
 from __future__ import annotations
 
@@ -26,9 +27,10 @@ from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from mt_msgs.msg import EpisodeSummary, LearnerProgress, Transition, Policy as PolicyMsg
+from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, TaskTemplates,
+                         Transition)
 
-from mt_learner import policy_msg
+from mt_learner import policy_msg, spec_msg
 from mt_learner.config import PARAMETER_FIELDS, LearnerConfig, config_from_parameters
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
@@ -47,9 +49,8 @@ CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s
 class LearnerNode(Node):
     def __init__(self, **kwargs):
         super().__init__('mt_learner', **kwargs)
-        from mt_executor.tasks import make_task, task_parameters
         read_only = ParameterDescriptor(read_only=True)
-        task_name = self.declare_parameter('task', 'swingup2', read_only).value
+        self.task_name = self.declare_parameter('task', 'swingup2', read_only).value
         self.seed = self.declare_parameter('seed', 0, read_only).value
         self.keep_policy_every = self.declare_parameter(
             'keep_policy_every', 10, ParameterDescriptor(
@@ -57,13 +58,16 @@ class LearnerNode(Node):
                 'and the newest; 0 keeps all')).value
         run_dir = self.declare_parameter('run_dir', '', ParameterDescriptor(
             read_only=True, description='run folder for data, policies and the curve')).value
-        overrides = {name: self.declare_parameter(name, default, read_only).value
-                     for name, default in task_parameters(task_name).items()}
-        self.task = make_task(task_name, **overrides)
+        self.beta = self.declare_parameter('beta', 0.2, ParameterDescriptor(
+            read_only=True, description='[1/s] continuous-time discount rate (Eq. 4); must be '
+            'the one the executor integrates the rewards with')).value
+        self.flat = self.declare_parameter('flat', False, ParameterDescriptor(
+            read_only=True, description='the flat baseline: LearnerConfig.flat() defaults')).value
         self.config = self._declare_learner_config()
-        self.specs = self.task.template_specs()
-        self.run_dir = pathlib.Path(run_dir or f'runs/{task_name}-learner').resolve()
-        self.policies = PolicyFolder(self.run_dir, task_name, self.keep_policy_every)
+        self.specs = None  # from /mt/templates
+        self.pending: list[Transition] = []  # transitions that came before the specs
+        self.run_dir = pathlib.Path(run_dir or f'runs/{self.task_name}-learner').resolve()
+        self.policies = PolicyFolder(self.run_dir, self.task_name, self.keep_policy_every)
         self.store = RunStore(self.run_dir, log=self.get_logger().warning)
         self.curve_path = self.run_dir / 'learning_curve.csv'
         self.learned = self._read_curve()
@@ -75,24 +79,25 @@ class LearnerNode(Node):
 
         self.policy_pub = self.create_publisher(PolicyMsg, '/mt/policy', POLICY_QOS)
         self.progress_pub = self.create_publisher(LearnerProgress, '/mt/learner_progress', 10)
+        self.create_subscription(TaskTemplates, '/mt/templates', self.on_templates, POLICY_QOS)
         self.create_subscription(Transition, '/mt/transitions', self.on_transition, DATA_QOS)
         self.create_subscription(EpisodeSummary, '/mt/episodes', self.on_episode, DATA_QOS)
         if self.version:
             self._republish_latest()
         self.get_logger().info(
-            f'learner ready: task {task_name}, kernel {self.config.kernel}, '
+            f'learner ready: task {self.task_name}, kernel {self.config.kernel}, '
             f'{len(self.store.transitions)} transitions on disk, policy version {self.version}')
 
     def _declare_learner_config(self) -> LearnerConfig:
         """The LearnerConfig fields as read-only parameters (defaults: mt_learner.config)."""
-        base = LearnerConfig.flat() if self.task.flat else LearnerConfig()
+        base = LearnerConfig.flat() if self.flat else LearnerConfig()
         values = {}
         for name in PARAMETER_FIELDS:
             default = getattr(base, name)
             values[name] = self.declare_parameter(
                 name, default, ParameterDescriptor(read_only=True)).value
         try:
-            return config_from_parameters(values, self.task.flat, self.task.beta)
+            return config_from_parameters(values, self.flat, self.beta)
         except ValueError as error:
             raise SystemExit(f'bad learner parameter: {error}') from None
 
@@ -114,11 +119,38 @@ class LearnerNode(Node):
             self.get_logger().error(f'cannot resume policy {path}: {error}; starting from the '
                                     'initial distributions')
             return
-        self.policy_pub.publish(policy_msg.to_msg(meta, arrays, self.version, self.task.name))
+        self.policy_pub.publish(policy_msg.to_msg(meta, arrays, self.version, self.task_name))
         self.get_logger().info(f'resumed: re-published policy version {self.version}')
 
     # -- callbacks ---------------------------------------------------------------------
+    def on_templates(self, msg: TaskTemplates) -> None:
+        try:
+            if msg.task != self.task_name:
+                raise ValueError(f'they are for task {msg.task!r}, this learner learns '
+                                 f'{self.task_name!r}')
+            if abs(msg.beta - self.beta) > 1e-12:
+                raise ValueError(f'the executor discounts with beta = {msg.beta}, this learner '
+                                 f'with {self.beta}; give both the same beta')
+            specs = spec_msg.from_msg(msg)
+        except ValueError as error:
+            self.get_logger().error(f'refused the template specs on /mt/templates: {error}')
+            return
+        if self.specs is not None:
+            if [s.name for s in specs] != [s.name for s in self.specs]:
+                self.get_logger().error('refused new template specs: the run already learns '
+                                        f'{[s.name for s in self.specs]}')
+            return
+        self.specs = specs
+        pending, self.pending = self.pending, []
+        for transition in pending:
+            self.on_transition(transition)
+        for batch_id in sorted(self.store.batches):
+            self._maybe_learn(batch_id)
+
     def on_transition(self, msg: Transition) -> None:
+        if self.specs is None:
+            self.pending.append(msg)
+            return
         if not self._rejected(self._check_transition(msg), f'transition (episode '
                               f'{msg.episode_id}, decision {msg.decision_index})'):
             self.store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
@@ -139,30 +171,28 @@ class LearnerNode(Node):
     def _check_episode(self, msg: EpisodeSummary) -> str:
         if msg.episodes_in_batch == 0:
             return 'episodes_in_batch is 0'
-        if any(p >= len(self.task.templates) for p in msg.template_sequence):
+        if self.specs is not None and any(p >= len(self.specs) for p in msg.template_sequence):
             return f'template_sequence {list(msg.template_sequence)} names an unknown template'
         if not np.isfinite(msg.episode_return):
             return 'non-finite episode_return'
         return ''
 
     def _check_transition(self, msg: Transition) -> str:
-        templates = self.task.templates
-        if msg.template_id >= len(templates):
-            return f'template_id {msg.template_id} but the task has {len(templates)} templates'
-        template = templates[msg.template_id]
-        n = template.num_joints
-        sizes = {'state': (len(msg.state), template.state_dim),
-                 'params': (len(msg.params), template.num_params),
-                 'next_position': (len(msg.next_position), n),
-                 'next_velocity': (len(msg.next_velocity), n),
-                 'next_last_effort': (len(msg.next_last_effort), n)}
+        specs = self.specs
+        if msg.template_id >= len(specs):
+            return f'template_id {msg.template_id} but the task has {len(specs)} templates'
+        if any(p >= len(specs) for p in msg.next_allowed):
+            return f'next_allowed {list(msg.next_allowed)} names an unknown template'
+        spec = specs[msg.template_id]
+        sizes = {'state': (len(msg.state), spec.state_dim),
+                 'params': (len(msg.params), spec.param_dim),
+                 'next_states': (len(msg.next_states),
+                                 sum(specs[k].state_dim for k in msg.next_allowed))}
         for name, (got, want) in sizes.items():
             if got != want:
-                return f'{name} has {got} values, template {template.name} needs {want}'
-        if any(p >= len(templates) for p in msg.next_allowed):
-            return f'next_allowed {list(msg.next_allowed)} names an unknown template'
-        values = np.concatenate([msg.state, msg.params, msg.next_position, msg.next_velocity,
-                                 msg.next_last_effort, [msg.reward, msg.duration]])
+                return f'{name} has {got} values, template {spec.name} needs {want}'
+        values = np.concatenate([msg.state, msg.params, msg.next_states,
+                                 [msg.reward, msg.duration]])
         if not msg.diverged and not np.all(np.isfinite(values)):
             return 'non-finite values in a transition not marked diverged'
         if msg.duration < 0:
@@ -171,14 +201,15 @@ class LearnerNode(Node):
 
     # -- learning ----------------------------------------------------------------------
     def _maybe_learn(self, batch_id: int) -> None:
-        if batch_id < self.version or not self.store.batch_complete(batch_id):
-            return  # an old batch (already learned) or data still in flight
+        if (self.specs is None or batch_id < self.version
+                or not self.store.batch_complete(batch_id)):
+            return  # no specs yet, an old batch (already learned) or data still in flight
         if batch_id > self.version:
             self.get_logger().warning(f'batch {batch_id} complete but batch {self.version} '
                                       'never was; learning from what is there')
         started = time.monotonic()
         try:
-            datasets = build_datasets(self.store, self.task.templates, self.task.beta)
+            datasets = build_datasets(self.store, self.specs, self.beta)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
                                 previous=self.policy)
         except ValueError as error:  # bad data must not kill the node; the data stay logged
@@ -192,7 +223,7 @@ class LearnerNode(Node):
         self.version = batch_id + 1
         meta, arrays = self.policy.to_arrays()
         self.policies.save(meta, arrays, self.version)
-        msg = policy_msg.to_msg(meta, arrays, self.version, self.task.name)
+        msg = policy_msg.to_msg(meta, arrays, self.version, self.task_name)
         msg.header.stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(msg)
 

@@ -54,7 +54,7 @@ from .data import TemplateData, TemplateSpec, validate_datasets
 from .fqi import NextStateQueries, fitted_q_iteration, smdp_targets
 from .kernels.tree import TreeKernel
 from .lawer import TemplateLAWER
-from .policy import Policy, _Entry
+from .policy import Policy, TemplateModel
 
 __all__ = ['learn', 'TemplateData', 'TemplateSpec', 'LearnerConfig', 'Policy']
 
@@ -155,12 +155,12 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     entries = []
     for p, (d, spec, model) in enumerate(zip(datasets, specs, models)):
         if model is None:
-            entries.append(_Entry(spec, scales[p]))
+            entries.append(TemplateModel(spec, scales[p]))
             continue
         model.fit_exploration()
         support = {'states': d.states.copy(), 'params': d.params.copy(),
                    'q': targets[p].copy(), 'u': model.u_.copy(), 'u_exp': model.u_exp_.copy()}
-        entries.append(_Entry(spec, scales[p], support, model.kernel_, config.ridge,
+        entries.append(TemplateModel(spec, scales[p], support, model.kernel_, config.ridge,
                               config.min_activation, config.interpolate))
     live = [t for t, m in zip(targets, models) if m is not None]
     value_unexplored = max(float(t.max()) for t in live) if live else 0.0

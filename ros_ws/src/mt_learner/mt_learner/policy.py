@@ -51,7 +51,7 @@ FORMAT = 'mt_learner.policy/1'
 SOURCE_NO_DATA = 3  #: the template has no data: initial Gaussian, ``value_unexplored``
 
 
-class _Entry:
+class TemplateModel:
     """One template of a policy (spec, support and its evaluation model)."""
 
     def __init__(self, spec: TemplateSpec, kernel_scale, support=None, kernel=None,
@@ -106,7 +106,7 @@ class Policy:
         selection is uniform among the allowed templates (all values equal)."""
         from .config import LearnerConfig
         config = config or LearnerConfig()
-        entries = [_Entry(s, config.bandwidth_scale(p, s.state_scale))
+        entries = [TemplateModel(s, config.bandwidth_scale(p, s.state_scale))
                    for p, s in enumerate(specs)]
         return cls(entries, kernel=config.kernel, weighting=config.weighting,
                    temperature=config.softmax_temperature, value_unexplored=0.0,
@@ -390,7 +390,7 @@ class Policy:
             if np.any(kscale <= 0):
                 raise ValueError(f'array {pre}kernel_scale must be positive')
             if not has:
-                entries.append(_Entry(spec, kscale))
+                entries.append(TemplateModel(spec, kscale))
                 continue
             sup = {'states': arr(pre + 'support_states', (n, ds)),
                    'params': arr(pre + 'support_params', (n, k)),
@@ -414,7 +414,7 @@ class Policy:
             else:
                 kern = GaussianKernel(settings['gauss_cutoff'],
                                       settings['max_neighbors']).fit(z)
-            entries.append(_Entry(spec, kscale, sup, kern, settings['ridge'],
+            entries.append(TemplateModel(spec, kscale, sup, kern, settings['ridge'],
                                   settings['min_activation'], settings['interpolate']))
         return cls(entries, **settings)
 

@@ -18,8 +18,8 @@ import numpy as np
 TRANSITION_FIELDS = (
     'batch_id', 'episode_id', 'env_index', 'decision_index', 'policy_version', 'template_id',
     'greedy', 'state', 'params', 'reward', 'duration', 'start_time', 'next_position',
-    'next_velocity', 'next_last_effort', 'next_allowed', 'terminal', 'truncated', 'fallen',
-    'diverged')
+    'next_velocity', 'next_last_effort', 'next_allowed', 'next_states', 'terminal', 'truncated',
+    'fallen', 'diverged')
 EPISODE_FIELDS = (
     'batch_id', 'episodes_in_batch', 'episode_id', 'env_index', 'policy_version', 'greedy',
     'condition', 'episode_return', 'duration', 'template_sequence', 'params', 'params_offsets',
@@ -135,41 +135,43 @@ class RunStore:
             f.close()
 
 
-def build_datasets(store: RunStore, templates, beta: float) -> list:
+def build_datasets(store: RunStore, specs, beta: float) -> list:
     """One `TemplateData` per template from the logged transitions.
 
-    ``templates`` are the task's motion templates (`mt_executor.templates.MotionTemplate`):
-    their ``state(q, dq, u_last)`` maps the logged next joint state into each template's own
-    state space, so the log itself stays task-independent. ``beta`` [1/s] discounts the
-    Monte-Carlo returns (`monte_carlo_returns`).
+    ``specs`` are the task's `TemplateSpec` (from the executor's /mt/templates): a record's
+    ``next_states`` holds its end state in each ``next_allowed`` template's state space, in
+    that order, so ``spec.state_dim`` splits it and the learner needs nothing of the task.
+    ``beta`` [1/s] discounts the Monte-Carlo returns (`monte_carlo_returns`).
     """
     from mt_learner.data import TemplateData
 
-    n_templates = len(templates)
+    n_templates = len(specs)
     returns = monte_carlo_returns(store.transitions, beta)
     datasets = []
-    for p, template in enumerate(templates):
+    for p, spec in enumerate(specs):
         rows = store.records_for(p)
         if not rows:
             datasets.append(TemplateData(
-                np.zeros((0, template.state_dim)), np.zeros((0, template.num_params)),
-                np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros((0, n_templates), bool)))
+                np.zeros((0, spec.state_dim)), np.zeros((0, spec.param_dim)), np.zeros(0),
+                np.zeros(0), np.zeros(0, bool), np.zeros((0, n_templates), bool)))
             continue
-        column = lambda name: np.array([r[name] for r in rows], dtype=float)  # noqa: E731
+        next_states = {k: np.zeros((len(rows), s.state_dim)) for k, s in enumerate(specs)}
         allowed = np.zeros((len(rows), n_templates), dtype=bool)
         for i, r in enumerate(rows):
-            allowed[i, r['next_allowed']] = True
+            start = 0
+            for k in r['next_allowed']:
+                allowed[i, k] = True
+                next_states[k][i] = r['next_states'][start:start + specs[k].state_dim]
+                start += specs[k].state_dim
+        column = lambda name, width: np.array(  # noqa: E731
+            [r[name] for r in rows], dtype=float).reshape(len(rows), width)
         terminal = np.array([r['terminal'] for r in rows], dtype=bool)
         allowed[terminal] = False
-        q, dq, u_last = column('next_position'), column('next_velocity'), \
-            column('next_last_effort')
-        next_states = {k: templates[k].state(q, dq, u_last)
-                       for k in np.flatnonzero(allowed.any(axis=0))}
-        datasets.append(TemplateData(column('state'), column('params'), column('reward'),
-                                     column('duration'), terminal, allowed,
-                                     {int(k): v for k, v in next_states.items()},
-                                     np.array([returns[(r['episode_id'], r['decision_index'])]
-                                               for r in rows])))
+        datasets.append(TemplateData(
+            column('state', spec.state_dim), column('params', spec.param_dim),
+            column('reward', 1)[:, 0], column('duration', 1)[:, 0], terminal, allowed,
+            {k: v for k, v in next_states.items() if allowed[:, k].any()},
+            np.array([returns[(r['episode_id'], r['decision_index'])] for r in rows])))
     return datasets
 
 

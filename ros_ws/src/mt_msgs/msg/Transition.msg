@@ -16,6 +16,7 @@ float64[] next_position   # [rad] joint angles when the template ended (0 = upri
 float64[] next_velocity   # [rad/s] joint velocities when the template ended
 float64[] next_last_effort  # [N m] torque applied in the last tick of the template (u_t)
 uint32[] next_allowed     # [-] A(sigma_{k+1}): templates allowed next; empty when terminal
+float64[] next_states     # [-] s': the end state in the state space of each next_allowed template, concatenated in that order
 bool terminal             # [-] the episode ended with this template (absorbing)
 bool truncated            # [-] the episode was stopped here by a time limit; not absorbing (next_allowed holds)
 bool fallen               # [-] a joint limit was left (reward includes the fall penalty)

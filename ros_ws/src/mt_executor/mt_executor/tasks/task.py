@@ -28,6 +28,7 @@ import numpy as np
 
 from mt_executor import smdp
 from mt_executor.templates import MotionTemplate
+from mt_learner.data import TemplateSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,10 +297,6 @@ class Task:
     # -- for the learner and the parameter file -----------------------------------------
     def template_specs(self) -> list:
         """The learner's `mt_learner.TemplateSpec` of each template, in template order."""
-        try:  # lazy: the executor core works without the learner
-            from mt_learner import TemplateSpec
-        except ImportError:
-            from mt_learner.data import TemplateSpec
         return [TemplateSpec(name=t.name, state_dim=t.state_dim,
                              param_lower=t.lower.copy(), param_upper=t.upper.copy(),
                              init_mean=t.init_mean.copy(), init_std=t.init_std.copy(),
