@@ -91,6 +91,7 @@ import scipy.linalg  # noqa: E402
 from mt_executor import smdp  # noqa: E402
 from mt_executor.evaluation import BALANCED_ANGLE, BALANCED_SPEED  # noqa: E402
 from mt_executor.tasks import make_task  # noqa: E402
+from mt_executor.templates import wrap_angle  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
 from mt_sim.robots import RobotModel, make_robot  # noqa: E402
 
@@ -445,7 +446,7 @@ class Transcription:
 
 
 def branch_offsets(q: np.ndarray) -> np.ndarray:
-    """2 pi m with wrap(q) = q - 2 pi m (`mt_sim.dynamics.wrap_angle`), same shape as q."""
+    """2 pi m with wrap(q) = q - 2 pi m (`mt_executor.templates.wrap_angle`), same shape as q."""
     return TWO_PI * np.floor((np.asarray(q, dtype=float) + math.pi) / TWO_PI)
 
 
@@ -506,7 +507,7 @@ def pump_guess(problem: Problem, gain_up: np.ndarray, direction: int, gain: floa
     X[0] = x[0]
     for k in range(N):
         q, dq = x[0, :n], x[0, n:]
-        wrapped = dynamics.wrap_angle(q)
+        wrapped = wrap_angle(q)
         if np.all(np.abs(wrapped) < 0.5):
             u = -gain_up @ np.r_[wrapped, dq]
         else:
@@ -522,7 +523,7 @@ def pump_guess(problem: Problem, gain_up: np.ndarray, direction: int, gain: floa
         if not np.isfinite(x).all():
             return interp_guess(problem, direction)
         X[k + 1], U[k] = x[0], u
-    balanced = np.all(np.abs(dynamics.wrap_angle(X[-1, :n])) < 0.2)
+    balanced = np.all(np.abs(wrap_angle(X[-1, :n])) < 0.2)
     target = (upright_target(problem, X[-1, :n]) if balanced
               else upright_target(problem, direction=direction))
     return Guess(f'pump{direction:+d}-g{gain:g}-{elbow}', X, U, target)
@@ -743,7 +744,7 @@ class Result:
 def balanced_from(problem: Problem, states: np.ndarray) -> Optional[int]:
     """First row index from which every state is balanced (None: the last one is not)."""
     n = problem.n
-    ok = (np.all(np.abs(dynamics.wrap_angle(states[:, :n])) < BALANCED_ANGLE, axis=1)
+    ok = (np.all(np.abs(wrap_angle(states[:, :n])) < BALANCED_ANGLE, axis=1)
           & np.all(np.abs(states[:, n:]) < BALANCED_SPEED, axis=1))
     if not ok[-1]:
         return None
@@ -838,7 +839,7 @@ def _solve_to_target(tr: Transcription, X: np.ndarray, U: np.ndarray, target: np
 def first_upright(problem: Problem, X: np.ndarray) -> Optional[int]:
     """First tick whose state is in the balanced box (|wrap q| < 0.1, |dq| < 0.5), or None."""
     n = problem.n
-    ok = (np.all(np.abs(dynamics.wrap_angle(X[:, :n])) < BALANCED_ANGLE, axis=1)
+    ok = (np.all(np.abs(wrap_angle(X[:, :n])) < BALANCED_ANGLE, axis=1)
           & np.all(np.abs(X[:, n:]) < BALANCED_SPEED, axis=1))
     hits = np.flatnonzero(ok)
     return int(hits[0]) if hits.size else None
@@ -944,7 +945,7 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
     value, guess, sol, states, applied, correction, target = best
     k_s = balanced_from(problem, states)
     reversals, segments = shoulder_pushes(problem, applied, k_s)
-    above = np.flatnonzero(np.abs(dynamics.wrap_angle(states[:, 0])) < 0.5 * math.pi)
+    above = np.flatnonzero(np.abs(wrap_angle(states[:, 0])) < 0.5 * math.pi)
     horizontal = None if above.size == 0 else round(float(above[0] * problem.dt), 10)
     below = sum(1 for a, b in zip(segments, segments[1:])
                 if horizontal is None or b['start_s'] < horizontal)

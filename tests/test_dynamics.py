@@ -357,14 +357,6 @@ def test_overrides_are_normalised():
     assert hash(model) == hash(make_robot('pendulum2', torque_limit=(20.0, 30.0)))
 
 
-def test_wrap_angle():
-    a = np.array([0.0, np.pi, -np.pi, 3 * np.pi + 0.1, -0.1, 7.0])
-    w = dyn.wrap_angle(a)
-    assert np.all((w >= -np.pi) & (w < np.pi))
-    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
-    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
-
-
 def test_core_does_not_import_rclpy():
     code = ('import sys; import mt_sim.dynamics, mt_sim.robots, mt_sim.integrators; '
             'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "rosidl_runtime_py")]; '

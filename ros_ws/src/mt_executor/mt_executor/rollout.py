@@ -45,7 +45,7 @@ import numpy as np
 from mt_executor import smdp
 from mt_executor.smdp import EpisodeRecord, TransitionRecord
 from mt_executor.tasks.task import EpisodeSpec, Task
-from mt_executor.templates import TIME_EPS, wrap_angle
+from mt_executor.templates import TIME_EPS
 
 
 def batch_rng(seed: int, batch_id: int, evaluation: bool = False) -> np.random.Generator:
@@ -185,7 +185,6 @@ class BatchRollout:
         B, n, P = len(self.specs), task.num_joints, task.num_templates
         self.num_envs, self.num_joints = B, n
         self.greedy = np.array([s.greedy for s in self.specs], dtype=bool)
-        self._tick_weight = smdp.tick_weight(self.dt, task.beta)
         self._template = np.full(B, -1, dtype=np.int64)    # running template, -1: none
         self._theta = np.zeros((B, task.max_params))        # its parameters (padded)
         self._ticks = np.zeros(B, dtype=np.int64)           # ticks done in the template
@@ -276,13 +275,13 @@ class BatchRollout:
         # The tick just finished: rate at its start (state cost stored when it was
         # commanded, torque cost of what was applied), integrated exactly against the
         # discount over the tick (smdp module doc).
-        rate = self._state_cost - task.c2 * np.sum(applied * applied, axis=1)
-        weight = np.exp(-task.beta * self._ticks * dt) * self._tick_weight
+        rate = self._state_cost + smdp.torque_rate(applied, task.c2)
+        weight = smdp.tick_discount(self._ticks, dt, task.beta)
         self._reward = np.where(run, self._reward + rate * weight, self._reward)
         # the episode's return: the same tick, discounted from the episode start, up to H
         counted = run & (self._episode_ticks * dt < task.eval_horizon - TIME_EPS)
-        self._return += np.where(counted, rate * np.exp(-task.beta * self._episode_ticks * dt)
-                                 * self._tick_weight, 0.0)
+        self._return += np.where(
+            counted, rate * smdp.tick_discount(self._episode_ticks, dt, task.beta), 0.0)
         self._ticks += run
         self._episode_ticks += run
 
@@ -300,10 +299,11 @@ class BatchRollout:
                                      self._theta[rows, :tmpl.num_params])
         if task.fall_penalty is not None and fell.any():
             # one-off penalty at the instant the fall is seen, discounted from sigma_k
-            self._reward[fell] += task.fall_penalty * np.exp(-task.beta * elapsed[fell])
+            self._reward[fell] += smdp.fall_reward(task.fall_penalty, elapsed[fell], task.beta)
             t_fall = self._episode_ticks[fell] * dt
             self._return[fell] += np.where(t_fall <= task.eval_horizon + TIME_EPS,
-                                           task.fall_penalty * np.exp(-task.beta * t_fall), 0.0)
+                                           smdp.fall_reward(task.fall_penalty, t_fall, task.beta),
+                                           0.0)
         if ended.any():
             self._close(np.flatnonzero(ended), q, dq, applied, fell, diverged)
 
@@ -319,8 +319,7 @@ class BatchRollout:
                                   self._theta[rows, :tmpl.num_params], self._u_start[rows])
         u = task.clip_torque(np.where(np.isfinite(u), u, 0.0))
         u[~run] = 0.0
-        x = wrap_angle(np.where(run[:, None], q, 0.0))
-        self._state_cost = -task.c1 * np.sum(x * x, axis=1)
+        self._state_cost = smdp.state_rate(np.where(run[:, None], q, 0.0), task.c1)
         if self._greedy_idx.size:
             g = self._greedy_idx[run[self._greedy_idx]]
             if g.size:

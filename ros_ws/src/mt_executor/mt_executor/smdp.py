@@ -43,11 +43,21 @@ from mt_executor.templates import wrap_angle
 BETA = 0.2  #: [1/s]
 
 
+def state_rate(q: np.ndarray, c1: float) -> np.ndarray:
+    """The state term -c1 |wrap(q)|^2 of the reward rate per environment, q (b, n) [rad]."""
+    x = wrap_angle(q)
+    return -c1 * np.sum(x * x, axis=-1)
+
+
+def torque_rate(u: np.ndarray, c2: float) -> np.ndarray:
+    """The torque term -c2 |u|^2 of the reward rate per environment, u (b, n) [N m]."""
+    u = np.asarray(u, dtype=float)
+    return -c2 * np.sum(u * u, axis=-1)
+
+
 def reward_rate(q: np.ndarray, u: np.ndarray, c1: float, c2: float) -> np.ndarray:
     """r = -c1 |wrap(q)|^2 - c2 |u|^2 per environment: q (b, n) [rad], u (b, n) [N m]."""
-    x = wrap_angle(q)
-    u = np.asarray(u, dtype=float)
-    return -c1 * np.sum(x * x, axis=-1) - c2 * np.sum(u * u, axis=-1)
+    return state_rate(q, c1) + torque_rate(u, c2)
 
 
 def tick_weight(dt: float, beta: float) -> float:
@@ -57,6 +67,17 @@ def tick_weight(dt: float, beta: float) -> float:
     return float(-np.expm1(-beta * dt) / beta)
 
 
+def tick_discount(ticks, dt: float, beta: float):
+    """The weight of tick k (k ticks after the discount's origin) in the reward integral:
+    exp(-beta k dt) (1 - exp(-beta dt)) / beta; its rate is constant over the tick."""
+    return np.exp(-beta * ticks * dt) * tick_weight(dt, beta)
+
+
+def fall_reward(penalty: float, t, beta: float):
+    """The one-off fall penalty, seen t seconds after the discount's origin."""
+    return penalty * np.exp(-beta * t)
+
+
 def discounted_integral(rates: np.ndarray, dt: float, beta: float) -> float:
     """The template reward integral_0^{K dt} exp(-beta t) r(t) dt for per-tick rates (K,).
 
@@ -64,8 +85,7 @@ def discounted_integral(rates: np.ndarray, dt: float, beta: float) -> float:
     exp(-beta k dt) (1 - exp(-beta dt)) / beta.
     """
     rates = np.asarray(rates, dtype=float).reshape(-1)
-    k = np.arange(rates.size)
-    return float(np.sum(rates * np.exp(-beta * k * dt)) * tick_weight(dt, beta))
+    return float(np.sum(rates * tick_discount(np.arange(rates.size), dt, beta)))
 
 
 def episode_return(rewards: Sequence[float], start_times: Sequence[float],

@@ -4,8 +4,7 @@ Pure numpy, no rclpy. Array conventions (every function):
 
 - ``state``: (B, 2n) rows ``[q1..qn, dq1..dqn]`` in rad and rad/s; 0 = upright, ``q2`` is
   link 2 relative to link 1, positive angles tilt towards +x (see ``mt_sim.robots``).
-  Angles are *not* wrapped: a pendulum that turns over keeps counting; use
-  ``wrap_angle`` for a distance to the goal.
+  Angles are *not* wrapped: a pendulum that turns over keeps counting.
 - ``torque``: (B, n) joint torques in N m; ``impulse``: (B,) horizontal pushes in N s.
 - The model: ``M(q) ddq + c(q, dq) + g(q) = tau`` with the uniform-rod links of
   ``RobotModel``; no friction; joint limits are not enforced (leaving them is a fall,
@@ -36,7 +35,7 @@ DEFAULT_SUBSTEPS = 4  #: [-] RK4 steps per control period (2.5 ms at 10 ms), see
 __all__ = [
     'CONTROL_PERIOD', 'DEFAULT_SUBSTEPS', 'ROBOT_NAMES', 'RobotModel', 'make_robot', 'rk4',
     'mass_matrix', 'bias_forces', 'accelerations', 'state_derivative', 'clip_torque', 'step',
-    'energy', 'push_jacobian', 'apply_push', 'fallen', 'wrap_angle', 'zero_state',
+    'energy', 'push_jacobian', 'apply_push', 'fallen', 'zero_state',
 ]
 
 
@@ -264,7 +263,3 @@ def fallen(model: RobotModel, state) -> np.ndarray:
     q = state[:, :model.num_joints]
     return ((q < np.asarray(model.joint_lower)) | (q > np.asarray(model.joint_upper))).any(axis=1)
 
-
-def wrap_angle(angle):
-    """Angles [rad] wrapped to [-pi, pi) (0 = upright stays 0, the bottom maps to -pi)."""
-    return np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi

@@ -88,14 +88,15 @@ Values the paper leaves open, chosen here:
 from __future__ import annotations
 
 import numpy as np
+from mt_sim.robots import BALANCER2_JOINT_LOWER, BALANCER2_JOINT_UPPER
 
 from mt_executor.tasks.task import StartCondition, Task, TaskParameter, common_parameters
 from mt_executor.templates import LinearController
 
 M0, M1 = 0, 1
 TORQUE_LIMIT = (70.0, 500.0)  #: [N m] (ankle, hip), paper
-JOINT_LOWER = (-0.8, -0.1)  #: [rad] (ankle, hip), paper; the simulator checks them
-JOINT_UPPER = (0.4, 1.5)  #: [rad]
+# m1's set-points stay within the robot's joint limits (the simulator checks them)
+JOINT_LOWER, JOINT_UPPER = BALANCER2_JOINT_LOWER, BALANCER2_JOINT_UPPER  #: [rad] (ankle, hip)
 PUSHES = (10.0, 15.0, 20.0, 25.0)  #: [N s] paper
 FALL_PENALTY = -10000.0  #: [-] paper
 BALANCE_DURATION = 5.0  #: [s] m0's run time (the horizon after the last decision)

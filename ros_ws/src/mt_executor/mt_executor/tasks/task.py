@@ -261,10 +261,6 @@ class Task:
         """{template id: (b, state_dim_p) state} for joint states (b, n) and last torques."""
         return {p: tmpl.state(q, dq, u_last) for p, tmpl in enumerate(self.templates)}
 
-    def reward_rate(self, q: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """(b,) r = -c1 |wrap(q)|^2 - c2 |u|^2 (`mt_executor.smdp.reward_rate`)."""
-        return smdp.reward_rate(q, u, self.c1, self.c2)
-
     def clip_torque(self, u: np.ndarray) -> np.ndarray:
         """Torques (b, n) clipped to the torque limits [N m]."""
         return np.clip(u, -self.torque_limit, self.torque_limit)
