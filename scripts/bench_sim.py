@@ -42,7 +42,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from mt_msgs.msg import EffortBatch, StateBatch  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
-from mt_sim.sim_node import BATCH_QOS, EFFORT_TOPIC, STATE_TOPIC, SimNode, make_executor  # noqa: E402
+from mt_sim.sim_node import SimNode, make_executor  # noqa: E402
+from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS  # noqa: E402
 
 KP, KD = 40.0, 8.0  #: [N m/rad], [N m s/rad] the replier's PD gains (any bounded torque will do)
 
@@ -84,8 +85,8 @@ class Replier(Node):
 
     def __init__(self, **kwargs):
         super().__init__('mt_bench_replier', **kwargs)
-        self.pub = self.create_publisher(EffortBatch, EFFORT_TOPIC, BATCH_QOS)
-        self.sub = self.create_subscription(StateBatch, STATE_TOPIC, self.on_state, BATCH_QOS)
+        self.pub = self.create_publisher(EffortBatch, EFFORT_BATCH, TICK_QOS)
+        self.sub = self.create_subscription(StateBatch, STATE_BATCH, self.on_state, TICK_QOS)
         self.answered = -1
         self.replies = 0
         self.msg = EffortBatch()

@@ -14,7 +14,8 @@ from mt_msgs.msg import EpisodeSummary, LearnerProgress, Policy as PolicyMsg, Tr
 
 from mt_executor.executor_node import ExecutorNode
 from mt_executor.tasks import make_task
-from mt_learner.learner_node import DATA_QOS, POLICY_QOS, LearnerNode
+from mt_learner.learner_node import LearnerNode
+from mt_sim.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
 from mt_sim.sim_node import SimNode
 
 TIMEOUT = 60.0  #: [s] cap of every wait

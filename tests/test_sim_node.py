@@ -26,7 +26,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.batch import BatchSim  # noqa: E402
-from mt_sim.sim_node import BATCH_QOS, SimNode, make_executor  # noqa: E402
+from mt_sim.sim_node import SimNode, make_executor
+from mt_sim.topics import TICK_QOS as BATCH_QOS  # noqa: E402
 
 TIMEOUT = 5.0  #: [s] cap of every wait
 

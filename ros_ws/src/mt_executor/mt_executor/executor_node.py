@@ -50,7 +50,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
 from mt_msgs.msg import (EffortBatch, EpisodeSummary, Policy as PolicyMsg, StateBatch,
@@ -58,6 +57,7 @@ from mt_msgs.msg import (EffortBatch, EpisodeSummary, Policy as PolicyMsg, State
 from mt_msgs.srv import ResetEnvs
 
 from mt_learner import policy_msg, spec_msg
+from mt_sim import topics
 from mt_learner.policy import Policy
 
 from mt_executor.evaluation import evaluation_record, write_evaluation
@@ -65,21 +65,6 @@ from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_ro
 from mt_executor.tasks import make_task, parameter_table, task_parameters
 
 NODE_NAME = 'mt_executor'
-STATE_TOPIC = '/mt/state_batch'
-EFFORT_TOPIC = '/mt/effort_batch'
-RESET_SERVICE = '/mt/reset_envs'
-POLICY_TOPIC = '/mt/policy'
-TRANSITION_TOPIC = '/mt/transitions'
-EPISODE_TOPIC = '/mt/episodes'
-TEMPLATES_TOPIC = '/mt/templates'
-BATCH_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-POLICY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                        history=HistoryPolicy.KEEP_LAST)
-TRANSITION_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
-                            history=HistoryPolicy.KEEP_LAST)
-EPISODE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST)
 RESET_RETRY = 1.0  #: [s] wait before asking again after a refused or lost reset
 
 
@@ -151,17 +136,17 @@ class ExecutorNode(Node):
         if self.replay:
             self._load_policy_file(self.policy_file)
 
-        self.effort_pub = self.create_publisher(EffortBatch, EFFORT_TOPIC, BATCH_QOS)
-        self.transition_pub = self.create_publisher(Transition, TRANSITION_TOPIC, TRANSITION_QOS)
-        self.episode_pub = self.create_publisher(EpisodeSummary, EPISODE_TOPIC, EPISODE_QOS)
+        self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, topics.TICK_QOS)
+        self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.DATA_QOS)
+        self.episode_pub = self.create_publisher(EpisodeSummary, topics.EPISODES, topics.EPISODE_QOS)
         # latched: what the template ids of the transitions mean, for the learner
-        self.templates_pub = self.create_publisher(TaskTemplates, TEMPLATES_TOPIC, POLICY_QOS)
+        self.templates_pub = self.create_publisher(TaskTemplates, topics.TEMPLATES, topics.LATCHED_QOS)
         self.templates_pub.publish(
             spec_msg.to_msg(self.task.name, self.task.beta, self.task.template_specs()))
-        self.create_subscription(StateBatch, STATE_TOPIC, self._on_state, BATCH_QOS)
+        self.create_subscription(StateBatch, topics.STATE_BATCH, self._on_state, topics.TICK_QOS)
         if not self.replay:
-            self.create_subscription(PolicyMsg, POLICY_TOPIC, self._on_policy, POLICY_QOS)
-        self.reset_client = self.create_client(ResetEnvs, RESET_SERVICE)
+            self.create_subscription(PolicyMsg, topics.POLICY, self._on_policy, topics.LATCHED_QOS)
+        self.reset_client = self.create_client(ResetEnvs, topics.RESET_ENVS)
 
         self.batch_id = self.first_batch
         self.rollout: BatchRollout | None = None
@@ -327,8 +312,8 @@ class ExecutorNode(Node):
         if msg is None or not self.reset_client.service_is_ready():
             if now - self._startup_log > 10.0:
                 self._startup_log = now
-                self.get_logger().info(f'waiting for the simulator ({STATE_TOPIC}, '
-                                       f'{RESET_SERVICE})')
+                self.get_logger().info(f'waiting for the simulator ({topics.STATE_BATCH}, '
+                                       f'{topics.RESET_ENVS})')
             return
         need = self.task.batch_size(0 if self.replay else None)
         if msg.num_joints != self.task.num_joints or msg.num_envs < need:

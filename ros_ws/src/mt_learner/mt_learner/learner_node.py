@@ -25,10 +25,11 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, TaskTemplates,
                          Transition)
+
+from mt_sim import topics
 
 from mt_learner import policy_msg, spec_msg
 from mt_learner.config import PARAMETER_FIELDS, LearnerConfig, config_from_parameters
@@ -38,11 +39,6 @@ from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
                                   message_to_record)
 
-POLICY_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                        history=HistoryPolicy.KEEP_LAST)
-DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 
@@ -77,11 +73,11 @@ class LearnerNode(Node):
         self.policy: Policy | None = None
         self.rejected = 0
 
-        self.policy_pub = self.create_publisher(PolicyMsg, '/mt/policy', POLICY_QOS)
-        self.progress_pub = self.create_publisher(LearnerProgress, '/mt/learner_progress', 10)
-        self.create_subscription(TaskTemplates, '/mt/templates', self.on_templates, POLICY_QOS)
-        self.create_subscription(Transition, '/mt/transitions', self.on_transition, DATA_QOS)
-        self.create_subscription(EpisodeSummary, '/mt/episodes', self.on_episode, DATA_QOS)
+        self.policy_pub = self.create_publisher(PolicyMsg, topics.POLICY, topics.LATCHED_QOS)
+        self.progress_pub = self.create_publisher(LearnerProgress, topics.LEARNER_PROGRESS, 10)
+        self.create_subscription(TaskTemplates, topics.TEMPLATES, self.on_templates, topics.LATCHED_QOS)
+        self.create_subscription(Transition, topics.TRANSITIONS, self.on_transition, topics.DATA_QOS)
+        self.create_subscription(EpisodeSummary, topics.EPISODES, self.on_episode, topics.DATA_QOS)
         if self.version:
             self._republish_latest()
         self.get_logger().info(

@@ -56,7 +56,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 
 from builtin_interfaces.msg import Time
 from mt_msgs.msg import EffortBatch, StateBatch
@@ -64,18 +64,12 @@ from mt_msgs.srv import ResetEnvs
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from mt_sim import dynamics as dyn
+from mt_sim import dynamics as dyn, topics
 from mt_sim.batch import BatchSim
 from mt_sim.robots import ROBOT_NAMES, make_robot
 
 NODE_NAME = 'mt_sim'
-STATE_TOPIC = '/mt/state_batch'
-EFFORT_TOPIC = '/mt/effort_batch'
-RESET_SERVICE = '/mt/reset_envs'
-JOINT_STATE_TOPIC = '/joint_states'
-CLOCK_TOPIC = '/clock'
 MODES = ('lockstep', 'free_running')
-BATCH_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 MAX_ENVS = 100000  #: [-] upper end of the num_envs range
 
 
@@ -108,12 +102,12 @@ class SimNode(Node):
         log = self.get_logger()
 
         self.state_pub = self.create_publisher(
-            StateBatch, STATE_TOPIC, BATCH_QOS,
+            StateBatch, topics.STATE_BATCH, topics.TICK_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
-        self.joint_pub = self.create_publisher(JointState, JOINT_STATE_TOPIC, 10)
-        self.clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=1))
-        self.effort_sub = self.create_subscription(EffortBatch, EFFORT_TOPIC, self._on_effort, BATCH_QOS)
-        self.reset_srv = self.create_service(ResetEnvs, RESET_SERVICE, self._on_reset)
+        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, 10)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, QoSProfile(depth=1))
+        self.effort_sub = self.create_subscription(EffortBatch, topics.EFFORT_BATCH, self._on_effort, topics.TICK_QOS)
+        self.reset_srv = self.create_service(ResetEnvs, topics.RESET_ENVS, self._on_reset)
 
         self._state_msg = StateBatch(num_envs=self.sim.num_envs, num_joints=self.sim.num_joints,
                                      control_period=self.sim.control_period)
@@ -217,7 +211,7 @@ class SimNode(Node):
     def _on_state_matched(self, status) -> None:
         count = self.state_pub.get_subscription_count()
         if count > self._subscribers:
-            self.get_logger().debug(f'{STATE_TOPIC}: {count} subscriber(s); publishing step {self.sim.step}')
+            self.get_logger().debug(f'{topics.STATE_BATCH}: {count} subscriber(s); publishing step {self.sim.step}')
             self.publish_state()
         self._subscribers = count
 
