@@ -94,7 +94,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
                               version)
             _store(store, rollout)
             t1 = time.monotonic()
-            learned = learn(build_datasets(store, specs, task.beta), specs, config, seed=seed + k,
+            learned = learn(build_datasets(store, specs), specs, config, seed=seed + k,
                             previous=learned)
             t2 = time.monotonic()
             version = k + 1

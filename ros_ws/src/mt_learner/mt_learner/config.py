@@ -54,13 +54,81 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-__all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'config_from_parameters']
+__all__ = ['LearnerConfig', 'PARAMETER_FIELDS', 'SETTINGS', 'Setting', 'config_from_parameters']
 
-#: LearnerConfig fields that a task parameter file (its ``mt_learner`` section) may set.
-PARAMETER_FIELDS = ('kernel', 'lam', 'eta', 'eta_exp', 'n_opt', 'm_opt', 'n_opt_exp',
-                    'fqi_iterations', 'n_trees', 'k_splits', 'n_min', 'ridge',
-                    'softmax_temperature', 'weighting', 'tau', 'max_samples', 'interpolate',
-                    'max_neighbors', 'warm_start', 'tree_target', 'cold_targets')
+
+@dataclass(frozen=True)
+class Setting:
+    """How one learner setting is declared as a ROS parameter and checked (bounds inclusive;
+    ``above``: the lower bound itself is excluded; ``choices``: the allowed strings)."""
+
+    description: str
+    low: float | None = None
+    high: float | None = None
+    above: bool = False
+    choices: tuple = ()
+
+
+#: The settings a task file (its ``mt_learner`` section) or ``--set`` may change: the learner
+#: node declares these, with the descriptions and ranges, and `LearnerConfig` checks them.
+SETTINGS = {
+    'kernel': Setting('state similarity: tree (adaptive Extra-Trees, section 4.1) or gauss '
+                      '(Gaussian, bandwidth from the task state scale)', choices=('tree', 'gauss')),
+    'weighting': Setting('goodness weights: optimized (Eq. 8, section 4.2) or tau (original '
+                         'LAWER, u = exp(tau A))', choices=('optimized', 'tau')),
+    'lam': Setting('lambda of Eq. 8: greediness against the summed-activation error', 0, 1e6),
+    'eta': Setting('target summed activation of Eq. 8 for u (paper: 1)', 0, 1e6, above=True),
+    'eta_exp': Setting('target summed activation for u_exp, the weights of the exploration '
+                       'covariance (paper: 20; 25 for the 2-link tasks)', 0, 1e6, above=True),
+    'n_opt': Setting('projected gradient steps on Eq. 8 per FQI iteration', 0, 10**6),
+    'm_opt': Setting('V is re-estimated (and the trees refitted) every m_opt steps', 1, 10**6),
+    'n_opt_exp': Setting('gradient steps for u_exp per update', 0, 10**6),
+    'fqi_iterations': Setting('SMDP fitted Q-iterations (Eq. 4) per update', 1, 10**4),
+    'n_trees': Setting('M: Extra-Trees of the tree kernel', 1, 10**4),
+    'k_splits': Setting('K: candidate splits per tree node', 1, 10**4),
+    'n_min': Setting('n_min: fewest samples a tree node needs to be split', 2, 10**6),
+    'tree_target': Setting('what the Extra-Trees are fitted to: value (V, the paper) or target '
+                           '(the FQI targets of the samples)', choices=('value', 'target')),
+    'max_neighbors': Setting('Gaussian kernel: at most this many nearest neighbours per state, '
+                             'ties kept (0: every one within the cutoff)', 0, 10**9),
+    'ridge': Setting('ridge on the slope of every locally weighted regression, in scaled state '
+                     'units', 0, 1e6),
+    'interpolate': Setting('clip every local estimate to the range of its active neighbours'),
+    'softmax_temperature': Setting('template selection temperature, in units of the mean |Q|',
+                                   0, 1e6, above=True),
+    'tau': Setting('greediness of the original LAWER weights (flat baseline: 4)', 0, 1e3),
+    'cov_floor': Setting('floor of the exploration standard deviation, a fraction of each '
+                         'parameter range', 0, 1),
+    'max_samples': Setting('keep at most this many most recent rows per template', 1, 10**9),
+    'warm_start': Setting('start each update from the previous policy (V, u, u_exp, trees)'),
+}
+PARAMETER_FIELDS = tuple(SETTINGS)
+
+
+def _check_setting(name: str, value, default):
+    """``value`` of setting ``name`` (of the type of ``default``), or ValueError saying why."""
+    rule = SETTINGS[name]
+    if isinstance(default, bool):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f'{name} must be true or false, got {value!r}')
+        return bool(value)
+    if isinstance(default, str):
+        if value not in rule.choices:
+            raise ValueError(f'{name} must be one of {", ".join(rule.choices)}, got {value!r}')
+        return value
+    if isinstance(default, int):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+            raise ValueError(f'{name} must be an integer, got {value!r}')
+        value = int(value)
+    elif isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+            or not np.isfinite(value):
+        raise ValueError(f'{name} must be a finite number, got {value!r}')
+    else:
+        value = float(value)
+    if value < rule.low or value > rule.high or (rule.above and value == rule.low):
+        low = f'> {rule.low:g}' if rule.above else f'>= {rule.low:g}'
+        raise ValueError(f'{name} must be {low} and <= {rule.high:g}, got {value!r}')
+    return value
 
 
 @dataclass(frozen=True)
@@ -118,9 +186,6 @@ class LearnerConfig:
         warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
-        cold_targets: the first FQI targets without a previous policy: ``'rewards'``
-            (Eq. 4 with V = 0: every continuation worth 0) or ``'returns'`` (the discounted
-            reward each row's episode really collected from there on, ``TemplateData.returns``).
     """
 
     kernel: str = 'tree'
@@ -150,28 +215,17 @@ class LearnerConfig:
     cov_floor: float = 0.01
     warm_start: bool = True
     tree_target: str = 'value'
-    cold_targets: str = 'rewards'
 
     def __post_init__(self):
-        if self.kernel not in ('tree', 'gauss'):
-            raise ValueError(f"kernel must be 'tree' or 'gauss', got {self.kernel!r}")
-        if self.weighting not in ('optimized', 'tau'):
-            raise ValueError(f"weighting must be 'optimized' or 'tau', got {self.weighting!r}")
-        if self.cold_targets not in ('rewards', 'returns'):
-            raise ValueError(f"cold_targets must be 'rewards' or 'returns', got "
-                             f"{self.cold_targets!r}")
-        if self.tree_target not in ('value', 'target'):
-            raise ValueError(f"tree_target must be 'value' or 'target', got {self.tree_target!r}")
-        positive = ('beta', 'eta', 'eta_exp', 'gauss_cutoff', 'softmax_temperature')
-        nonneg = ('lam', 'ridge', 'min_activation', 'tau', 'cov_floor')
-        for name in positive:
+        for name in SETTINGS:
+            object.__setattr__(self, name, _check_setting(
+                name, getattr(self, name), self.__dataclass_fields__[name].default))
+        for name in ('beta', 'gauss_cutoff'):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f'{name} must be a finite number > 0, got {v!r}')
-        for name in nonneg:
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f'{name} must be a finite number >= 0, got {v!r}')
+        if not self.min_activation >= 0:
+            raise ValueError(f'min_activation must be >= 0, got {self.min_activation!r}')
         if self.tree_envelope is not None:
             if isinstance(self.tree_envelope, bool) or not (
                     np.isfinite(self.tree_envelope) and self.tree_envelope > 0):
@@ -180,13 +234,6 @@ class LearnerConfig:
             object.__setattr__(self, 'tree_envelope', float(self.tree_envelope))
         if not self.gauss_cutoff < 1:
             raise ValueError(f'gauss_cutoff must be in (0, 1), got {self.gauss_cutoff}')
-        ints = {'n_opt': 0, 'm_opt': 1, 'n_opt_exp': 0, 'fqi_iterations': 1, 'n_trees': 1,
-                'k_splits': 1, 'n_min': 2, 'max_neighbors': 0, 'max_samples': 1}
-        for name, low in ints.items():
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
-                raise ValueError(f'{name} must be an int >= {low}, got {v!r}')
-            object.__setattr__(self, name, int(v))
         if self.gauss_bandwidth is not None:
             bw = []
             for p, d in enumerate(self.gauss_bandwidth):

@@ -104,9 +104,6 @@ class TemplateData:
         next_allowed: (N, P) bool, A(sigma_{k+1}) (all False where terminal).
         next_states: q -> (N, ds_q), the next state in template q's state space, for every q
             that some row allows.
-        returns: optional (N,) Monte-Carlo returns: the discounted reward the row's episode
-            collected from this decision on, r_i + exp(-beta d_i) r_next + ... (0 after a
-            terminal row or a time limit). The first FQI targets of a cold start.
     """
 
     states: np.ndarray
@@ -116,7 +113,6 @@ class TemplateData:
     terminal: np.ndarray
     next_allowed: np.ndarray
     next_states: dict[int, np.ndarray] = field(default_factory=dict)
-    returns: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(np.shape(self.states)[0])
@@ -132,8 +128,7 @@ class TemplateData:
         return TemplateData(self.states[index], self.params[index], self.rewards[index],
                             self.durations[index], self.terminal[index],
                             self.next_allowed[index],
-                            {q: v[index] for q, v in self.next_states.items()},
-                            None if self.returns is None else self.returns[index])
+                            {q: v[index] for q, v in self.next_states.items()})
 
     def tail(self, n: int) -> 'TemplateData':
         """The most recent ``n`` rows (all rows if there are fewer)."""
@@ -216,8 +211,6 @@ def validate_datasets(datasets, specs) -> list[TemplateData]:
                                  f'template {q}; drop diverged transitions before learning')
             nxt[~allowed[:, q]] = 0.0   # never read; keep the arrays finite
             next_states[q] = nxt
-        returns = None if data.returns is None else _as_float(f'{where}.returns', data.returns,
-                                                              (n,))
         out.append(TemplateData(states, params, rewards, durations, terminal.copy(),
-                                allowed, next_states, returns))
+                                allowed, next_states))
     return out

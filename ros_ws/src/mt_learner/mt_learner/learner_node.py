@@ -24,7 +24,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, TaskTemplates,
                          Transition)
@@ -32,7 +32,7 @@ from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, T
 from mt_sim import topics
 
 from mt_learner import policy_msg, spec_msg
-from mt_learner.config import PARAMETER_FIELDS, LearnerConfig, config_from_parameters
+from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_parameters
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
 from mt_learner.policy_folder import PolicyFolder
@@ -40,6 +40,19 @@ from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, b
                                   message_to_record)
 
 CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
+
+
+def _descriptor(setting: Setting, default) -> ParameterDescriptor:
+    d = ParameterDescriptor(read_only=True, description=setting.description)
+    if setting.choices:
+        d.additional_constraints = f'one of: {", ".join(setting.choices)}'
+    elif isinstance(default, int) and not isinstance(default, bool):
+        d.integer_range = [IntegerRange(from_value=int(setting.low), to_value=int(setting.high),
+                                        step=1)]
+    elif isinstance(default, float):
+        d.floating_point_range = [FloatingPointRange(from_value=float(setting.low),
+                                                     to_value=float(setting.high), step=0.0)]
+    return d
 
 
 class LearnerNode(Node):
@@ -85,13 +98,13 @@ class LearnerNode(Node):
             f'{len(self.store.transitions)} transitions on disk, policy version {self.version}')
 
     def _declare_learner_config(self) -> LearnerConfig:
-        """The LearnerConfig fields as read-only parameters (defaults: mt_learner.config)."""
+        """The learner settings (`mt_learner.config.SETTINGS`) as read-only parameters with
+        their descriptions and ranges; defaults: `LearnerConfig` (or `.flat()`)."""
         base = LearnerConfig.flat() if self.flat else LearnerConfig()
-        values = {}
-        for name in PARAMETER_FIELDS:
-            default = getattr(base, name)
-            values[name] = self.declare_parameter(
-                name, default, ParameterDescriptor(read_only=True)).value
+        values = {name: self.declare_parameter(name, getattr(base, name),
+                                               _descriptor(SETTINGS[name], getattr(base, name))
+                                               ).value
+                  for name in SETTINGS}
         try:
             return config_from_parameters(values, self.flat, self.beta)
         except ValueError as error:
@@ -205,7 +218,7 @@ class LearnerNode(Node):
                                       'never was; learning from what is there')
         started = time.monotonic()
         try:
-            datasets = build_datasets(self.store, self.specs, self.beta)
+            datasets = build_datasets(self.store, self.specs)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
                                 previous=self.policy)
         except ValueError as error:  # bad data must not kill the node; the data stay logged

@@ -147,8 +147,6 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     if previous is not None and config.warm_start:
         _check_previous(previous, specs)
         warm, initial = _warm_start(previous, datasets, scales, config)
-    elif config.cold_targets == 'returns' and all(d.returns is not None for d in datasets):
-        initial = [d.returns for d in datasets]  # what the episodes really collected
 
     models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
                                          config.fqi_iterations, initial, warm, progress)

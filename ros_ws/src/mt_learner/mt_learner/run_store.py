@@ -135,28 +135,23 @@ class RunStore:
             f.close()
 
 
-def build_datasets(store: RunStore, specs, beta: float) -> list:
+def build_datasets(store: RunStore, specs) -> list:
     """One `TemplateData` per template from the logged transitions.
 
     ``specs`` are the task's `TemplateSpec` (from the executor's /mt/templates): a record's
     ``next_states`` holds its end state in each ``next_allowed`` template's state space, in
     that order, so ``spec.state_dim`` splits it and the learner needs nothing of the task.
-    ``beta`` [1/s] discounts the Monte-Carlo returns (`monte_carlo_returns`).
     """
     from mt_learner.data import TemplateData
 
-    n_templates = len(specs)
-    returns = monte_carlo_returns(store.transitions, beta)
     datasets = []
     for p, spec in enumerate(specs):
         rows = store.records_for(p)
         if not rows:
-            datasets.append(TemplateData(
-                np.zeros((0, spec.state_dim)), np.zeros((0, spec.param_dim)), np.zeros(0),
-                np.zeros(0), np.zeros(0, bool), np.zeros((0, n_templates), bool)))
+            datasets.append(TemplateData.empty(spec, len(specs)))
             continue
         next_states = {k: np.zeros((len(rows), s.state_dim)) for k, s in enumerate(specs)}
-        allowed = np.zeros((len(rows), n_templates), dtype=bool)
+        allowed = np.zeros((len(rows), len(specs)), dtype=bool)
         for i, r in enumerate(rows):
             start = 0
             for k in r['next_allowed']:
@@ -170,22 +165,5 @@ def build_datasets(store: RunStore, specs, beta: float) -> list:
         datasets.append(TemplateData(
             column('state', spec.state_dim), column('params', spec.param_dim),
             column('reward', 1)[:, 0], column('duration', 1)[:, 0], terminal, allowed,
-            {k: v for k, v in next_states.items() if allowed[:, k].any()},
-            np.array([returns[(r['episode_id'], r['decision_index'])] for r in rows])))
+            {k: v for k, v in next_states.items() if allowed[:, k].any()}))
     return datasets
-
-
-def monte_carlo_returns(transitions: dict, beta: float) -> dict:
-    """(episode_id, decision_index) -> the discounted reward the episode collected from that
-    decision on: r_k + exp(-beta d_k) (r_k+1 + ...). The sum stops (0) after a terminal
-    transition, a time limit, or where the episode's next transition is missing or diverged
-    (not learned from)."""
-    out = {}
-    for key in sorted(transitions, reverse=True):  # within an episode: last decision first
-        r = transitions[key]
-        after = out.get((key[0], key[1] + 1), 0.0)
-        if r['terminal'] or r.get('truncated', False):
-            after = 0.0
-        reward = r['reward'] if not r['diverged'] and np.isfinite(r['reward']) else 0.0
-        out[key] = float(reward + np.exp(-beta * r['duration']) * after)
-    return out
