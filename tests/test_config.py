@@ -10,7 +10,8 @@ from mt_learner.config import LearnerConfig
     (dict(beta=0.0), 'beta'), (dict(n_min=1), 'n_min'), (dict(m_opt=0), 'm_opt'),
     (dict(n_opt=1.5), 'n_opt'), (dict(gauss_cutoff=1.0), 'gauss_cutoff'),
     (dict(gauss_bandwidth=[[30.0, -3.0]]), 'gauss_bandwidth'), (dict(lam=-1.0), 'lam'),
-    (dict(tree_envelope=0.0), 'tree_envelope'), (dict(ridge=np.nan), 'ridge'),
+    (dict(tree_target='leaf'), 'tree_target'), (dict(ridge=np.nan), 'ridge'),
+    (dict(interpolate=1), 'interpolate'), (dict(cov_floor=2.0), 'cov_floor'),
 ])
 def test_bad_config_raises(kwargs, message):
     with pytest.raises(ValueError, match=message):

@@ -181,20 +181,3 @@ def test_support_leaves_must_be_leaves(small_tree):
     local[0, 0] = 0   # the root is not a leaf
     with pytest.raises(ValueError, match='not a leaf'):
         ens.from_local(local)
-
-
-def test_locality_envelope_multiplies_eq5_by_a_gaussian(small_tree):
-    Z, y, _ = small_tree
-    plain = ExtraTreesKernel(n_trees=10, n_min=5, random_state=3).fit(Z, y)
-    env = ExtraTreesKernel(n_trees=10, n_min=5, envelope=0.5, random_state=3).fit(Z, y)
-    d2 = ((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1)
-    W = _dense(env.gram())
-    np.testing.assert_allclose(W, _dense(plain.gram()) * np.exp(-d2 / 0.25), atol=1e-12)
-    np.testing.assert_allclose(np.diag(W), 1.0)
-    np.testing.assert_allclose(W, W.T, atol=1e-12)
-    zq = np.array([[0.1, -0.3]])
-    dq = ((Z - zq) ** 2).sum(-1)
-    np.testing.assert_allclose(_dense(env.weights(zq))[0],
-                               _dense(plain.weights(zq))[0] * np.exp(-dq / 0.25), atol=1e-12)
-    with pytest.raises(ValueError, match='envelope'):
-        TreeKernel(env.ensemble_, env.kernel_.support_leaves, Z, envelope=-1.0)

@@ -35,13 +35,10 @@ def _task(seed=0, n=300):
     return [d0, d1, TemplateData.empty(specs[2], 3)], specs
 
 
-@pytest.fixture(scope='module', params=['tree', 'gauss', 'tree+envelope'])
+@pytest.fixture(scope='module', params=['tree', 'gauss'])
 def learned(request):
     data, specs = _task()
-    kernel = request.param.split('+')[0]
-    envelope = 1.0 if request.param.endswith('envelope') else None
-    config = LearnerConfig(kernel=kernel, n_trees=20, fqi_iterations=2, n_opt=60,
-                           tree_envelope=envelope)
+    config = LearnerConfig(kernel=request.param, n_trees=20, fqi_iterations=2, n_opt=60)
     return learn(data, specs, config, seed=3), data, specs
 
 

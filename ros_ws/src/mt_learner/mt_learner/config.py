@@ -153,8 +153,6 @@ class LearnerConfig:
         n_opt_exp: gradient steps for u_exp, once per update after the FQI loop.
         fqi_iterations: SMDP fitted Q-iterations (Eq. 4) per learner update.
         n_trees, k_splits, n_min, exact_k: tree kernel M, K, n_min (see module docstring).
-        tree_envelope: None (Eq. 5 as printed) or h > 0 in scaled state units: tree weights
-            are multiplied by exp(-|z_i - z_j|^2 / h^2) (:mod:`mt_learner.kernels.tree`).
         gauss_bandwidth: None, or one entry per template: None or the diagonal of D
             (w = exp(-(s_i - s)^T D (s_i - s))). None uses D = diag(1/state_scale^2).
         gauss_cutoff: Gaussian weights below this are dropped (sparse kernel); the neighbour
@@ -201,7 +199,6 @@ class LearnerConfig:
     k_splits: int = 20
     n_min: int = 7
     exact_k: bool = False
-    tree_envelope: float | None = None
     gauss_bandwidth: tuple | None = None
     gauss_cutoff: float = 1e-3
     max_neighbors: int = 0
@@ -226,12 +223,6 @@ class LearnerConfig:
                 raise ValueError(f'{name} must be a finite number > 0, got {v!r}')
         if not self.min_activation >= 0:
             raise ValueError(f'min_activation must be >= 0, got {self.min_activation!r}')
-        if self.tree_envelope is not None:
-            if isinstance(self.tree_envelope, bool) or not (
-                    np.isfinite(self.tree_envelope) and self.tree_envelope > 0):
-                raise ValueError(f'tree_envelope must be None or a number > 0, got '
-                                 f'{self.tree_envelope!r}')
-            object.__setattr__(self, 'tree_envelope', float(self.tree_envelope))
         if not self.gauss_cutoff < 1:
             raise ValueError(f'gauss_cutoff must be in (0, 1), got {self.gauss_cutoff}')
         if self.gauss_bandwidth is not None:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .config import LearnerConfig
 from .kernels.gaussian import GaussianKernel
 from .kernels.tree import ExtraTreesKernel
 from .lwr import LocalCovariance, LocallyWeightedLinearRegression
@@ -139,7 +140,8 @@ class TemplateLAWER:
     ``fit(Z, q)`` starts with the first FQI targets, ``update(q)`` continues with new targets
     (keeping u, the kernel and the step counter), ``fit_exploration()`` computes u_exp.
 
-    Args: see :class:`mt_learner.config.LearnerConfig` for the meaning of every argument.
+    Args: ``config`` (a :class:`mt_learner.config.LearnerConfig`, default settings if None),
+    with ``changes`` to its fields applied; ``random_state`` seeds the trees.
 
     Attributes (after ``fit``):
         kernel_: current kernel (``TreeKernel`` or ``GaussianKernel``) on the support.
@@ -148,44 +150,9 @@ class TemplateLAWER:
         n_gradient_steps_, n_kernel_fits_: work done.
     """
 
-    def __init__(self, kernel='tree', n_trees=80, k_splits=20, n_min=7, exact_k=False,
-                 tree_envelope=None, gauss_cutoff=1e-3, max_neighbors=0,
-                 weighting='optimized', lam=0.025, eta=1.0, eta_exp=20.0, n_opt=100,
-                 m_opt=150, n_opt_exp=100, tau=4.0, ridge=1.0, min_activation=1e-2,
-                 random_state=None, interpolate=False, tree_target='value'):
-        self.kernel = kernel
-        self.tree_target = tree_target
-        self.n_trees = n_trees
-        self.k_splits = k_splits
-        self.n_min = n_min
-        self.exact_k = exact_k
-        self.tree_envelope = tree_envelope
-        self.gauss_cutoff = gauss_cutoff
-        self.max_neighbors = max_neighbors
-        self.weighting = weighting
-        self.lam = lam
-        self.eta = eta
-        self.eta_exp = eta_exp
-        self.n_opt = n_opt
-        self.m_opt = m_opt
-        self.n_opt_exp = n_opt_exp
-        self.tau = tau
-        self.ridge = ridge
-        self.min_activation = min_activation
-        self.interpolate = interpolate
+    def __init__(self, config: LearnerConfig | None = None, random_state=None, **changes):
+        self.config = (config or LearnerConfig()).replace(**changes)
         self.random_state = random_state
-
-    @classmethod
-    def from_config(cls, config, random_state=None) -> 'TemplateLAWER':
-        return cls(kernel=config.kernel, n_trees=config.n_trees, k_splits=config.k_splits,
-                   n_min=config.n_min, exact_k=config.exact_k,
-                   tree_envelope=config.tree_envelope, gauss_cutoff=config.gauss_cutoff,
-                   max_neighbors=config.max_neighbors,
-                   weighting=config.weighting, lam=config.lam, eta=config.eta,
-                   eta_exp=config.eta_exp, n_opt=config.n_opt, m_opt=config.m_opt,
-                   n_opt_exp=config.n_opt_exp, tau=config.tau, ridge=config.ridge,
-                   min_activation=config.min_activation, random_state=random_state,
-                   interpolate=config.interpolate, tree_target=config.tree_target)
 
     # -- fitting -------------------------------------------------------------------------
     def fit(self, Z, q, *, kernel=None, u_init=None, u_exp_init=None) -> 'TemplateLAWER':
@@ -197,12 +164,6 @@ class TemplateLAWER:
             u_init, u_exp_init: optional (N,) warm-start weights; NaN entries (rows the
                 previous policy did not know) get the cold initialisation.
         """
-        if self.kernel not in ('tree', 'gauss'):
-            raise ValueError(f"kernel must be 'tree' or 'gauss', got {self.kernel!r}")
-        if self.weighting not in ('optimized', 'tau'):
-            raise ValueError(f"weighting must be 'optimized' or 'tau', got {self.weighting!r}")
-        if int(self.m_opt) < 1 or int(self.n_opt) < 0 or int(self.n_opt_exp) < 0:
-            raise ValueError('need m_opt >= 1, n_opt >= 0 and n_opt_exp >= 0')
         Z = np.asarray(Z, dtype=float)
         q = np.asarray(q, dtype=float)
         if Z.ndim != 2 or Z.shape[0] < 1 or not np.all(np.isfinite(Z)):
@@ -220,8 +181,8 @@ class TemplateLAWER:
             raise ValueError(f'the warm-start kernel has {kernel.n_support} support states, '
                              f'Z has {Z.shape[0]}')
         self._set_kernel(kernel)
-        self.u_ = self._initial(u_init, self.eta, 'u_init')
-        self._u_exp_init = self._initial(u_exp_init, self.eta_exp, 'u_exp_init')
+        self.u_ = self._initial(u_init, self.config.eta, 'u_init')
+        self._u_exp_init = self._initial(u_exp_init, self.config.eta_exp, 'u_exp_init')
         self.u_exp_ = None
         self.targets_ = None
         self.values_ = None
@@ -229,7 +190,7 @@ class TemplateLAWER:
 
     def _initial(self, u0, eta, name):
         cold = initial_activations(self.W_, eta, self.rowsum_)
-        if self.weighting == 'tau':
+        if self.config.weighting == 'tau':
             cold = np.ones_like(cold)
         if u0 is None:
             return cold
@@ -237,7 +198,7 @@ class TemplateLAWER:
         if u0.shape != cold.shape:
             raise ValueError(f'{name} must have shape {cold.shape}, got {u0.shape}')
         out = np.where(np.isnan(u0), cold, u0)
-        if self.weighting == 'optimized':
+        if self.config.weighting == 'optimized':
             out = np.clip(out, 0.0, 1.0)
         return out
 
@@ -249,19 +210,19 @@ class TemplateLAWER:
         first = self.targets_ is None
         self.targets_ = q
         self.z_ = advantage_scale(q)
-        if self.weighting == 'tau':
+        if self.config.weighting == 'tau':
             if not first and self.kernel_.adaptive:
                 self._set_kernel(self._new_kernel(self._tree_fit_target()))
             base = self._local(np.ones_like(q)).values(self.support_, self.W_)
-            self.u_ = tau_weights(self.W_, q - base, self.tau)
+            self.u_ = tau_weights(self.W_, q - base, self.config.tau)
             self._recompute_values()
         else:
-            self._optimise(int(self.n_opt))
+            self._optimise(int(self.config.n_opt))
         self.advantages_ = self.targets_ - self.values_
         return self
 
     def _optimise(self, n_steps):
-        m_opt = int(self.m_opt)
+        m_opt = int(self.config.m_opt)
         remaining = n_steps
         first = True
         while remaining > 0:
@@ -278,8 +239,9 @@ class TemplateLAWER:
                     self._recompute_values()
                 adv = self.targets_ - self.values_
             chunk = min(remaining, m_opt - step % m_opt)
-            self.u_ = projected_gradient_ascent(self.u_, self.W_, adv, self.z_, self.lam,
-                                                self.eta, chunk, WT=self.WT_,
+            self.u_ = projected_gradient_ascent(self.u_, self.W_, adv, self.z_,
+                                                self.config.lam, self.config.eta, chunk,
+                                                WT=self.WT_,
                                                 rowsum=self.rowsum_)
             self.n_gradient_steps_ += chunk
             remaining -= chunk
@@ -288,25 +250,28 @@ class TemplateLAWER:
 
     def fit_exploration(self) -> 'TemplateLAWER':
         """u_exp: Eq. 8 with eta_exp and A = Q~ - V fixed (or u_exp = u for ``'tau'``)."""
-        if self.weighting == 'tau':
+        if self.config.weighting == 'tau':
             self.u_exp_ = self.u_.copy()
         else:
             self.u_exp_ = projected_gradient_ascent(
-                self._u_exp_init, self.W_, self.advantages_, self.z_, self.lam, self.eta_exp,
-                int(self.n_opt_exp), WT=self.WT_, rowsum=self.rowsum_)
+                self._u_exp_init, self.W_, self.advantages_, self.z_, self.config.lam,
+                self.config.eta_exp, int(self.config.n_opt_exp), WT=self.WT_,
+                rowsum=self.rowsum_)
         return self
 
     # -- helpers -------------------------------------------------------------------------
     def _tree_fit_target(self):
         """What the trees are fitted to: V(s_i) (paper) or the FQI targets Q~_i."""
-        return self.values_ if self.tree_target == 'value' else self.targets_
+        return self.values_ if self.config.tree_target == 'value' else self.targets_
 
     def _new_kernel(self, y):
         self.n_kernel_fits_ += 1
-        if self.kernel == 'gauss':
-            return GaussianKernel(self.gauss_cutoff, self.max_neighbors).fit(self.support_)
-        est = ExtraTreesKernel(self.n_trees, self.k_splits, self.n_min, self.exact_k,
-                               self.tree_envelope, random_state=self.rng_).fit(self.support_, y)
+        if self.config.kernel == 'gauss':
+            return GaussianKernel(self.config.gauss_cutoff,
+                                  self.config.max_neighbors).fit(self.support_)
+        c = self.config
+        est = ExtraTreesKernel(c.n_trees, c.k_splits, c.n_min, c.exact_k,
+                               random_state=self.rng_).fit(self.support_, y)
         return est.kernel_
 
     def _set_kernel(self, kernel):
@@ -318,7 +283,8 @@ class TemplateLAWER:
 
     def _local(self, u, theta=None, u_exp=None):
         return LocalLAWER(self.kernel_, self.support_, self.targets_, u, theta, u_exp,
-                          self.ridge, self.min_activation, self.interpolate)
+                          self.config.ridge, self.config.min_activation,
+                          self.config.interpolate)
 
     def _recompute_values(self):
         self.values_ = self._local(self.u_).values(self.support_, self.W_)

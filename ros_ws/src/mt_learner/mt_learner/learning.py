@@ -17,8 +17,7 @@ Choices the paper leaves open, and where they are made (each module explains why
   :mod:`mt_learner.config`).
 * The tree kernel's V in the first iteration: the first FQI targets on a cold start, the
   previous policy's trees on a warm start (:mod:`mt_learner.lawer`). Its K and n_min map
-  onto sklearn as described in :mod:`mt_learner.config`; an optional locality envelope
-  (``tree_envelope``, off by default) is described in :mod:`mt_learner.kernels.tree`.
+  onto sklearn as described in :mod:`mt_learner.config`.
 * FQI iterations, N_opt, M_opt per update and the warm start that makes few of them
   enough (:mod:`mt_learner.config`, :mod:`mt_learner.fqi`).
 * Unexplored templates and the soft-max temperature (:mod:`mt_learner.policy`).
@@ -97,7 +96,7 @@ def _warm_start(previous, datasets, scales, config):
             same_scale = np.array_equal(previous._entries[p].kernel_scale, scales[p])
             if config.kernel == 'tree' and isinstance(kern, TreeKernel) and same_scale:
                 w['kernel'] = TreeKernel.from_support(kern.ensemble, d.states / scales[p],
-                                                      known=kern, envelope=config.tree_envelope)
+                                                      known=kern)
         warm.append(w)
     has = previous.has_data
     fns = [(lambda q, s: previous.values(q, s)) if has[q] and len(datasets[q]) else None
@@ -140,7 +139,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     scales = [config.bandwidth_scale(p, s.state_scale) for p, s in enumerate(specs)]
     rng = np.random.default_rng(int(seed))
     seeds = rng.integers(2 ** 31 - 1, size=n_t)
-    models = [TemplateLAWER.from_config(config, int(seeds[p])) if len(d) else None
+    models = [TemplateLAWER(config, int(seeds[p])) if len(d) else None
               for p, d in enumerate(datasets)]
 
     warm = initial = None
@@ -175,8 +174,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
                     ridge=config.ridge, min_activation=config.min_activation,
                     interpolate=config.interpolate,
                     cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
-                    max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
-                    info=info)
+                    max_neighbors=config.max_neighbors, info=info)
     policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
     if progress is not None:
         progress({'stage': 'done', 'iteration': config.fqi_iterations,

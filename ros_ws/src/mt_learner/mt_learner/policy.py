@@ -81,7 +81,7 @@ class Policy:
     def __init__(self, entries, *, kernel='tree', weighting='optimized', temperature=1.0,
                  value_unexplored=0.0, ridge=1.0, min_activation=1e-2, cov_floor=0.01,
                  interpolate=False,
-                 gauss_cutoff=1e-3, max_neighbors=0, tree_envelope=None, info=None):
+                 gauss_cutoff=1e-3, max_neighbors=0, info=None):
         self._entries = list(entries)
         self.kernel = kernel
         self.weighting = weighting
@@ -93,7 +93,6 @@ class Policy:
         self.cov_floor = float(cov_floor)
         self.gauss_cutoff = float(gauss_cutoff)
         self.max_neighbors = int(max_neighbors)
-        self.tree_envelope = None if tree_envelope is None else float(tree_envelope)
         self.info = dict(info or {})
         self.specs = [e.spec for e in self._entries]
         self._floor = [np.diag((self.cov_floor * (s.param_upper - s.param_lower)) ** 2)
@@ -113,7 +112,7 @@ class Policy:
                    ridge=config.ridge, min_activation=config.min_activation,
                    interpolate=config.interpolate,
                    cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
-                   max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
+                   max_neighbors=config.max_neighbors,
                    info={'initial': True})
 
     @property
@@ -286,7 +285,7 @@ class Policy:
                 'ridge': self.ridge, 'min_activation': self.min_activation,
                 'interpolate': self.interpolate,
                 'cov_floor': self.cov_floor, 'gauss_cutoff': self.gauss_cutoff,
-                'max_neighbors': self.max_neighbors, 'tree_envelope': self.tree_envelope,
+                'max_neighbors': self.max_neighbors,
                 'info': self.info, 'templates': []}
         arrays = {}
         for p, e in enumerate(self._entries):
@@ -349,8 +348,6 @@ class Policy:
                         interpolate=bool(meta.get('interpolate', False)),
                         gauss_cutoff=num('gauss_cutoff', 1e-300, 1),
                         max_neighbors=int(num('max_neighbors', 0)),
-                        tree_envelope=(None if meta.get('tree_envelope') is None
-                                       else num('tree_envelope', 1e-300)),
                         info=meta.get('info') if isinstance(meta.get('info'), dict) else {})
         templates = meta.get('templates')
         if not isinstance(templates, list) or not templates:
@@ -410,7 +407,7 @@ class Policy:
                                             pre + 'tree/support_leaves')
                 else:
                     leaves = ens.apply(z)
-                kern = TreeKernel(ens, leaves, z, envelope=settings['tree_envelope'])
+                kern = TreeKernel(ens, leaves, z)
             else:
                 kern = GaussianKernel(settings['gauss_cutoff'],
                                       settings['max_neighbors']).fit(z)

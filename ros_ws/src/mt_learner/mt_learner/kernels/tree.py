@@ -23,17 +23,6 @@ Mapping of the paper's parameters onto ``sklearn.ensemble.ExtraTreesRegressor``:
   candidate feature. ``exact_k=True`` gives K candidate splits exactly by tiling the input
   ceil(K/d) times (each copy of a feature draws its own cut-point) with ``max_features = K``.
 
-Optional locality envelope (a departure from Eq. 5, off unless ``tree_envelope`` is set):
-w_ij = Eq. 5 * exp(-|z_i - z_j|^2 / h^2). A leaf holds up to n_min - 1 samples however far
-apart they are, so where data are sparse (the 2-link swing-up's 4-6 dimensions with ~1,000
-samples a template) a state's leaf-mates can lie many bandwidths away (we measured
-weighted mean distances of 3-11 scaled units for next-state queries). The envelope keeps
-the trees' adaptive shape within h scaled units and leaves identical or nearby states
-untouched (w_ii = 1; factored kernels of identical states are not affected). It was
-written while chasing an unstable swingup2 run whose real cause was a too small LWR ridge
-(see :mod:`mt_learner.lwr`); with the default ridge the plain kernel learned better
-(greedy return -10.6 after 18 updates vs -15.5 with h = 1), so it stays off by default.
-
 Two details that keep the kernel well-behaved:
 
 * Tie-breaking jitter: sklearn (like Ernst et al.) stops splitting a node whose targets are
@@ -334,8 +323,6 @@ class TreeKernel:
         support_states: optional (N, d) scaled support states; query rows equal to one of
             them reuse its leaves instead of traversing the trees (exact: same input, same
             leaves). Next states that are the state of the following decision hit this.
-        envelope: optional locality envelope h (scaled units): every entry is multiplied by
-            exp(-|z_i - z_j|^2 / h^2) (see the module docstring); None = Eq. 5 as printed.
         explicit_factor: a product is formed explicitly (CSR) while its cost bound,
             sum over queries and trees of the leaf sizes, is at most ``explicit_factor``
             times the (n + N) M entries of the factors, i.e. while leaves are of ordinary
@@ -348,18 +335,13 @@ class TreeKernel:
     symmetric = True
 
     def __init__(self, ensemble: TreeEnsemble, support_leaves: np.ndarray,
-                 support_states=None, explicit_factor: float = 16.0, envelope=None):
+                 support_states=None, explicit_factor: float = 16.0):
         support_leaves = np.asarray(support_leaves, dtype=np.int64)
         if support_leaves.ndim != 2 or support_leaves.shape[1] != ensemble.n_trees:
             raise ValueError(f'support_leaves must be (N, {ensemble.n_trees})')
         self.ensemble = ensemble
         self.support_leaves = support_leaves
         self.explicit_factor = explicit_factor
-        if envelope is not None and not (np.isfinite(envelope) and envelope > 0):
-            raise ValueError(f'envelope must be None or > 0, got {envelope!r}')
-        if envelope is not None and support_states is None:
-            raise ValueError('an envelope needs the support states')
-        self.envelope = None if envelope is None else float(envelope)
         n = support_leaves.shape[0]
         m = ensemble.n_trees
         if support_states is not None:
@@ -376,8 +358,7 @@ class TreeKernel:
         self._gram = None
 
     @classmethod
-    def from_support(cls, ensemble: TreeEnsemble, Z, known: 'TreeKernel | None' = None,
-                     envelope=None):
+    def from_support(cls, ensemble: TreeEnsemble, Z, known: 'TreeKernel | None' = None):
         """Kernel of ``ensemble`` on the support states ``Z`` (N, d); rows of ``Z`` that are
         support states of ``known`` (a kernel with the same ensemble) reuse their leaves."""
         Z = np.asarray(Z, dtype=float)
@@ -385,7 +366,7 @@ class TreeKernel:
             leaves = known.leaves(Z)
         else:
             leaves = ensemble.apply(Z)
-        return cls(ensemble, leaves, Z, envelope=envelope)
+        return cls(ensemble, leaves, Z)
 
     @property
     def n_support(self) -> int:
@@ -414,38 +395,25 @@ class TreeKernel:
         return sp.csr_matrix((np.ones(n * m), leaves.ravel(), np.arange(0, n * m + 1, m)),
                              shape=(n, self.ensemble.n_nodes))
 
-    def weights_from_leaves(self, leaves, symmetric=False, Zq=None):
+    def weights_from_leaves(self, leaves, symmetric=False):
         """(n, N) w_i(s) for query states given by their (n, M) global leaf ids: a CSR
-        matrix, or :class:`FactoredWeights` when the explicit product would be large.
-        With an ``envelope`` the explicit entries are multiplied by
-        exp(-|z_i - z_q|^2 / envelope^2) (``Zq``: the scaled query states)."""
+        matrix, or :class:`FactoredWeights` when the explicit product would be large."""
         leaves = np.asarray(leaves)
         q = self._indicator(leaves)
         cost = int(self._leaf_size[leaves].sum())
         if cost <= self.explicit_factor * (leaves.shape[0] + self.n_support) * leaves.shape[1]:
-            W = (q @ self._lt).tocsr()
-            if self.envelope and Zq is not None and self._support_states is not None:
-                self._apply_envelope(W, np.asarray(Zq, dtype=float))
-            return W
+            return (q @ self._lt).tocsr()
         return FactoredWeights(q, self._lt, symmetric)
-
-    def _apply_envelope(self, W, Zq):
-        rows = np.repeat(np.arange(W.shape[0]), np.diff(W.indptr))
-        d2 = np.zeros(W.nnz)
-        for k in range(Zq.shape[1]):
-            d2 += (Zq[rows, k] - self._support_states[W.indices, k]) ** 2
-        W.data *= np.exp(-d2 / self.envelope ** 2)
 
     def weights(self, Zq):
         """(n, N) kernel matrix of w_i(z_q) for scaled query states ``Zq``."""
         Zq = np.asarray(Zq, dtype=float)
-        return self.weights_from_leaves(self.leaves(Zq), Zq=Zq)
+        return self.weights_from_leaves(self.leaves(Zq))
 
     def gram(self):
         """(N, N) w_ij between support states: symmetric, w_ii = 1."""
         if self._gram is None:
-            self._gram = self.weights_from_leaves(self.support_leaves, symmetric=True,
-                                                  Zq=self._support_states)
+            self._gram = self.weights_from_leaves(self.support_leaves, symmetric=True)
             if sp.issparse(self._gram):
                 self._gram.sort_indices()
         return self._gram
@@ -459,7 +427,6 @@ class ExtraTreesKernel:
         k_splits: K, random candidate splits per node (see module docstring for sklearn).
         n_min: minimum sample size for splitting a node.
         exact_k: tile the input so that exactly K candidate splits are drawn per node.
-        envelope: optional locality envelope of the kernel (see :class:`TreeKernel`).
         random_state: int, numpy Generator or None.
 
     Attributes (after ``fit``):
@@ -471,12 +438,11 @@ class ExtraTreesKernel:
     symmetric = True
 
     def __init__(self, n_trees: int = 80, k_splits: int = 20, n_min: int = 7,
-                 exact_k: bool = False, envelope=None, random_state=None):
+                 exact_k: bool = False, random_state=None):
         self.n_trees = n_trees
         self.k_splits = k_splits
         self.n_min = n_min
         self.exact_k = exact_k
-        self.envelope = envelope
         self.random_state = random_state
 
     def fit(self, Z, y) -> 'ExtraTreesKernel':
@@ -512,7 +478,7 @@ class ExtraTreesKernel:
         forest.fit(X, y_fit)
         self.ensemble_ = TreeEnsemble.from_sklearn(forest, d, feature_map)
         leaves = forest.apply(X).astype(np.int64) + self.ensemble_.offsets[None, :]
-        self.kernel_ = TreeKernel(self.ensemble_, leaves, Z, envelope=self.envelope)
+        self.kernel_ = TreeKernel(self.ensemble_, leaves, Z)
         return self
 
     def weights(self, Zq) -> sp.csr_matrix:
