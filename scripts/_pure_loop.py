@@ -1,12 +1,12 @@
 """The learning loop of the graph, run in one process on the same pure cores (no ROS).
 
 What each node does per batch, called directly: the simulator's `mt_sim.batch.BatchSim`, the
-executor's `mt_executor.rollout.BatchRollout` (batch k draws from `batch_rng(seed, k)`), the
+executor's `mt_executor.schedule.BatchSchedule` and `mt_executor.rollout.BatchRollout`, the
 learner's `RunStore` + `build_datasets` + `mt_learner.learn` (seed + k, warm-started from the
 previous policy), and the executor's final evaluation (`mt_executor.evaluation`). The
 executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
 and a parameter file this gives the same transitions, learning curve and final rollout as
-`run_graph.py` (tests/test_pure_loop.py checks it against the real graph), without the
+`run_graph.py` (tests/test_graph.py checks it against the real graph), without the
 messaging: benchmarks with many runs (`bench_compare.py`) use it.
 
 The run folder has the graph's layout: learning_curve.csv, greedy_rollout*.csv,
@@ -23,9 +23,10 @@ import time
 import numpy as np
 
 from _report import CURVE_HEADER, write_summary
-from mt_executor.executor_node import episode_to_msg, transition_to_msg
 from mt_executor.evaluation import evaluation_record, write_evaluation
-from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
+from mt_executor.messages import episode_to_msg, transition_to_msg
+from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
+from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import config_from_parameters
 from mt_learner.learning import learn
@@ -46,13 +47,10 @@ def _store(store: RunStore, rollout: BatchRollout) -> None:
         store.add_episode(message_to_record(episode_to_msg(e), EPISODE_FIELDS))
 
 
-def collect(task, sim: BatchSim, policy, specs, rng, batch_id: int, version: int):
+def collect(sim: BatchSim, rollout: BatchRollout) -> BatchRollout:
     """Run one batch to its end; returns the finished BatchRollout (records not popped)."""
-    rollout = BatchRollout(task, policy, specs, rng, batch_id=batch_id,
-                           first_episode_id=batch_id * task.batch_size(),
-                           policy_version=version, control_period=sim.control_period)
     req = rollout.reset_request()
-    B, n = rollout.num_envs, task.num_joints
+    B, n = rollout.num_envs, rollout.num_joints
     why = sim.reset(() if B == sim.num_envs else list(range(B)), req.position.ravel(),
                     req.velocity.ravel(), req.push if np.any(req.push) else ())
     if why:
@@ -88,10 +86,13 @@ def run(params: dict, run_dir, progress=None) -> dict:
         csv.writer(f).writerow(CURVE_HEADER)
     rows, learn_s, rollout_s, started = [], 0.0, 0.0, time.monotonic()
     try:
-        for k in range(iterations):
+        schedule = BatchSchedule(0, iterations)
+        schedule.next()
+        while not schedule.evaluating:
+            k = schedule.batch_id
             t0 = time.monotonic()
-            rollout = collect(task, sim, acting, task.episode_specs(), batch_rng(seed, k), k,
-                              version)
+            rollout = collect(sim, schedule.rollout(task, acting, version, seed,
+                                                    sim.control_period))
             _store(store, rollout)
             t1 = time.monotonic()
             learned = learn(build_datasets(store, specs), specs, config, seed=seed + k,
@@ -116,9 +117,9 @@ def run(params: dict, run_dir, progress=None) -> dict:
             rows.append(row)
             if progress is not None:
                 progress(row)
+            schedule.finished_batch()
         t0 = time.monotonic()
-        rollout = collect(task, sim, acting, task.episode_specs(0),
-                          batch_rng(seed, iterations, evaluation=True), iterations, version)
+        rollout = collect(sim, schedule.rollout(task, acting, version, seed, sim.control_period))
         rollout_s += time.monotonic() - t0
     finally:
         store.close()

@@ -42,7 +42,8 @@ from rclpy.parameter import Parameter  # noqa: E402
 from mt_msgs.msg import EffortBatch, StateBatch  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
-from mt_sim.sim_node import SimNode, make_executor  # noqa: E402
+from mt_sim.sim_node import SimNode  # noqa: E402
+from mt_sim.spin import make_ros_executor  # noqa: E402
 from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS  # noqa: E402
 
 KP, KD = 40.0, 8.0  #: [N m/rad], [N m s/rad] the replier's PD gains (any bounded torque will do)
@@ -132,7 +133,7 @@ def bench_ros_one_process(robot: str, batch: int, seconds: float, substeps: int,
             Parameter('substeps', value=substeps), Parameter('republish_period', value=0.0),
             Parameter('initial_position', value=[0.1] + [0.0] * (dyn.make_robot(robot).num_joints - 1))])
         replier = Replier(context=context)
-        executor = make_executor(context=context, events=events)
+        executor = make_ros_executor(context=context, events=events)
         executor.add_node(sim)
         executor.add_node(replier)
         try:
@@ -163,7 +164,7 @@ def bench_ros_two_processes(robot: str, batch: int, seconds: float, substeps: in
     rclpy.init(context=context)
     try:
         replier = Replier(context=context)
-        executor = make_executor(context=context, events=events)
+        executor = make_ros_executor(context=context, events=events)
         executor.add_node(replier)
         try:
             return _measure(executor, replier, batch, seconds, 'ros 2-proc')

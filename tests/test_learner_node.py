@@ -3,17 +3,19 @@ in one process (a Context per test, bounded waits)."""
 import csv
 import time
 
-import pytest
+import numpy as np
 
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from mt_msgs.msg import EpisodeSummary, LearnerProgress, Policy as PolicyMsg, Transition
+from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, TaskTemplates,
+                         Transition)
 
 from mt_executor.executor_node import ExecutorNode
 from mt_executor.tasks import make_task
+from mt_learner import spec_msg
 from mt_learner.learner_node import LearnerNode
 from mt_sim.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
 from mt_sim.sim_node import SimNode
@@ -127,4 +129,42 @@ def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(con
     finally:
         executor.shutdown()
         for n in (sim, executor_node, again, watcher.node, late.node):
+            n.destroy_node()
+
+
+def test_learner_keeps_transitions_until_the_template_specs_come_and_refuses_wrong_ones(
+        context, tmp_path):
+    node = learner(context, tmp_path)
+    source = Node('specs_source', context=context)
+    transitions = source.create_publisher(Transition, '/mt/transitions', DATA_QOS)
+    templates = source.create_publisher(TaskTemplates, '/mt/templates', POLICY_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (node, source):
+        executor.add_node(n)
+    task = make_task(TASK['task'], episodes=TASK['episodes'])
+    specs = task.template_specs()
+    nxt = [3, 5]  # after m0: the negative peak or the balancer
+    good = Transition(template_id=0, state=[np.pi, 0.0], params=list(specs[0].init_mean),
+                      reward=-1.0, duration=0.5, next_position=[3.0], next_velocity=[0.1],
+                      next_last_effort=[0.0], next_allowed=nxt,
+                      next_states=[-3.0, 0.1] + [-3.0, 0.1])
+    try:
+        assert spin_until(executor, lambda: transitions.get_subscription_count() > 0
+                          and templates.get_subscription_count() > 0)
+        transitions.publish(good)
+        assert spin_until(executor, lambda: len(node.pending) == 1)
+        assert not node.store.transitions, 'nothing is stored before the specs say what it is'
+        for wrong in (spec_msg.to_msg('swingup2', 0.2, make_task('swingup2').template_specs()),
+                      spec_msg.to_msg(TASK['task'], 0.5, specs)):  # another task, another beta
+            templates.publish(wrong)
+            executor.spin_once(timeout_sec=0.2)
+        assert node.specs is None
+        templates.publish(spec_msg.to_msg(TASK['task'], 0.2, specs))
+        assert spin_until(executor, lambda: node.specs is not None)
+        assert len(node.store.transitions) == 1 and not node.pending and node.rejected == 0
+        record = next(iter(node.store.transitions.values()))
+        assert record['next_states'] == [-3.0, 0.1, -3.0, 0.1]
+    finally:
+        executor.shutdown()
+        for n in (node, source):
             n.destroy_node()

@@ -26,7 +26,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.batch import BatchSim  # noqa: E402
-from mt_sim.sim_node import SimNode, make_executor
+from mt_sim.sim_node import SimNode
+from mt_sim.spin import make_ros_executor
 from mt_sim.topics import TICK_QOS as BATCH_QOS  # noqa: E402
 
 TIMEOUT = 5.0  #: [s] cap of every wait
@@ -279,7 +280,7 @@ def test_free_running_steps_on_a_timer_and_holds_the_last_command(harness_factor
 
 
 def test_events_executor_runs_the_lockstep_loop(context):
-    executor = make_executor(context=context)
+    executor = make_ros_executor(context=context)
     h = Harness(context, executor=executor, num_envs=4)
     try:
         for k in range(20):

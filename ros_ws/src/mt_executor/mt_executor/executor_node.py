@@ -37,18 +37,13 @@ the extra ones get zero torque and are not reset.
 """
 from __future__ import annotations
 
-import array
 import math
-import os
 import pathlib
 import sys
 import time
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -58,49 +53,17 @@ from mt_msgs.srv import ResetEnvs
 
 from mt_learner import policy_msg, spec_msg
 from mt_sim import topics
-from mt_learner.policy import Policy
+from mt_sim.spin import run_node
 
 from mt_executor.evaluation import evaluation_record, write_evaluation
-from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng, write_rollout_csv
+from mt_executor.messages import as_array, doubles, episode_to_msg, transition_to_msg
+from mt_executor.policy_check import checked_policy
+from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
+from mt_executor.schedule import BatchSchedule, simulator_mismatch
 from mt_executor.tasks import make_task, parameter_table, task_parameters
 
 NODE_NAME = 'mt_executor'
 RESET_RETRY = 1.0  #: [s] wait before asking again after a refused or lost reset
-
-
-def _doubles(values) -> array.array:
-    """float64[] field value without per-element conversion."""
-    return array.array('d', np.ascontiguousarray(values, dtype=np.float64).tobytes())
-
-
-def _as_array(values) -> np.ndarray:
-    if isinstance(values, array.array):
-        return np.frombuffer(values, dtype=np.float64)
-    return np.asarray(values, dtype=np.float64)
-
-
-def transition_to_msg(t) -> Transition:
-    return Transition(
-        batch_id=t.batch_id, episode_id=t.episode_id, env_index=t.env_index,
-        decision_index=t.decision_index, policy_version=t.policy_version,
-        template_id=t.template_id, greedy=t.greedy, state=_doubles(t.state),
-        params=_doubles(t.params), reward=float(t.reward), duration=float(t.duration),
-        start_time=float(t.start_time), next_position=_doubles(t.next_position),
-        next_velocity=_doubles(t.next_velocity), next_last_effort=_doubles(t.next_last_effort),
-        next_allowed=list(t.next_allowed),
-        next_states=_doubles(t.next_states), terminal=t.terminal, truncated=t.truncated,
-        fallen=t.fallen, diverged=t.diverged)
-
-
-def episode_to_msg(e) -> EpisodeSummary:
-    params, offsets = e.params_flat
-    return EpisodeSummary(
-        batch_id=e.batch_id, episodes_in_batch=e.episodes_in_batch, episode_id=e.episode_id,
-        env_index=e.env_index, policy_version=e.policy_version, greedy=e.greedy,
-        condition=e.condition, episode_return=float(e.episode_return),
-        duration=float(e.duration), template_sequence=[int(p) for p in e.template_sequence],
-        params=_doubles(params), params_offsets=[int(o) for o in offsets],
-        num_transitions=e.num_transitions, fallen=e.fallen, diverged=e.diverged)
 
 
 def _descriptor(text: str, lower=None, upper=None, kind=None) -> ParameterDescriptor:
@@ -148,10 +111,10 @@ class ExecutorNode(Node):
             self.create_subscription(PolicyMsg, topics.POLICY, self._on_policy, topics.LATCHED_QOS)
         self.reset_client = self.create_client(ResetEnvs, topics.RESET_ENVS)
 
-        self.batch_id = self.first_batch
+        self.schedule = BatchSchedule(self.first_batch, self.max_batches, self.replay,
+                                      self.wait_for_policy)
         self.rollout: BatchRollout | None = None
         self._phase = 'startup'  # startup | waiting | resetting | running | done
-        self._evaluating = False
         self._expected_step: int | None = None
         self._last_state: StateBatch | None = None
         self._sim_envs = 0
@@ -212,55 +175,11 @@ class ExecutorNode(Node):
             meta, arrays, info = policy_msg.load(pathlib.Path(path))
             version = int(info.get('version', 0)) if isinstance(info, dict) else 0
             task = info.get('task', self.task.name) if isinstance(info, dict) else self.task.name
-            self.policy = self._validated_policy(meta, arrays, task)
+            self.policy = checked_policy(self.task, meta, arrays, task)
         except ValueError as error:
             raise ValueError(f"parameter 'policy_file': {error}") from None
         self.policy_version = version
         self.get_logger().info(f'replaying policy {path} (version {version})')
-
-    def _validated_policy(self, meta, arrays, task: str):
-        """A learned Policy from (meta, arrays); ValueError saying what is wrong."""
-        if task != self.task.name:
-            raise ValueError(f'it is for task {task!r}, this executor runs {self.task.name!r}')
-        policy = Policy.from_arrays(meta, arrays)
-        if policy.n_templates != self.task.num_templates:
-            raise ValueError(f'it has {policy.n_templates} templates, {self.task.name} '
-                             f'{"(flat) " if self.task.flat else ""}has '
-                             f'{self.task.num_templates} ({", ".join(self.task.template_names)})')
-        for p, (spec, tmpl) in enumerate(zip(policy.specs, self.task.templates)):
-            if (spec.name, spec.state_dim, len(spec.param_lower)) != \
-                    (tmpl.name, tmpl.state_dim, tmpl.num_params):
-                raise ValueError(f'template {p} is {spec.name} (state {spec.state_dim}, '
-                                 f'{len(spec.param_lower)} parameters), the task has '
-                                 f'{tmpl.name} (state {tmpl.state_dim}, {tmpl.num_params})')
-        self._trial_selection(policy)
-        return policy
-
-    def _trial_selection(self, policy) -> None:
-        """Ask the policy once for every start condition, greedy and not; check the answers."""
-        task = self.task
-        conds = list(task.conditions.values())
-        b = 2 * len(conds)
-        q = np.array([c.position for c in conds] * 2, dtype=float).reshape(b, -1)
-        dq = np.array([c.velocity for c in conds] * 2, dtype=float).reshape(b, -1)
-        states = task.template_states(q, dq, np.zeros_like(q))
-        allowed = task.start_allowed(b)
-        greedy = np.r_[np.ones(len(conds), bool), np.zeros(len(conds), bool)]
-        try:
-            templates, params = policy.select(states, allowed, greedy, np.random.default_rng(0))
-        except Exception as error:  # noqa: BLE001 -- any failure means: unusable policy
-            raise ValueError(f'a trial selection failed ({type(error).__name__}: {error})') \
-                from None
-        templates = np.asarray(templates)
-        if templates.shape != (b,) or len(params) != b:
-            raise ValueError('a trial selection returned the wrong number of choices')
-        for i, p in enumerate(templates):
-            if not (0 <= p < task.num_templates and allowed[i, p]):
-                raise ValueError(f'a trial selection chose template {p}, not allowed at the start')
-            theta = np.asarray(params[i], dtype=float)
-            if theta.shape != (task.templates[p].num_params,) or not np.isfinite(theta).all():
-                raise ValueError(f'a trial selection gave parameters {theta} for '
-                                 f'{task.templates[p].name}')
 
     def _on_policy(self, msg: PolicyMsg) -> None:
         if msg.version <= self.policy_version:
@@ -270,7 +189,7 @@ class ExecutorNode(Node):
             return
         try:
             meta, arrays = policy_msg.from_msg(msg)
-            policy = self._validated_policy(meta, arrays, msg.task)
+            policy = checked_policy(self.task, meta, arrays, msg.task)
         except ValueError as error:
             reason = f'version {msg.version}: {error}'
             self.rejected_policies.append(reason)
@@ -283,19 +202,16 @@ class ExecutorNode(Node):
                                f'{"; used from the next batch" if self._phase == "running" else ""}')
 
     # ------------------------------------------------------------------ batch sequencing
-    def _needed_version(self) -> int | None:
-        """The policy version the next batch should wait for (None: do not wait)."""
-        if self.replay or not self.wait_for_policy:
-            return None
-        target = self.max_batches if self._evaluating else self.batch_id
-        return target if target > 0 else None
+    @property
+    def batch_id(self) -> int:
+        return self.schedule.batch_id
 
     def _on_timer(self) -> None:
         now = time.monotonic()
         if self._phase == 'startup':
             self._check_startup(now)
         elif self._phase == 'waiting':
-            need = self._needed_version()
+            need = self.schedule.needed_version()
             if need is None or self.policy_version >= need:
                 self._start_batch()
             elif now - self._wait_since > self.policy_timeout:
@@ -315,12 +231,9 @@ class ExecutorNode(Node):
                 self.get_logger().info(f'waiting for the simulator ({topics.STATE_BATCH}, '
                                        f'{topics.RESET_ENVS})')
             return
-        need = self.task.batch_size(0 if self.replay else None)
-        if msg.num_joints != self.task.num_joints or msg.num_envs < need:
-            self._fail(f'the simulator runs {msg.num_envs} env(s) of {msg.num_joints} joint(s); '
-                       f'{self.task.name} needs {self.task.num_joints} joint(s) and at least '
-                       f'{need} envs (set num_envs = {self.task.batch_size()} for '
-                       f'episodes = {self.task.episodes})')
+        mismatch = simulator_mismatch(self.task, msg.num_envs, msg.num_joints, self.replay)
+        if mismatch:
+            self._fail(mismatch)
             return
         if self._sim_envs == 0 and not math.isclose(msg.control_period,
                                                     self.task.control_period, rel_tol=1e-9):
@@ -336,34 +249,28 @@ class ExecutorNode(Node):
                 return  # transitions sent before the learner is matched would be lost
             self.get_logger().warning('nobody subscribes to the transitions; running anyway')
         self._wait_since = now
+        self.schedule.next()
         self._next_batch()
 
     def _next_batch(self) -> None:
-        """Go to the next batch (or the evaluation, or stop); wait for a policy if needed."""
-        if self.max_batches >= 0 and self.batch_id >= self.max_batches:
-            if self._evaluating:
-                self._phase = 'done'
-                self.get_logger().info('evaluation done; stopping')
-                if not self.finished.done():
-                    self.finished.set_result(0)
-                return
-            self._evaluating = True
+        """Wait for the next batch's policy, or stop after the evaluation."""
+        if self.schedule.done:
+            self._phase = 'done'
+            self.get_logger().info('evaluation done; stopping')
+            if not self.finished.done():
+                self.finished.set_result(0)
+            return
         self._phase = 'waiting'
         self._wait_since = time.monotonic()
-        need = self._needed_version()
+        need = self.schedule.needed_version()
         if need is not None and self.policy_version < need:
             self.get_logger().info(f'waiting for policy version {need} (have '
                                    f'{self.policy_version})')
         self._on_timer()
 
     def _start_batch(self) -> None:
-        task = self.task
-        greedy_only = self.replay or self._evaluating
-        specs = task.episode_specs(0 if greedy_only else None)
-        self.rollout = BatchRollout(
-            task, self.policy, specs, batch_rng(self.seed, self.batch_id, self._evaluating),
-            batch_id=self.batch_id, first_episode_id=self.batch_id * task.batch_size(),
-            policy_version=self.policy_version, control_period=self._control_period)
+        self.rollout = self.schedule.rollout(self.task, self.policy, self.policy_version,
+                                             self.seed, self._control_period)
         self._batch_started = time.monotonic()
         self._phase = 'resetting'
         self._send_reset()
@@ -373,8 +280,8 @@ class ExecutorNode(Node):
         B = self.rollout.num_envs
         request = ResetEnvs.Request(
             env_ids=[] if B == self._sim_envs else list(range(B)),
-            position=_doubles(req.position.ravel()), velocity=_doubles(req.velocity.ravel()),
-            push=_doubles(req.push) if np.any(req.push) else _doubles([]))
+            position=doubles(req.position.ravel()), velocity=doubles(req.velocity.ravel()),
+            push=doubles(req.push) if np.any(req.push) else doubles([]))
         self._expected_step = None
         future = self.reset_client.call_async(request)
         future.add_done_callback(self._on_reset_done)
@@ -408,7 +315,7 @@ class ExecutorNode(Node):
     def _answer(self, msg: StateBatch) -> None:
         rollout = self.rollout
         B, n, E = rollout.num_envs, self.task.num_joints, msg.num_envs
-        pos, vel, eff = _as_array(msg.position), _as_array(msg.velocity), _as_array(msg.effort)
+        pos, vel, eff = as_array(msg.position), as_array(msg.velocity), as_array(msg.effort)
         if msg.num_joints != n or E < B or pos.size != E * n or vel.size != E * n \
                 or eff.size != E * n or len(msg.fallen) != E:
             self.get_logger().error(
@@ -429,12 +336,12 @@ class ExecutorNode(Node):
         out = self._effort_msg
         out.header.stamp = self.get_clock().now().to_msg()
         out.step, out.num_envs, out.num_joints = msg.step, E, n
-        out.effort = _doubles(effort.ravel())
+        out.effort = doubles(effort.ravel())
         self._expected_step = msg.step + 1
         self.effort_pub.publish(out)
 
     def _publish_records(self) -> None:
-        if self._evaluating:  # evaluation data is not training data
+        if self.schedule.evaluating:  # evaluation data is not training data
             return
         for t in self.rollout.pop_transitions():
             self.transition_pub.publish(transition_to_msg(t))
@@ -443,7 +350,7 @@ class ExecutorNode(Node):
 
     def _finish_batch(self) -> None:
         rollout = self.rollout
-        episodes = rollout.pop_episodes() if self._evaluating else None
+        episodes = rollout.pop_episodes() if self.schedule.evaluating else None
         trajectories = rollout.pop_trajectories()
         if self.rollout_dir:
             folder = pathlib.Path(self.rollout_dir)
@@ -451,7 +358,7 @@ class ExecutorNode(Node):
             for traj in trajectories:
                 write_rollout_csv(folder / self.task.rollout_file_name(traj.condition), traj)
         wall = time.monotonic() - self._batch_started
-        summary = {'batch_id': self.batch_id, 'evaluation': self._evaluating,
+        summary = {'batch_id': self.batch_id, 'evaluation': self.schedule.evaluating,
                    'policy_version': rollout.policy_version,
                    'ticks': rollout.ticks, 'wall_s': round(wall, 3),
                    'policy_errors': rollout.policy_errors}
@@ -459,13 +366,13 @@ class ExecutorNode(Node):
         if rollout.policy_errors:
             self.get_logger().warning(f'batch {self.batch_id}: {rollout.policy_errors} invalid '
                                       'policy choices replaced by the initial distributions')
-        if self._evaluating:
+        if self.schedule.evaluating:
             self._write_evaluation(episodes, trajectories)
         else:
             self.get_logger().info(
                 f'batch {self.batch_id} done: {rollout.num_envs} episodes with policy version '
                 f'{rollout.policy_version}, {rollout.ticks} ticks in {wall:.1f} s')
-            self.batch_id += 1
+        self.schedule.finished_batch()
         self._next_batch()
 
     def _write_evaluation(self, episodes, trajectories) -> None:
@@ -486,49 +393,13 @@ class ExecutorNode(Node):
             self.finished.set_result(why)
 
 
-def make_executor(context=None):
-    """EventsExecutor (faster round trips) when this rclpy has it, else single-threaded;
-    ``MT_EXECUTOR=single`` forces the SingleThreadedExecutor."""
-    if os.environ.get('MT_EXECUTOR', 'events') != 'single':
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor(context=context)
-        except (ImportError, AttributeError, RuntimeError):
-            pass
-    return SingleThreadedExecutor(context=context)
-
-
 def main(args=None) -> int:
     """``ros2 run mt_executor executor_node`` / ``python -m mt_executor.executor_node``.
 
     Exit status 0 when the batches and the evaluation are done (or on Ctrl-C), 2 when a
     parameter or the simulator does not fit the task.
     """
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        try:
-            node = ExecutorNode()
-        except (ValueError, InvalidParameterValueException, InvalidParameterTypeException) as error:
-            print(f'[mt_executor] error: {error}', file=sys.stderr)
-            return 2
-        executor = make_executor()
-        executor.add_node(node)
-        try:
-            while not node.finished.done():  # bounded spins: Ctrl-C and shutdown get through
-                executor.spin_until_future_complete(node.finished, timeout_sec=1.0)
-        finally:
-            executor.shutdown()
-        result = node.finished.result() if node.finished.done() else 0
-        code = 0 if result == 0 else 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(ExecutorNode, 'mt_executor', args)
 
 
 if __name__ == '__main__':

@@ -18,11 +18,10 @@ from __future__ import annotations
 import csv
 import json
 import pathlib
+import sys
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
@@ -30,6 +29,7 @@ from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, T
                          Transition)
 
 from mt_sim import topics
+from mt_sim.spin import run_node
 
 from mt_learner import policy_msg, spec_msg
 from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_parameters
@@ -258,19 +258,10 @@ class LearnerNode(Node):
         return super().destroy_node()
 
 
-def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = LearnerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    """``ros2 run mt_learner learner_node`` / ``python -m mt_learner.learner_node``."""
+    return run_node(LearnerNode, 'mt_learner', args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -42,18 +42,14 @@ module converts messages <-> numpy. Timers use the steady clock, also with use_s
 from __future__ import annotations
 
 import array
-import os
 import sys
 import time
 from collections import Counter
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as WallClock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
@@ -67,6 +63,7 @@ from sensor_msgs.msg import JointState
 from mt_sim import dynamics as dyn, topics
 from mt_sim.batch import BatchSim
 from mt_sim.robots import ROBOT_NAMES, make_robot
+from mt_sim.spin import run_node
 
 NODE_NAME = 'mt_sim'
 MODES = ('lockstep', 'free_running')
@@ -260,6 +257,11 @@ class SimNode(Node):
         response.message = f'reset {ids} env(s){", pushed" if len(request.push) else ""}; step {self.sim.step}'
         return response
 
+    def destroy_node(self):
+        if hasattr(self, 'sim'):  # a node refused during construction has nothing to count
+            print(f'[mt_sim] {self.counts_text()}', file=sys.stderr)  # the context may be gone
+        return super().destroy_node()
+
     def counts_text(self) -> str:
         c = self.counts
         return (f'step {self.sim.step}: applied {c["applied"]}, stale {c["stale"]}, malformed '
@@ -270,56 +272,9 @@ class SimNode(Node):
         self.get_logger().debug(self.counts_text())
 
 
-def make_executor(context=None, events: bool = True):
-    """EventsExecutor (about 5x faster round trips) when this rclpy has it, else single-threaded.
-
-    The environment variable ``MT_EXECUTOR=single`` forces the SingleThreadedExecutor.
-    """
-    if events and os.environ.get('MT_EXECUTOR', 'events') != 'single':
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor(context=context)
-        except (ImportError, AttributeError, RuntimeError):
-            pass
-    return SingleThreadedExecutor(context=context)
-
-
-def spin(executor, context=None) -> None:
-    """``executor.spin()`` as a ``spin_once`` loop until the context shuts down.
-
-    The EventsExecutor of the Jazzy wheels (rclpy 7.1) fires no timers in ``spin()`` and
-    burns a core; its ``spin_once`` works and sleeps while idle. A SIGINT/SIGTERM shuts the
-    context down (rclpy's signal handler), which wakes the executor and ends the loop.
-    """
-    context = context or rclpy.get_default_context()
-    while context.ok():
-        executor.spin_once(timeout_sec=0.25)
-
-
 def main(args=None) -> int:
     """``ros2 run mt_sim sim_node`` / ``python -m mt_sim.sim_node [--ros-args ...]``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except (ValueError, InvalidParameterValueException, InvalidParameterTypeException) as error:
-            print(f'[mt_sim] error: {error}', file=sys.stderr)
-            return 2
-        executor = make_executor()
-        executor.add_node(node)
-        try:
-            spin(executor)
-        finally:
-            executor.shutdown()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            print(f'[mt_sim] {node.counts_text()}', file=sys.stderr)  # the context may be gone
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimNode, 'mt_sim', args)
 
 
 if __name__ == '__main__':
