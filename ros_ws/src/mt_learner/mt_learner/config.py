@@ -25,25 +25,13 @@ Departures, for the time budget (50 learner updates of up to ~25,000 transitions
   reproduces K candidate splits exactly by showing the trees ceil(K/ds) copies of every
   feature (each copy gets its own random cut-point, so up to ceil(K/ds) cut-points per
   feature); it costs ~K/ds times more per fit.
-* ``interpolate`` (off by default; an optional departure from a plain LWR, see
-  :mod:`mt_learner.lwr`): with the
-  tree kernel a leaf in a sparsely visited region holds up to n_min - 1 samples however far
-  apart, and Eq. 8 leaves only ~eta = 1 of them active, so the local linear fit of V
-  extrapolated across many bandwidths. Measured in swingup2 seed 0 (run
-  bench-20261212-081717): V^5 at the state after an m0 row jumped from -15.1 (policy 42)
-  to +3.35 (policy 43), above every Q-value in the data (all rewards are negative); the
-  m0 row's FQI target went from -9.2 to -4.9, Eq. 8 moved u onto it, mu_0 at the (single)
-  start state moved from a = 29 to a = 19 N m and greedy policy 44 failed (-46.6 after
-  -9.6). The bound makes such values impossible: V^p(s) <= the best Q-value of an active
-  neighbour, mu(s) within the neighbours' parameters. It is NOT the default because it did
-  not fix the late oscillation and slowed swingup2 learning: bench-20261212-082829 (graph,
-  interpolate=True) swingup1 seeds 0-2 all succeeded (-7.99, -8.02, -8.10), but swingup2
-  seed 0 never learned (best greedy -16.6, final -53.9, where the default reached -10 by
-  iteration 16), seed 1 reached -10.9 at iteration 30 and then oscillated between -16 and
-  -61, seed 2 ended at -12.1. The remaining cause is optimism that the bound cannot see:
-  values that stay inside the neighbours' range but belong to other states of a large leaf
-  (e.g. m3 rows at the state after a 0.05 s m0 valued -8.9 while the best achievable
-  return from the bottom is about -9.6), propagated by the max over templates in Eq. 4.
+* ``interpolate`` (off by default, on in swingup1's task file; a departure from a plain
+  LWR, see :mod:`mt_learner.lwr`): every local estimate is clipped to the range of the
+  targets of its active neighbours. With the tree kernel a leaf in a sparsely visited
+  region holds up to n_min - 1 samples however far apart, and Eq. 8 leaves only ~eta = 1 of
+  them active, so the local linear fit of V can extrapolate above every Q-value in the
+  data; the clip makes that impossible. It helps swingup1 and slowed swingup2 (README,
+  "The learner").
 * n_min is Ernst et al.'s minimum sample size for splitting a node (sklearn
   ``min_samples_split``): leaves hold fewer than n_min samples, the paper's "maximum number of
   samples per leaf".
