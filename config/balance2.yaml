@@ -24,7 +24,7 @@
 
 mt_sim:
   ros__parameters:
-    num_envs: 51                 # [-] B; run_graph.py sets it to (L + 1) x start conditions
+    num_envs: 84                 # [-] B = (L + 1) x start conditions = 21 x 4 (run_graph.py sets it from episodes and pushes)
     mode: lockstep               # lockstep (advance on each command) or free_running (real time)
     substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
 
@@ -34,11 +34,11 @@ mt_executor:
 
 mt_learner:
   ros__parameters:
-    kernel: tree
-    lam: 0.025
-    eta_exp: 25.0
-    n_trees: 80
-    k_splits: 20
+    kernel: tree                 # state similarity: tree (adaptive Extra-Trees, Eq. 5) or gauss
+    lam: 0.025                   # [-] lambda of Eq. 8: greediness against the summed-activation error (paper)
+    eta_exp: 25.0                # [-] target summed activation of the exploration weights (paper, 2-link tasks)
+    n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
+    k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
     n_min: 4                     # paper: 8; smaller leaves resolve the post-bend states of m0 (tasks/balance.py)
     ridge: 10.0                  # LWR slope ridge (default 1): curbs linear extrapolation of V across falls (tasks/balance.py)
     softmax_temperature: 1.0e-4  # x mean|Q| (default 0.05): mean|Q| is ~1e3 with falls, so the default is a uniform template choice

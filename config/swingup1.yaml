@@ -24,7 +24,7 @@
 
 mt_sim:
   ros__parameters:
-    num_envs: 51                 # [-] B; run_graph.py sets it to (L + 1) x start conditions
+    num_envs: 51                 # [-] B = (L + 1) x start conditions = 51 x 1 (run_graph.py sets it from episodes)
     mode: lockstep               # lockstep (advance on each command) or free_running (real time)
     substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
 
@@ -34,11 +34,11 @@ mt_executor:
 
 mt_learner:
   ros__parameters:
-    kernel: tree
-    lam: 0.025
-    eta_exp: 20.0
-    n_trees: 80
-    k_splits: 20
-    n_min: 7
+    kernel: tree                 # state similarity: tree (adaptive Extra-Trees, Eq. 5) or gauss
+    lam: 0.025                   # [-] lambda of Eq. 8: greediness against the summed-activation error (paper)
+    eta_exp: 20.0                # [-] target summed activation of the exploration weights (paper)
+    n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
+    k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
+    n_min: 7                     # [-] fewest samples a tree node needs to be split (paper)
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)
     interpolate: true            # cap local estimates to their neighbours' targets (mt_learner/config.py): 3/3 seeds here, worse on swingup2
