@@ -187,14 +187,13 @@ def test_a_malformed_policy_is_rejected_and_the_previous_one_stays(graph_factory
 
 
 def test_replay_of_a_saved_policy_runs_greedy_episodes_only(graph_factory, tmp_path):
-    from mt_learner import policy_msg
-    from mt_learner.policy import Policy
+    from mt_learner.policy import Policy, write_policy_file
     task = make_task('swingup1', episodes=2, balance_duration=0.3)
     specs = task.template_specs()
     specs[0] = dataclasses.replace(specs[0], init_mean=np.array([3.0, 0.4, 0.5]))
     meta, arrays = Policy.initial(specs).to_arrays()
     path = tmp_path / 'policy_0007.npz'
-    policy_msg.save(path, meta, arrays, version=7, task='swingup1')
+    write_policy_file(path, meta, arrays, version=7, task='swingup1')
     g = graph_factory(policy_file=str(path), max_batches=0, rollout_dir=str(tmp_path))
     assert g.spin_until(g.node.finished.done), 'the executor did not finish'
     assert g.node.finished.result() == 0 and g.episodes == []

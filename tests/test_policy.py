@@ -188,6 +188,11 @@ def test_initial_policy_is_uniform_and_uses_the_initial_distributions():
     np.testing.assert_allclose(np.bincount(t) / b, 1 / 3, atol=0.03)
     th1 = np.array([x for x, tt in zip(th, t) if tt == 1])[:, 0]
     assert abs(th1.mean() - 1.0) < 0.02 and abs(th1.std() - 0.2) < 0.03
+    # greedy rows choose the same way (the executor's InitialPolicy rule), with the means
+    t, th = policy.select(states, np.ones((b, 3), bool), np.ones(b, bool),
+                          np.random.default_rng(0))
+    np.testing.assert_allclose(np.bincount(t) / b, 1 / 3, atol=0.03)
+    assert all(np.array_equal(x, specs[tt].init_mean) for x, tt in zip(th, t))
 
 
 def test_select_rejects_bad_calls(learned):

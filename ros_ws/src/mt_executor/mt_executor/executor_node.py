@@ -52,6 +52,7 @@ from mt_msgs.msg import (EffortBatch, EpisodeSummary, Policy as PolicyMsg, State
 from mt_msgs.srv import ResetEnvs
 
 from mt_learner import policy_msg, spec_msg
+from mt_learner.policy import read_policy_file
 from mt_sim import topics
 from mt_sim.spin import run_node
 
@@ -172,7 +173,7 @@ class ExecutorNode(Node):
     # ------------------------------------------------------------------ policies
     def _load_policy_file(self, path: str) -> None:
         try:
-            meta, arrays, info = policy_msg.load(pathlib.Path(path))
+            meta, arrays, info = read_policy_file(path)
             version = int(info.get('version', 0)) if isinstance(info, dict) else 0
             task = info.get('task', self.task.name) if isinstance(info, dict) else self.task.name
             self.policy = checked_policy(self.task, meta, arrays, task)

@@ -1,6 +1,7 @@
 """Is a learned policy usable by this task? The checks the executor runs before it acts.
 
-A policy arrives as (meta, arrays) from a message or a file (`mt_learner.policy_msg`). It is
+A policy arrives as (meta, arrays) from a message (`mt_learner.policy_msg`) or a file
+(`mt_learner.policy.read_policy_file`). It is
 refused, with a reason, when it is for another task, has other templates, or cannot answer a
 trial selection at every start condition (greedy and exploring) with allowed templates and
 finite parameters of the right size. The caller keeps its previous policy then.

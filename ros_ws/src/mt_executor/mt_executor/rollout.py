@@ -182,7 +182,7 @@ class BatchRollout:
         #: how many choices of the policy were invalid and replaced by the initial policy
         self.policy_errors = 0
 
-        B, n, P = len(self.specs), task.num_joints, task.num_templates
+        B, n = len(self.specs), task.num_joints
         self.num_envs, self.num_joints = B, n
         self.greedy = np.array([s.greedy for s in self.specs], dtype=bool)
         self._template = np.full(B, -1, dtype=np.int64)    # running template, -1: none

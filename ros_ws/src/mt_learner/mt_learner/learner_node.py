@@ -34,7 +34,7 @@ from mt_sim.spin import run_node
 from mt_learner import policy_msg, spec_msg
 from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_parameters
 from mt_learner.learning import learn
-from mt_learner.policy import Policy
+from mt_learner.policy import Policy, read_policy_file
 from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
                                   message_to_record)
@@ -122,7 +122,7 @@ class LearnerNode(Node):
     def _republish_latest(self) -> None:
         path = self.policies.path(self.version)
         try:
-            meta, arrays, _ = policy_msg.load(path)
+            meta, arrays, _ = read_policy_file(path)
             self.policy = Policy.from_arrays(meta, arrays)
         except ValueError as error:
             self.get_logger().error(f'cannot resume policy {path}: {error}; starting from the '

@@ -5,7 +5,9 @@ pi(m_p, theta_p | s) = pi(m_p | s) pi_p(theta_p | s) (paper section 2.1):
 * Template selection (section 4): exploration draws m_p from a soft-max over V^p(s_p) among
   the allowed templates, P(p) ~ exp((V^p - max) / T), with T = ``softmax_temperature`` times
   the mean |Q| of the data (so T is in the task's value units; the paper does not give its
-  temperature). Greedy takes the argmax (lowest index on ties).
+  temperature). Greedy takes the argmax (lowest index on ties) among the templates with
+  data; where no allowed template has data it draws uniformly, as the executor's initial
+  policy (`mt_executor.rollout.InitialPolicy`) does.
 * Parameters: theta ~ N(mu_p(s), Sigma_p(s)) clipped to the template's bounds; greedy
   theta = mu_p(s) clipped. mu_p is the advantage-weighted LWR of the parameters (weights
   w_i(s) u_i); Sigma_p the u_exp-weighted covariance of the neighbouring parameters around
@@ -15,7 +17,7 @@ pi(m_p, theta_p | s) = pi(m_p | s) pi_p(theta_p | s) (paper section 2.1):
   (``TemplateSpec.init_mean``, ``init_std``). For selection it is given the value of the best
   allowed template that has data at that state (or ``value_unexplored`` if none has), so the
   soft-max tries it about as often as the best known option; greedy selection picks it only
-  if no allowed template has data. ``values()`` returns ``value_unexplored`` (the largest
+  if no allowed template has data (then uniformly, see above). ``values()`` returns ``value_unexplored`` (the largest
   FQI target of the last update, 0 for an unlearned policy) for it.
 * Low activation: see :mod:`mt_learner.lawer` (kernel-only weights, then the nearest support
   state's value and the initial Gaussian for theta).
@@ -37,6 +39,7 @@ float64/int64 arrays named ``t{p}/...``. Per template p: ``state_scale``, ``kern
 from __future__ import annotations
 
 import json
+import pathlib
 
 import numpy as np
 
@@ -253,9 +256,11 @@ class Policy:
         cum = np.cumsum(prob, axis=1)
         draw = rng.random(b) * cum[:, -1]
         explore_choice = np.minimum((cum <= draw[:, None]).sum(axis=1), self.n_templates - 1)
+        # no allowed template has data: all values are equal, so the soft-max draw is the
+        # uniform choice among the allowed ones (the initial policy's rule, greedy or not)
         greedy_choice = np.where(any_data,
                                  np.argmax(np.where(with_data, values, -np.inf), axis=1),
-                                 np.argmax(allowed, axis=1))
+                                 explore_choice)
         templates = np.where(greedy, greedy_choice, explore_choice).astype(np.int64)
         params = [None] * b
         for p in np.unique(templates):
@@ -415,15 +420,40 @@ class Policy:
                                   settings['min_activation'], settings['interpolate']))
         return cls(entries, **settings)
 
-    def save(self, path) -> None:
-        """Save as one ``.npz`` file: the arrays plus the meta JSON (key ``__meta__``)."""
+    def save(self, path, **info) -> None:
+        """Write the policy file (`write_policy_file`); ``info``: e.g. version, task."""
         meta, arrays = self.to_arrays()
-        np.savez_compressed(path, __meta__=np.array(json.dumps(meta)), **arrays)
+        write_policy_file(path, meta, arrays, **info)
 
     @classmethod
     def load(cls, path) -> 'Policy':
-        """Read a file written by :meth:`save` (validated like :meth:`from_arrays`)."""
-        with np.load(path, allow_pickle=False) as f:
-            meta = json.loads(str(f['__meta__']))
-            arrays = {k: f[k] for k in f.files if k != '__meta__'}
+        """Read a policy file (validated like :meth:`from_arrays`)."""
+        meta, arrays, _ = read_policy_file(path)
         return cls.from_arrays(meta, arrays)
+
+
+# -- the policy file: one .npz with the arrays and the meta JSON (key __meta__) -----------
+def write_policy_file(path, meta: dict, arrays: dict[str, np.ndarray], **info) -> None:
+    """Write a policy file (atomic: a crash never leaves half a file)."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + '.tmp')
+    with open(tmp, 'wb') as f:
+        np.savez_compressed(f, __meta__=np.array(json.dumps({**meta, **{'_info': info}})),
+                            **arrays)
+    tmp.replace(path)
+
+
+def read_policy_file(path) -> tuple[dict, dict[str, np.ndarray], dict]:
+    """(meta, arrays, info) of a policy file written by `write_policy_file`; ValueError if
+    it is not one."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f'policy file {path} does not exist')
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data['__meta__']))
+            arrays = {k: data[k] for k in data.files if k != '__meta__'}
+    except (OSError, KeyError, ValueError) as error:
+        raise ValueError(f'{path} is not a policy file written by the learner ({error})') from None
+    info = meta.pop('_info', {})
+    return meta, arrays, info

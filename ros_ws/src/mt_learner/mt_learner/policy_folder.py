@@ -14,7 +14,7 @@ import math
 import pathlib
 import shutil
 
-from . import policy_msg
+from .policy import write_policy_file
 
 __all__ = ['PolicyFolder']
 
@@ -34,7 +34,7 @@ class PolicyFolder:
     def save(self, meta: dict, arrays: dict, version: int) -> pathlib.Path:
         """Write policy ``version``; drop the previous version unless it is kept."""
         path = self.path(version)
-        policy_msg.save(path, meta, arrays, version=int(version), task=self.task)
+        write_policy_file(path, meta, arrays, version=int(version), task=self.task)
         previous = int(version) - 1
         if previous > 1 and self.keep_every > 0 and previous % self.keep_every:
             self.path(previous).unlink(missing_ok=True)

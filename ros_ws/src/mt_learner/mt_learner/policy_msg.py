@@ -1,4 +1,4 @@
-"""Policy <-> mt_msgs/Policy and <-> .npz file, with validation (no rclpy).
+"""Policy <-> mt_msgs/Policy, with validation (no rclpy). Policy files: `mt_learner.policy`.
 
 A policy travels as (meta, arrays): a JSON-able dict of scalars and a dict of named numpy
 arrays (`mt_learner.policy.Policy.to_arrays`). Integer arrays travel as float64 and come back
@@ -7,7 +7,6 @@ as int64 when the meta lists them under 'int_arrays' (exact below 2**53).
 from __future__ import annotations
 
 import json
-import pathlib
 
 import numpy as np
 
@@ -50,28 +49,3 @@ def from_msg(msg: PolicyMsg) -> tuple[dict, dict[str, np.ndarray]]:
         data = data.reshape(shape)
         arrays[item.name] = data.astype(np.int64) if item.name in int_arrays else data
     return meta, arrays
-
-
-def save(path: pathlib.Path, meta: dict, arrays: dict[str, np.ndarray], **info) -> None:
-    """Write a policy file (atomic: a crash never leaves half a file)."""
-    path = pathlib.Path(path)
-    tmp = path.with_name(path.name + '.tmp')
-    with open(tmp, 'wb') as f:
-        np.savez_compressed(f, __meta__=np.array(json.dumps({**meta, **{'_info': info}})),
-                            **arrays)
-    tmp.replace(path)
-
-
-def load(path: pathlib.Path) -> tuple[dict, dict[str, np.ndarray], dict]:
-    """(meta, arrays, info) of a policy file written by `save`."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f'policy file {path} does not exist')
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data['__meta__']))
-            arrays = {k: data[k] for k in data.files if k != '__meta__'}
-    except (OSError, KeyError, ValueError) as error:
-        raise ValueError(f'{path} is not a policy file written by the learner ({error})') from None
-    info = meta.pop('_info', {})
-    return meta, arrays, info
