@@ -1,7 +1,8 @@
 """The template-executor node ``mt_executor``: motion-template batches in lockstep with a robot.
 
-Thin layer around `mt_executor.rollout.BatchRollout`: messages <-> numpy, batch sequencing,
-policy bookkeeping. Interfaces (all names absolute):
+An adapter: messages <-> the pure modules `rollout.BatchRollout` (the ticks of a batch),
+`schedule.BatchSchedule` (which batch, which policy version it waits for, its seed),
+`policy_check` and `evaluation`. Interfaces (names in `mt_sim.topics`):
 
 - client ``/mt/reset_envs`` (mt_msgs/ResetEnvs): at each batch start, the batch's initial
   states and pushes (the simulator answers with the step of the state it publishes next);
@@ -15,19 +16,17 @@ policy bookkeeping. Interfaces (all names absolute):
   (before any: the task's initial distributions, version 0);
 - publishes ``/mt/transitions`` (mt_msgs/Transition, reliable, depth 10000) for every
   executed template, diverged ones marked, and ``/mt/episodes`` (mt_msgs/EpisodeSummary,
-  reliable) for every episode.
+  reliable) for every episode, and once, latched, ``/mt/templates`` (mt_msgs/TaskTemplates:
+  what the template ids mean, for the learner).
 
-Batches: batch k (k = first_batch, ..., max_batches - 1) runs L exploration episodes and
-one greedy episode per start condition. With ``wait_for_policy`` the executor waits before
-batch k > 0 for a policy of version >= k (the learner's answer to batch k - 1; a resumed
-run, first_batch > 0, waits for the learner's re-published policy), but at most
-``policy_timeout`` seconds, then continues with the policy it has (logged). After the last
-batch it runs one evaluation batch (the greedy episode of every start condition, with the
-policy of version >= max_batches if it comes in time), writes ``greedy_rollout*.csv`` and
-``evaluation.json`` to ``rollout_dir`` and stops; the evaluation is not published (it is
-not training data). Every batch's greedy episodes also (over)write ``greedy_rollout*.csv``.
-With ``max_batches`` < 0 it never stops. ``policy_file``: replay a saved policy (greedy
-episodes only, /mt/policy ignored, no waiting); with max_batches = 0 only the evaluation.
+Batches (`mt_executor.schedule`): batch k runs L exploration episodes and one greedy
+episode per start condition; with ``wait_for_policy`` it waits for a policy of version >= k,
+at most ``policy_timeout`` seconds, then continues with the policy it has (logged). After the
+last batch one evaluation batch writes ``greedy_rollout*.csv`` and ``evaluation.json`` to
+``rollout_dir``; it is not published (not training data). Every batch's greedy episodes also
+(over)write ``greedy_rollout*.csv``. With ``max_batches`` < 0 it never stops.
+``policy_file``: replay a saved policy (greedy episodes only, /mt/policy ignored, no
+waiting); with max_batches = 0 only the evaluation.
 
 Parameters are declared once (read-only): ``task``, ``seed``, ``max_batches``,
 ``first_batch``, ``wait_for_policy``, ``policy_timeout``, ``policy_file``, ``rollout_dir``
