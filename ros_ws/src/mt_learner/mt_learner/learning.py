@@ -17,8 +17,7 @@ Choices the paper leaves open, and where they are made (each module explains why
   :mod:`mt_learner.config`).
 * The tree kernel's V in the first iteration: the first FQI targets on a cold start, the
   previous policy's trees on a warm start (:mod:`mt_learner.lawer`). Its K and n_min map
-  onto sklearn as described in :mod:`mt_learner.config`; an optional locality envelope
-  (``tree_envelope``, off by default) is described in :mod:`mt_learner.kernels.tree`.
+  onto sklearn as described in :mod:`mt_learner.config`.
 * FQI iterations, N_opt, M_opt per update and the warm start that makes few of them
   enough (:mod:`mt_learner.config`, :mod:`mt_learner.fqi`).
 * Unexplored templates and the soft-max temperature (:mod:`mt_learner.policy`).
@@ -54,7 +53,7 @@ from .data import TemplateData, TemplateSpec, validate_datasets
 from .fqi import NextStateQueries, fitted_q_iteration, smdp_targets
 from .kernels.tree import TreeKernel
 from .lawer import TemplateLAWER
-from .policy import Policy, _Entry
+from .policy import Policy, TemplateModel
 
 __all__ = ['learn', 'TemplateData', 'TemplateSpec', 'LearnerConfig', 'Policy']
 
@@ -97,7 +96,7 @@ def _warm_start(previous, datasets, scales, config):
             same_scale = np.array_equal(previous._entries[p].kernel_scale, scales[p])
             if config.kernel == 'tree' and isinstance(kern, TreeKernel) and same_scale:
                 w['kernel'] = TreeKernel.from_support(kern.ensemble, d.states / scales[p],
-                                                      known=kern, envelope=config.tree_envelope)
+                                                      known=kern)
         warm.append(w)
     has = previous.has_data
     fns = [(lambda q, s: previous.values(q, s)) if has[q] and len(datasets[q]) else None
@@ -140,27 +139,25 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     scales = [config.bandwidth_scale(p, s.state_scale) for p, s in enumerate(specs)]
     rng = np.random.default_rng(int(seed))
     seeds = rng.integers(2 ** 31 - 1, size=n_t)
-    models = [TemplateLAWER.from_config(config, int(seeds[p])) if len(d) else None
+    models = [TemplateLAWER(config, int(seeds[p])) if len(d) else None
               for p, d in enumerate(datasets)]
 
     warm = initial = None
     if previous is not None and config.warm_start:
         _check_previous(previous, specs)
         warm, initial = _warm_start(previous, datasets, scales, config)
-    elif config.cold_targets == 'returns' and all(d.returns is not None for d in datasets):
-        initial = [d.returns for d in datasets]  # what the episodes really collected
 
     models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
                                          config.fqi_iterations, initial, warm, progress)
     entries = []
     for p, (d, spec, model) in enumerate(zip(datasets, specs, models)):
         if model is None:
-            entries.append(_Entry(spec, scales[p]))
+            entries.append(TemplateModel(spec, scales[p]))
             continue
         model.fit_exploration()
         support = {'states': d.states.copy(), 'params': d.params.copy(),
                    'q': targets[p].copy(), 'u': model.u_.copy(), 'u_exp': model.u_exp_.copy()}
-        entries.append(_Entry(spec, scales[p], support, model.kernel_, config.ridge,
+        entries.append(TemplateModel(spec, scales[p], support, model.kernel_, config.ridge,
                               config.min_activation, config.interpolate))
     live = [t for t, m in zip(targets, models) if m is not None]
     value_unexplored = max(float(t.max()) for t in live) if live else 0.0
@@ -177,8 +174,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
                     ridge=config.ridge, min_activation=config.min_activation,
                     interpolate=config.interpolate,
                     cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
-                    max_neighbors=config.max_neighbors, tree_envelope=config.tree_envelope,
-                    info=info)
+                    max_neighbors=config.max_neighbors, info=info)
     policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
     if progress is not None:
         progress({'stage': 'done', 'iteration': config.fqi_iterations,

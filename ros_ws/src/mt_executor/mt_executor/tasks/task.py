@@ -28,6 +28,7 @@ import numpy as np
 
 from mt_executor import smdp
 from mt_executor.templates import MotionTemplate
+from mt_learner.data import TemplateSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,10 +261,6 @@ class Task:
         """{template id: (b, state_dim_p) state} for joint states (b, n) and last torques."""
         return {p: tmpl.state(q, dq, u_last) for p, tmpl in enumerate(self.templates)}
 
-    def reward_rate(self, q: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """(b,) r = -c1 |wrap(q)|^2 - c2 |u|^2 (`mt_executor.smdp.reward_rate`)."""
-        return smdp.reward_rate(q, u, self.c1, self.c2)
-
     def clip_torque(self, u: np.ndarray) -> np.ndarray:
         """Torques (b, n) clipped to the torque limits [N m]."""
         return np.clip(u, -self.torque_limit, self.torque_limit)
@@ -296,10 +293,6 @@ class Task:
     # -- for the learner and the parameter file -----------------------------------------
     def template_specs(self) -> list:
         """The learner's `mt_learner.TemplateSpec` of each template, in template order."""
-        try:  # lazy: the executor core works without the learner
-            from mt_learner import TemplateSpec
-        except ImportError:
-            from mt_learner.data import TemplateSpec
         return [TemplateSpec(name=t.name, state_dim=t.state_dim,
                              param_lower=t.lower.copy(), param_upper=t.upper.copy(),
                              init_mean=t.init_mean.copy(), init_std=t.init_std.copy(),
