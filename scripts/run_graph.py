@@ -80,6 +80,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     for name, value in (('--iterations', args.iterations), ('--episodes', args.episodes)):
         if value is not None and value < (0 if name == '--iterations' else 1):
             parser.error(f'{name} must be positive, got {value}')
+    # paths are the user's, relative to where they typed them (the nodes run elsewhere)
+    for name in ('out', 'resume', 'policy'):
+        if getattr(args, name) is not None:
+            setattr(args, name, getattr(args, name).resolve())
     return args
 
 
@@ -121,11 +125,11 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
     except ValueError as error:
         raise SystemExit(f'bad task parameter: {error}') from None
     nodes['mt_sim']['num_envs'] = task.batch_size()
-    run_folder = str(run_dir.resolve())
-    nodes['mt_learner']['run_dir'] = run_folder
-    nodes['mt_executor']['rollout_dir'] = run_folder
+    # relative to the run folder, where the nodes run: a copied or moved folder stays whole
+    nodes['mt_learner']['run_dir'] = '.'
+    nodes['mt_executor']['rollout_dir'] = '.'
     if args.policy:
-        nodes['mt_executor']['policy_file'] = str(args.policy.resolve())
+        nodes['mt_executor']['policy_file'] = str(args.policy)
         nodes['mt_executor']['max_batches'] = 0
         nodes['mt_executor']['wait_for_policy'] = False
     return params
@@ -187,7 +191,8 @@ class Graph:
         cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file',
                str(self.params_file), '-r', f'__node:={name}']
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                            env=self.env, cwd=ROOT, preexec_fn=_die_with_parent)
+                                            env=self.env, cwd=self.run_dir,
+                                            preexec_fn=_die_with_parent)
 
     def failed(self) -> tuple[str, int] | None:
         for name, proc in self.procs.items():
@@ -275,6 +280,10 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
         if not (run_dir / 'params.yaml').exists():
             raise SystemExit(f'{run_dir} is not a run folder (no params.yaml); '
                              'give the folder a previous run_graph.py created')
+        task = yaml.safe_load((run_dir / 'params.yaml').read_text())['/**']['ros__parameters']
+        if task.get('task') != args.task:
+            raise SystemExit(f'{run_dir} is a {task.get("task")} run, not {args.task}; resume '
+                             f'it with: run_graph.py {task.get("task")} --resume {run_dir}')
         return run_dir
     stamp = time.strftime('%Y%m%d-%H%M%S')
     run_dir = args.out or ROOT / 'runs' / f'{args.task}{"-flat" if args.flat else ""}-{stamp}'
@@ -300,6 +309,9 @@ def run(args: argparse.Namespace) -> int:
         params = yaml.safe_load(params_file.read_text())
         done = len(_report.read_curve(run_dir))
         params['mt_executor']['ros__parameters']['first_batch'] = done
+        # folders written before run-folder paths were relative named themselves absolutely
+        params['mt_learner']['ros__parameters']['run_dir'] = '.'
+        params['mt_executor']['ros__parameters']['rollout_dir'] = '.'
         if args.iterations is not None:
             params['mt_executor']['ros__parameters']['max_batches'] = args.iterations
         print(f'resuming {run_dir}: {done} batches done', file=sys.stderr)

@@ -11,11 +11,11 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def launch(*args, timeout=240):
+def launch(*args, timeout=240, cwd=ROOT):
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(1 + (os.getpid() + 7) % 100)  # not the in-process tests' domain
     return subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), *args],
-                          capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
+                          capture_output=True, text=True, timeout=timeout, env=env, cwd=cwd)
 
 
 @pytest.fixture(scope='module')
@@ -158,3 +158,28 @@ def test_replaying_best_npz_gives_the_return_it_was_kept_for(short_run, tmp_path
     replay = json.loads((tmp_path / 'replay' / 'summary.json').read_text())
     # the swing-up starts from one state and the greedy episode is deterministic
     assert replay['final_greedy_return'] == pytest.approx(best['greedy_return'], rel=1e-5)
+
+
+def test_a_copied_run_folder_resumes_into_the_copy_only(short_run, tmp_path):
+    import shutil
+    out, _ = short_run
+    assert "run_dir: ." in (out / 'params.yaml').read_text(), 'no absolute path in the folder'
+    copy = tmp_path / 'copy'
+    shutil.copytree(out, copy)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob('*') if p.is_file()}
+    result = launch('swingup1', '--resume', str(copy), '--iterations', '3')
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert len((copy / 'learning_curve.csv').read_text().splitlines()) == 1 + 3
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob('*') if p.is_file()}
+    assert after == before, 'resuming the copy changed the original folder'
+
+
+def test_relative_out_works_from_any_folder_and_resume_refuses_another_task(tmp_path):
+    result = launch('swingup1', '--iterations', '1', '--episodes', '2', '--out', 'rel',
+                    cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert (tmp_path / 'rel' / 'summary.json').exists()
+    wrong = launch('swingup2', '--resume', 'rel', cwd=tmp_path)
+    assert wrong.returncode != 0
+    assert 'is a swingup1 run, not swingup2' in wrong.stderr
+
