@@ -104,12 +104,15 @@ def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(con
         assert spin_until(executor, lambda: len(watcher.policies) >= 1)
         bad = Transition(template_id=0, state=[0.0], params=[1.0, 2.0, 3.0])  # state too short
         unknown = Transition(template_id=99)
-        for msg in (bad, unknown):
+        # well-formed, but an episode that neither ends nor may go on would stop every update
+        dead_end = Transition(template_id=0, state=[np.pi, 0.0], params=[1.0, 0.5, 0.5],
+                              reward=-1.0, duration=0.5, terminal=False, next_allowed=[])
+        for msg in (bad, unknown, dead_end):
             watcher.transitions.publish(msg)
         episodes = watcher.node.create_publisher(EpisodeSummary, '/mt/episodes', DATA_QOS)
         episodes.publish(EpisodeSummary(batch_id=5, episodes_in_batch=1,
                                         template_sequence=[42]))
-        assert spin_until(executor, lambda: node.rejected >= 3)
+        assert spin_until(executor, lambda: node.rejected >= 4)
         stored = len(node.store.transitions)
     finally:
         executor.remove_node(node)

@@ -135,6 +135,59 @@ def test_diverged_state_is_marked_not_dropped():
     assert all(np.isfinite(c).all() for c in commands)
 
 
+class FiniteOnlyPolicy(InitialPolicy):
+    """The initial policy, but it fails the test if it is ever shown a non-finite state (a
+    learned policy's tree traversal may crash on one)."""
+
+    def select(self, states_by_template, allowed, greedy, rng):
+        for s in states_by_template.values():
+            assert np.isfinite(s).all(), 'a non-finite state reached the policy'
+        return super().select(states_by_template, allowed, greedy, rng)
+
+
+def test_a_non_finite_start_state_never_reaches_the_policy_and_ends_diverged():
+    task = make_task('swingup1', episodes=3, balance_duration=1.0)
+
+    def corrupt(tick, x):
+        if tick == 0:
+            x = x.copy()
+            x[2, 0] = np.nan
+        return x
+
+    rollout, commands = run_batch(task, task.episode_specs(), seed=0, corrupt=corrupt,
+                                  policy=FiniteOnlyPolicy(task))
+    episodes = {e.env_index: e for e in rollout.pop_episodes()}
+    assert len(episodes) == 4 and episodes[2].diverged
+    assert all(np.isfinite(e.episode_return) for e in episodes.values())
+    assert not any(e.diverged for i, e in episodes.items() if i != 2)
+    assert rollout.policy_errors == 0, 'a bad state is not a bad policy'
+    assert all(np.isfinite(c).all() for c in commands)
+
+
+def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewards():
+    task = make_task('swingup1', episodes=3, balance_duration=1.0)
+    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
+                           np.random.default_rng(0))
+    req = rollout.reset_request()
+    x = np.concatenate([req.position, req.velocity], axis=1)
+    applied = np.zeros((4, 1))
+    for tick in range(5000):
+        if tick == 20:
+            applied[1] = np.nan  # the driver reports a broken torque once
+        u = rollout.act(x[:, :1], x[:, 1:], dynamics.fallen(model, x), applied)
+        if rollout.done:
+            break
+        x, applied = dynamics.step(model, x, u, task.control_period)
+    transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
+    assert rollout.done
+    [ep] = [e for e in episodes if e.env_index == 1]
+    assert ep.diverged and np.isfinite(ep.episode_return)
+    last = [t for t in transitions if t.env_index == 1][-1]
+    assert last.diverged and last.terminal and np.isfinite(last.reward)
+    assert all(np.isfinite(t.reward) for t in transitions)
+
+
 def test_balance2_pushes_falls_and_greedy_files(tmp_path):
     task = make_task('balance2', episodes=2, balance_duration=1.5)
     rollout, _ = run_batch(task, task.episode_specs(), seed=1)

@@ -272,6 +272,11 @@ class BatchRollout:
     def _after_tick(self, q, dq, fallen, applied) -> None:
         task, dt = self.task, self.dt
         run = self._active  # every active env runs a template after the first call
+        # a non-finite applied torque (a broken driver) ends the episode as diverged; its cost
+        # is counted as the commanded torque's, so rewards and returns stay finite
+        applied_ok = np.isfinite(applied).all(axis=1)
+        if not applied_ok.all():
+            applied = np.where(applied_ok[:, None], applied, self._commanded)
         # The tick just finished: rate at its start (state cost stored when it was
         # commanded, torque cost of what was applied), integrated exactly against the
         # discount over the tick (smdp module doc).
@@ -285,7 +290,7 @@ class BatchRollout:
         self._ticks += run
         self._episode_ticks += run
 
-        finite = np.isfinite(q).all(axis=1) & np.isfinite(dq).all(axis=1)
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(dq).all(axis=1) & applied_ok
         with np.errstate(invalid='ignore'):
             finite &= (np.abs(dq) <= task.divergence_velocity).all(axis=1)
         diverged = run & ~finite
@@ -319,7 +324,9 @@ class BatchRollout:
                                   self._theta[rows, :tmpl.num_params], self._u_start[rows])
         u = task.clip_torque(np.where(np.isfinite(u), u, 0.0))
         u[~run] = 0.0
-        self._state_cost = smdp.state_rate(np.where(run[:, None], q, 0.0), task.c1)
+        # (a non-finite state costs nothing: its episode ends as diverged after this tick)
+        self._state_cost = smdp.state_rate(np.where(run[:, None] & np.isfinite(q), q, 0.0),
+                                           task.c1)
         if self._greedy_idx.size:
             g = self._greedy_idx[run[self._greedy_idx]]
             if g.size:
@@ -336,26 +343,33 @@ class BatchRollout:
         task = self.task
         states = task.template_states(q[envs], dq[envs], u_last[envs])
         greedy = self.greedy[envs]
-        templates, params = self.policy.select(states, allowed, greedy, self.rng)
-        templates = np.asarray(templates, dtype=np.int64).reshape(-1)
-        bad = np.zeros(envs.size, dtype=bool)
-        if templates.shape != (envs.size,) or len(params) != envs.size:
-            bad[:] = True
-            templates = np.zeros(envs.size, dtype=np.int64)
-        else:
-            ok_id = (templates >= 0) & (templates < task.num_templates)
-            bad |= ~ok_id
-            bad[ok_id] |= ~allowed[np.flatnonzero(ok_id), templates[ok_id]]
-            for i in np.flatnonzero(~bad):
-                theta = np.asarray(params[i], dtype=float).reshape(-1)
-                if theta.size != task.templates[templates[i]].num_params:
-                    bad[i] = True
+        # a non-finite state never reaches the policy (its kernels may not survive it): such
+        # an env takes the fallback's choice and ends as diverged after its first tick
+        finite = np.all([np.isfinite(s).all(axis=1) for s in states.values()], axis=0)
+        templates = np.zeros(envs.size, dtype=np.int64)
+        params: list = [None] * envs.size
+        if finite.any():
+            rows = np.flatnonzero(finite)
+            chosen, chosen_params = self.policy.select(
+                {p: s[rows] for p, s in states.items()}, allowed[rows], greedy[rows], self.rng)
+            chosen = np.asarray(chosen, dtype=np.int64).reshape(-1)
+            if chosen.shape != (rows.size,) or len(chosen_params) != rows.size:
+                chosen, chosen_params = np.full(rows.size, -1), [None] * rows.size
+            templates[rows] = chosen
+            for j, row in enumerate(rows):
+                params[row] = chosen_params[j]
+        ok_id = (templates >= 0) & (templates < task.num_templates)
+        bad = ~finite | ~ok_id
+        bad[ok_id] |= ~allowed[np.flatnonzero(ok_id), templates[ok_id]]
+        for i in np.flatnonzero(~bad):
+            theta = np.asarray(params[i], dtype=float).reshape(-1)
+            if theta.size != task.templates[templates[i]].num_params:
+                bad[i] = True
         if bad.any():  # a broken policy must not stop a robot mid-batch: fall back
-            self.policy_errors += int(bad.sum())
+            self.policy_errors += int((bad & finite).sum())
             rows = np.flatnonzero(bad)
             sub = {p: s[rows] for p, s in states.items()}
             fb_t, fb_p = self._fallback.select(sub, allowed[rows], greedy[rows], self.rng)
-            params = list(params) if len(params) == envs.size else [None] * envs.size
             for j, row in enumerate(rows):
                 templates[row] = fb_t[j]
                 params[row] = fb_p[j]

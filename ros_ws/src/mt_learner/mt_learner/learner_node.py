@@ -192,6 +192,8 @@ class LearnerNode(Node):
             return f'template_id {msg.template_id} but the task has {len(specs)} templates'
         if any(p >= len(specs) for p in msg.next_allowed):
             return f'next_allowed {list(msg.next_allowed)} names an unknown template'
+        if not msg.terminal and not msg.diverged and not msg.next_allowed:
+            return 'not terminal, yet no template is allowed next (an episode must go on)'
         spec = specs[msg.template_id]
         sizes = {'state': (len(msg.state), spec.state_dim),
                  'params': (len(msg.params), spec.param_dim),
