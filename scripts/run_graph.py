@@ -34,7 +34,9 @@ import yaml  # noqa: E402  (importable once the environment is set up)
 
 import _report  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
-from mt_learner.config import PARAMETER_FIELDS, LearnerConfig  # noqa: E402
+from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
+                               config_from_parameters)
+from mt_learner.policy import read_policy_file  # noqa: E402
 
 ROOT = _env.ROOT
 CONFIG = ROOT / 'config'
@@ -80,6 +82,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     for name, value in (('--iterations', args.iterations), ('--episodes', args.episodes)):
         if value is not None and value < (0 if name == '--iterations' else 1):
             parser.error(f'{name} must be positive, got {value}')
+    if args.seed is not None and not 0 <= args.seed < 2 ** 31:
+        parser.error(f'--seed must be in 0 .. 2147483647, got {args.seed}')
+    if args.domain_id is not None and not (0 <= args.domain_id <= 101
+                                           or 215 <= args.domain_id <= 232):
+        parser.error(f'--domain-id must be in 0 .. 101 or 215 .. 232 (the ROS 2 domain ids '
+                     f'whose DDS ports are valid on Linux), got {args.domain_id}')
     # paths are the user's, relative to where they typed them (the nodes run elsewhere)
     for name in ('out', 'resume', 'policy'):
         if getattr(args, name) is not None:
@@ -124,11 +132,20 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
         task = make_task(args.task, **task_values)
     except ValueError as error:
         raise SystemExit(f'bad task parameter: {error}') from None
+    learner = {**common, **nodes['mt_learner']}
+    try:
+        config_from_parameters(learner, bool(common.get('flat', False)), common['beta'])
+    except (ValueError, TypeError) as error:
+        raise SystemExit(f'bad learner parameter: {error}') from None
     nodes['mt_sim']['num_envs'] = task.batch_size()
     # relative to the run folder, where the nodes run: a copied or moved folder stays whole
     nodes['mt_learner']['run_dir'] = '.'
     nodes['mt_executor']['rollout_dir'] = '.'
     if args.policy:
+        try:
+            read_policy_file(args.policy)
+        except ValueError as error:
+            raise SystemExit(f'--policy: {error}') from None
         nodes['mt_executor']['policy_file'] = str(args.policy)
         nodes['mt_executor']['max_batches'] = 0
         nodes['mt_executor']['wait_for_policy'] = False
@@ -222,6 +239,24 @@ class Graph:
             proc.wait()
 
 
+def lock_domain(domain: str):
+    """Hold this machine's lock of ROS domain ``domain`` for the launcher's lifetime (the
+    returned open file), or exit with one line if another launcher holds it. A lock cannot
+    race as two discovery probes started at the same moment can."""
+    import fcntl
+    import tempfile
+    path = pathlib.Path(tempfile.gettempdir()) / f'mt-ros-domain-{domain}.lock'
+    handle = open(path, 'a')
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise SystemExit(f'another run_graph.py runs in ROS_DOMAIN_ID {domain} (it holds '
+                         f'{path}); two graphs in one domain would answer each other\'s '
+                         'messages. Wait for it, or give this run its own --domain-id N.')
+    return handle
+
+
 def nodes_already_running(domain: str, listen: float = 1.0) -> list[str]:
     """Names of this project's nodes already present in the ROS domain (discovery ~1 s)."""
     import rclpy
@@ -290,6 +325,9 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
     if (run_dir / 'params.yaml').exists():
         raise SystemExit(f'{run_dir} already holds a run; use --resume {run_dir} to continue '
                          'it, or another --out')
+    if (run_dir / 'data').exists():
+        raise SystemExit(f'{run_dir} holds the data of another run (data/) but no params.yaml; '
+                         'give an empty or new --out')
     return run_dir
 
 
@@ -298,6 +336,7 @@ def run(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(args.domain_id)
     domain = env.get('ROS_DOMAIN_ID', '0')
+    lock = lock_domain(domain)  # noqa: F841 -- held until the launcher exits
     running = nodes_already_running(domain)
     if running:
         raise SystemExit(f'another graph is running in ROS_DOMAIN_ID {domain} (nodes: '
@@ -368,5 +407,15 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
+def main() -> int:
+    try:
+        return run(parse_args())
+    except SystemExit as stop:
+        if isinstance(stop.code, str):  # a refused input: one line, exit 2 (as argparse does)
+            print(f'run_graph.py: error: {stop.code}', file=sys.stderr)
+            return 2
+        raise
+
+
 if __name__ == '__main__':
-    sys.exit(run(parse_args()))
+    sys.exit(main())

@@ -34,3 +34,43 @@ def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it(t
     cfg = learner_config(['swingup1', '--set', 'warm_start=false', '--set', 'n_opt=1000',
                           '--set', 'eta=2'], tmp_path)
     assert cfg.warm_start is False and cfg.n_opt == 1000 and cfg.eta == 2.0
+
+
+def refused(argv, cwd=ROOT):
+    """run_graph.py's exit code and stderr for ``argv`` (it must stop before any node)."""
+    import os
+    import subprocess
+    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 29) % 100))
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), *argv],
+                            capture_output=True, text=True, timeout=60, env=env, cwd=cwd)
+    assert 'starting nodes' not in result.stderr, result.stderr[-2000:]
+    return result.returncode, result.stderr.strip().splitlines()[-1]
+
+
+def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_path):
+    bad_npz = tmp_path / 'bad.npz'
+    bad_npz.write_bytes(b'not a policy')
+    old = tmp_path / 'old'
+    (old / 'data').mkdir(parents=True)
+    cases = [(['swingup1', '--seed', '-1'], '--seed must be in 0'),
+             (['swingup1', '--domain-id', '-1'], '--domain-id must be in 0 .. 101'),
+             (['swingup1', '--domain-id', '300'], '--domain-id must be in 0 .. 101'),
+             (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam'),
+             (['swingup1', '--set', 'kernel=bogus'], 'bad learner parameter: kernel'),
+             (['swingup1', '--set', 'n_min=-5'], 'bad learner parameter: n_min'),
+             (['swingup1', '--policy', str(bad_npz)], '--policy:'),
+             (['swingup1', '--out', str(old)], 'holds the data of another run')]
+    for argv, text in cases:
+        code, line = refused(argv)
+        assert code == 2, (argv, code, line)
+        assert text in line, (argv, line)
+
+
+def test_a_second_launcher_in_a_locked_domain_is_refused_at_once(tmp_path):
+    lock = run_graph.lock_domain('97')
+    try:
+        code, line = refused(['swingup1', '--domain-id', '97', '--out', str(tmp_path / 'r')])
+        assert code == 2 and 'another run_graph.py runs in ROS_DOMAIN_ID 97' in line
+        assert not (tmp_path / 'r').exists(), 'nothing was written'
+    finally:
+        lock.close()
