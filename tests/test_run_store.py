@@ -9,7 +9,8 @@ def transition(episode, k, batch=0, template=0, **extra):
                   policy_version=0, template_id=template, greedy=False, state=[0.0, 1.0],
                   params=[0.5], reward=-1.0, duration=0.5, start_time=0.5 * k,
                   next_position=[0.1], next_velocity=[0.2], next_last_effort=[0.0],
-                  next_allowed=[0], terminal=False, fallen=False, diverged=False)
+                  next_allowed=[0], next_states=[0.1, 0.2], terminal=False, truncated=False,
+                  fallen=False, diverged=False)
     record.update(extra)
     return record
 
@@ -54,3 +55,30 @@ def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
     assert again.records_for(1) == [], 'diverged transitions are kept on disk, not learned'
     lines = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
     assert json.loads(lines[-1])['reward'] == -2.0
+
+
+def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path):
+    store = RunStore(tmp_path)
+    for k in range(2):
+        store.add_transition(transition(0, k))
+    store.add_transition(transition(0, 1))  # a replay of the same record: not written again
+    store.add_transition(transition(0, 1, reward=-2.0))  # a replacement: the last one wins
+    store.close()
+    path = tmp_path / 'data' / 'transitions.jsonl'
+    assert len(path.read_text().splitlines()) == 3
+    with open(path, 'a') as f:
+        f.write(json.dumps(transition(0, 2, reward='oops')) + '\n')  # valid JSON, bad value
+        f.write('{"not": "a transition"}\n')
+
+    messages = []
+    again = RunStore(tmp_path, log=messages.append)
+    assert sorted(again.transitions) == [(0, 0), (0, 1)]
+    assert again.transitions[(0, 1)]['reward'] == -2.0
+    assert len(path.read_text().splitlines()) == 2, 'compacted: one line per record'
+    rejected = [json.loads(line) for line in
+                (tmp_path / 'data' / 'rejected.jsonl').read_text().splitlines()]
+    assert [r['line'] for r in rejected] == [4, 5]
+    assert "'reward' holds 'oops'" in rejected[0]['reason']
+    assert any('rejected.jsonl' in m for m in messages) and any('compacted 1' in m
+                                                                 for m in messages)
+

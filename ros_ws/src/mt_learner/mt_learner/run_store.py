@@ -4,8 +4,11 @@
 one JSON object per line, flushed per message, so a stopped or crashed learner loses
 nothing it had received; `RunStore(run_dir)` reads them back (`--resume`). A transition is
 keyed by (episode_id, decision_index): when a resumed executor replays an unfinished batch,
-its transitions replace the earlier copies instead of counting twice.
-A torn last line (crash mid-write) is dropped with a warning. No rclpy here.
+its transitions replace the earlier copies instead of counting twice. Each record is on disk
+once: an identical copy is not written again, and a file that holds copies (an older
+version, or a replaced record) is compacted when it is read. A torn last line (crash
+mid-write) is dropped with a warning; a line that is not a usable record (bad JSON, a field
+missing or of the wrong type) goes to `data/rejected.jsonl` with the reason. No rclpy here.
 """
 from __future__ import annotations
 
@@ -24,6 +27,36 @@ EPISODE_FIELDS = (
     'batch_id', 'episodes_in_batch', 'episode_id', 'env_index', 'policy_version', 'greedy',
     'condition', 'episode_return', 'duration', 'template_sequence', 'params', 'params_offsets',
     'num_transitions', 'fallen', 'diverged')
+#: the type of every field: int, bool, float (a JSON number, NaN allowed), str, or a list
+_KINDS = {'greedy': bool, 'terminal': bool, 'truncated': bool, 'fallen': bool,
+          'diverged': bool, 'reward': float, 'duration': float, 'start_time': float,
+          'episode_return': float, 'condition': str, 'state': [float], 'params': [float],
+          'next_position': [float], 'next_velocity': [float], 'next_last_effort': [float],
+          'next_states': [float], 'next_allowed': [int], 'template_sequence': [int],
+          'params_offsets': [int]}
+
+
+def record_problem(record, fields) -> str:
+    """Why ``record`` is not a usable transition/episode record ('' if it is)."""
+    if not isinstance(record, dict):
+        return 'not a JSON object'
+    for name in fields:
+        if name not in record:
+            return f'field {name!r} is missing'
+        kind, value = _KINDS.get(name, int), record[name]
+        items = value if isinstance(kind, list) else [value]
+        if isinstance(kind, list):
+            if not isinstance(value, list):
+                return f'field {name!r} must be a list, got {value!r}'
+            kind = kind[0]
+        for item in items:
+            ok = (isinstance(item, bool) if kind is bool else
+                  isinstance(item, str) if kind is str else
+                  isinstance(item, int) and not isinstance(item, bool) if kind is int else
+                  isinstance(item, (int, float)) and not isinstance(item, bool))
+            if not ok:
+                return f'field {name!r} holds {item!r}, not a {kind.__name__}'
+    return ''
 
 
 def message_to_record(msg, fields) -> dict:
@@ -59,27 +92,50 @@ class RunStore:
         self.episodes: dict[int, dict] = {}
         self.batches: dict[int, BatchStatus] = {}
         self._per_episode: dict[int, int] = {}
-        for record in self._read('transitions.jsonl'):
+        for record in self._read('transitions.jsonl', TRANSITION_FIELDS,
+                                 lambda r: (r['episode_id'], r['decision_index'])):
             self._add_transition(record)
-        for record in self._read('episodes.jsonl'):
+        for record in self._read('episodes.jsonl', EPISODE_FIELDS, lambda r: r['episode_id']):
             self._add_episode(record)
         self._t_file = open(self.dir / 'transitions.jsonl', 'a')
         self._e_file = open(self.dir / 'episodes.jsonl', 'a')
 
-    def _read(self, name: str):
+    def _read(self, name: str, fields, key) -> list[dict]:
+        """The usable records of a log, each once (the last copy wins); the file is rewritten
+        without the torn, unusable and repeated lines, which are reported."""
         path = self.dir / name
         if not path.exists():
-            return
+            return []
         text = path.read_text()
-        if text and not text.endswith('\n'):  # torn last write: drop it so appends stay whole
-            text = text[:text.rfind('\n') + 1]
-            path.write_text(text)
+        lines = text.splitlines()
+        if text and not text.endswith('\n'):  # torn last write
+            lines = lines[:-1]
             self.log(f'{path}: dropped an incomplete last line (torn write)')
-        for number, line in enumerate(text.splitlines(), 1):
+        records, rejected = {}, []
+        for number, line in enumerate(lines, 1):
             try:
-                yield json.loads(line)
-            except json.JSONDecodeError:
-                self.log(f'{path}:{number}: skipping an unreadable line (torn write?)')
+                record = json.loads(line)
+                problem = record_problem(record, fields)
+            except json.JSONDecodeError as error:
+                record, problem = line, f'not JSON ({error})'
+            if problem:
+                rejected.append({'file': name, 'line': number, 'reason': problem,
+                                 'record': record})
+            else:
+                records[key(record)] = record  # insertion order: first copy's place
+        if rejected:
+            with open(self.dir / 'rejected.jsonl', 'a') as f:
+                f.writelines(json.dumps(r) + '\n' for r in rejected)
+            self.log(f'{path}: {len(rejected)} unusable line(s) moved to rejected.jsonl '
+                     f'(first: line {rejected[0]["line"]}, {rejected[0]["reason"]})')
+        if len(records) != len(lines) or text and not text.endswith('\n'):
+            tmp = path.with_name(name + '.tmp')
+            tmp.write_text(''.join(json.dumps(r) + '\n' for r in records.values()))
+            tmp.replace(path)  # atomic: a crash leaves the old file or the new one
+            copies = len(lines) - len(rejected) - len(records)
+            if copies:
+                self.log(f'{path}: compacted {copies} repeated record(s)')
+        return list(records.values())
 
     def _add_transition(self, record: dict) -> None:
         key = (record['episode_id'], record['decision_index'])
@@ -95,11 +151,15 @@ class RunStore:
         batch.episodes[record['episode_id']] = record
 
     def add_transition(self, record: dict) -> None:
+        if self.transitions.get((record['episode_id'], record['decision_index'])) == record:
+            return  # a replay of what is on disk already
         self._t_file.write(json.dumps(record) + '\n')
         self._t_file.flush()
         self._add_transition(record)
 
     def add_episode(self, record: dict) -> None:
+        if self.episodes.get(record['episode_id']) == record:
+            return
         self._e_file.write(json.dumps(record) + '\n')
         self._e_file.flush()
         self._add_episode(record)
