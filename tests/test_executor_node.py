@@ -201,3 +201,30 @@ def test_replay_of_a_saved_policy_runs_greedy_episodes_only(graph_factory, tmp_p
     assert evaluation['policy_version'] == 7
     np.testing.assert_allclose(evaluation['conditions']['start']['params'][0], [3.0, 0.4, 0.5])
     assert (tmp_path / 'greedy_rollout.csv').exists()
+
+
+def test_the_first_batch_waits_for_the_learner_not_for_any_subscriber(context):
+    g = Graph(context, wait_for_policy=True, policy_timeout=60.0)
+    monitor = Node('monitor', context=context)  # subscribes to the transitions and episodes
+    seen = []
+    monitor.create_subscription(Transition, '/mt/transitions', seen.append, TRANSITION_QOS)
+    monitor.create_subscription(EpisodeSummary, '/mt/episodes', seen.append, EPISODE_QOS)
+    g.executor.add_node(monitor)
+    g.executor.remove_node(g.learner)
+    g.learner.destroy_node()  # only the monitor listens now
+    try:
+        g.spin_until(lambda: False, timeout=3.0)
+        assert g.node.batch_log == [] and not seen, 'batch 0 ran before a learner listened'
+        g.learner = Node('late_learner', context=context)
+        g.learner.create_subscription(Transition, '/mt/transitions', g.transitions.append,
+                                      TRANSITION_QOS)
+        g.learner.create_subscription(EpisodeSummary, '/mt/episodes', g.episodes.append,
+                                      EPISODE_QOS)
+        g.policy_pub = g.learner.create_publisher(PolicyMsg, '/mt/policy', POLICY_QOS)
+        g.executor.add_node(g.learner)
+        assert g.spin_until(lambda: len(g.episodes) == g.task.batch_size()), \
+            'batch 0 did not start once the learner listened'
+    finally:
+        monitor.destroy_node()
+        g.close()
+

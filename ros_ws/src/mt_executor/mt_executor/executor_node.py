@@ -242,15 +242,22 @@ class ExecutorNode(Node):
                 f'{self.task.control_period * 1e3:g} ms; using the simulator\'s period')
         self._control_period = float(msg.control_period)
         self._sim_envs = int(msg.num_envs)
-        if self.wait_for_policy and not self.replay and not (
-                self.transition_pub.get_subscription_count() and
-                self.episode_pub.get_subscription_count()):
+        if self.wait_for_policy and not self.replay and not self._learner_listens():
             if now - self._startup_since <= self.policy_timeout:
                 return  # transitions sent before the learner is matched would be lost
-            self.get_logger().warning('nobody subscribes to the transitions; running anyway')
+            self.get_logger().warning('no learner subscribes to the transitions; running anyway')
         self._wait_since = now
         self.schedule.next()
         self._next_batch()
+
+    def _learner_listens(self) -> bool:
+        """A learner (a node that publishes /mt/policy) subscribes to the transitions and the
+        episodes; any other subscriber, a monitor for example, does not count."""
+        def nodes(infos):
+            return {(i.node_namespace, i.node_name) for i in infos}
+        learners = nodes(self.get_publishers_info_by_topic(topics.POLICY))
+        return bool(learners & nodes(self.get_subscriptions_info_by_topic(topics.TRANSITIONS))
+                    & nodes(self.get_subscriptions_info_by_topic(topics.EPISODES)))
 
     def _next_batch(self) -> None:
         """Wait for the next batch's policy, or stop after the evaluation."""
