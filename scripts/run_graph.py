@@ -331,6 +331,18 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
     return run_dir
 
 
+def check_writable(run_dir: pathlib.Path) -> None:
+    """Exit with one line unless the run folder can be created and written."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / '.mt-write-test'
+        probe.write_text('')
+        probe.unlink()
+    except OSError as error:
+        raise SystemExit(f'cannot write the run folder {run_dir} ({error.strerror}); give a '
+                         'writable --out') from None
+
+
 def run(args: argparse.Namespace) -> int:
     env = dict(os.environ)
     if args.domain_id is not None:
@@ -356,11 +368,15 @@ def run(args: argparse.Namespace) -> int:
         print(f'resuming {run_dir}: {done} batches done', file=sys.stderr)
     else:
         params = build_parameters(args, run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
+    check_writable(run_dir)
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
     flat_params = _flat_parameters(params)
     iterations = int(flat_params.get('max_batches', 0))
 
+    def terminated(signum, frame):  # SIGTERM (kill, a job scheduler): stop like Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, terminated)
     graph = Graph(run_dir, params_file, env)
     names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
     print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in ROS_DOMAIN_ID '
@@ -394,6 +410,10 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         code = 130
     finally:
+        # a second Ctrl-C or a SIGTERM must not cut the shutdown short: the nodes get
+        # stopped and the summary written either way
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         graph.stop()
     progress.close()
     wall = time.monotonic() - started

@@ -183,3 +183,23 @@ def test_relative_out_works_from_any_folder_and_resume_refuses_another_task(tmp_
     assert wrong.returncode != 0
     assert 'is a swingup1 run, not swingup2' in wrong.stderr
 
+
+def test_sigterm_stops_the_nodes_and_still_writes_the_summary(tmp_path):
+    import signal
+    import time
+    out = tmp_path / 'run'
+    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 17) % 100))
+    proc = subprocess.Popen([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), 'swingup1',
+                             '--iterations', '5', '--episodes', '2', '--out', str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            cwd=ROOT)
+    curve = out / 'learning_curve.csv'
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and \
+            not (curve.exists() and len(curve.read_text().splitlines()) >= 2):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)  # a job scheduler's stop
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-3000:]
+    assert 'interrupted' in err and (out / 'summary.json').exists()
+

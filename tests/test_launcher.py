@@ -59,7 +59,9 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
              (['swingup1', '--set', 'kernel=bogus'], 'bad learner parameter: kernel'),
              (['swingup1', '--set', 'n_min=-5'], 'bad learner parameter: n_min'),
              (['swingup1', '--policy', str(bad_npz)], '--policy:'),
-             (['swingup1', '--out', str(old)], 'holds the data of another run')]
+             (['swingup1', '--out', str(old)], 'holds the data of another run'),
+             (['swingup1', '--set', 'episodes=0'], 'episodes'),
+             (['swingup1', '--out', str(bad_npz / 'run')], 'cannot write the run folder')]
     for argv, text in cases:
         code, line = refused(argv)
         assert code == 2, (argv, code, line)

@@ -130,7 +130,7 @@ def common_parameters(name: str, robot: str, num_joints: int, *, control_period:
                       '[N m] symmetric torque limit per joint (executor and simulator)',
                       1e-6, 1e6, length=num_joints),
         TaskParameter('episodes', episodes, '[-] L, exploration episodes per start '
-                      'condition and batch (plus one greedy episode each)', 0, 100000),
+                      'condition and batch (plus one greedy episode each)', 1, 100000),
         TaskParameter('flat_dt', 0.05, '[s] decision interval of the flat baseline '
                       '(paper: 50 ms); a multiple of control_period', 1e-4, 10.0),
         TaskParameter('flat_horizon', flat_horizon, '[s] length of the flat baseline\'s '
