@@ -17,6 +17,16 @@ def test_old_versions_are_pruned_but_the_first_newest_and_every_nth_stay(tmp_pat
                      'policy_0007.npz']
 
 
+def test_the_previous_version_survives_the_save_of_the_next(tmp_path):
+    # a learner that dies after saving version 5 but before the curve's row 5 resumes at
+    # version 4 and re-publishes its file
+    folder = PolicyFolder(tmp_path, 'swingup1', keep_every=10)
+    for v in range(1, 6):
+        _save(folder, v)
+    assert folder.path(4).exists() and folder.path(5).exists()
+    assert not folder.path(3).exists()
+
+
 def test_best_npz_follows_the_best_greedy_return_only(tmp_path):
     folder = PolicyFolder(tmp_path, 'swingup1', keep_every=0)
     assert folder.best() is None

@@ -32,12 +32,16 @@ class PolicyFolder:
         return self.dir / f'policy_{int(version):04d}.npz'
 
     def save(self, meta: dict, arrays: dict, version: int) -> pathlib.Path:
-        """Write policy ``version``; drop the previous version unless it is kept."""
+        """Write policy ``version``; drop the one before the previous unless it is kept.
+
+        The previous version stays: the learning curve gets its row after the file is
+        written, so a learner that dies in between resumes at the previous version, whose
+        file must still be there to be re-published."""
         path = self.path(version)
         write_policy_file(path, meta, arrays, version=int(version), task=self.task)
-        previous = int(version) - 1
-        if previous > 1 and self.keep_every > 0 and previous % self.keep_every:
-            self.path(previous).unlink(missing_ok=True)
+        older = int(version) - 2
+        if older > 1 and self.keep_every > 0 and older % self.keep_every:
+            self.path(older).unlink(missing_ok=True)
         return path
 
     def best(self) -> dict | None:
