@@ -358,7 +358,8 @@ def run(args: argparse.Namespace) -> int:
     params_file = run_dir / 'params.yaml'
     if args.resume:
         params = yaml.safe_load(params_file.read_text())
-        done = len(_report.read_curve(run_dir))
+        rows = _report.read_curve(run_dir)
+        done = int(rows[-1]['iteration']) if rows else 0  # the version, even after a gap
         params['mt_executor']['ros__parameters']['first_batch'] = done
         # folders written before run-folder paths were relative named themselves absolutely
         params['mt_learner']['ros__parameters']['run_dir'] = '.'

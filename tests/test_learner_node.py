@@ -110,9 +110,15 @@ def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(con
         for msg in (bad, unknown, dead_end):
             watcher.transitions.publish(msg)
         episodes = watcher.node.create_publisher(EpisodeSummary, '/mt/episodes', DATA_QOS)
-        episodes.publish(EpisodeSummary(batch_id=5, episodes_in_batch=1,
+        episodes.publish(EpisodeSummary(batch_id=5, episodes_in_batch=1, num_transitions=1,
                                         template_sequence=[42]))
-        assert spin_until(executor, lambda: node.rejected >= 4)
+        # bookkeeping the learner must not trust: a summary without transitions would
+        # complete the batch at once, a huge batch id would wrap the policy version
+        episodes.publish(EpisodeSummary(batch_id=1, episodes_in_batch=1, num_transitions=0))
+        episodes.publish(EpisodeSummary(batch_id=2 ** 32 - 1, episodes_in_batch=1,
+                                        num_transitions=1))
+        assert spin_until(executor, lambda: node.rejected >= 6)
+        assert node.version == 1, 'no update came from the strays'
         stored = len(node.store.transitions)
     finally:
         executor.remove_node(node)
@@ -170,4 +176,28 @@ def test_learner_keeps_transitions_until_the_template_specs_come_and_refuses_wro
     finally:
         executor.shutdown()
         for n in (node, source):
+            n.destroy_node()
+
+
+def test_a_resumed_learner_takes_its_version_from_the_curve_even_after_a_gap(context, tmp_path):
+    from mt_learner.policy import Policy
+    task = make_task(TASK['task'], episodes=TASK['episodes'])
+    # two updates, the second after a gap in batch ids: versions 1 and 5
+    (tmp_path / 'learning_curve.csv').write_text(
+        'iteration,episodes,greedy_return,mean_return,wall_s\n1,3,-9,-9,1.0\n5,6,-9,-9,2.0\n')
+    (tmp_path / 'policy').mkdir()
+    Policy.initial(task.template_specs()).save(tmp_path / 'policy' / 'policy_0005.npz',
+                                               version=5, task=TASK['task'])
+    node = learner(context, tmp_path)
+    watcher = Watcher(context)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (node, watcher.node):
+        executor.add_node(n)
+    try:
+        assert node.version == 5
+        assert spin_until(executor, lambda: len(watcher.policies) >= 1)
+        assert watcher.policies[-1].version == 5
+    finally:
+        executor.shutdown()
+        for n in (node, watcher.node):
             n.destroy_node()

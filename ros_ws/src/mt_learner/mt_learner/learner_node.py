@@ -55,6 +55,9 @@ def _descriptor(setting: Setting, default) -> ParameterDescriptor:
     return d
 
 
+MAX_BATCH = 2 ** 31  #: batch ids at or above this are refused (the version would wrap)
+
+
 class LearnerNode(Node):
     def __init__(self, **kwargs):
         super().__init__('mt_learner', **kwargs)
@@ -80,7 +83,8 @@ class LearnerNode(Node):
         self.store = RunStore(self.run_dir, log=self.get_logger().warning)
         self.curve_path = self.run_dir / 'learning_curve.csv'
         self.learned = self._read_curve()
-        self.version = len(self.learned)
+        # the newest row's version (after a gap in batch ids it is more than the row count)
+        self.version = int(self.learned[-1]['iteration']) if self.learned else 0
         self.wall_offset = float(self.learned[-1]['wall_s']) if self.learned else 0.0
         self.started = time.monotonic()
         self.policy: Policy | None = None
@@ -180,6 +184,15 @@ class LearnerNode(Node):
     def _check_episode(self, msg: EpisodeSummary) -> str:
         if msg.episodes_in_batch == 0:
             return 'episodes_in_batch is 0'
+        if msg.num_transitions == 0:
+            return 'an episode has at least one transition; this one announces none'
+        if msg.batch_id >= MAX_BATCH:
+            return f'batch id {msg.batch_id} is implausible (>= {MAX_BATCH})'
+        announced = self.store.batches.get(msg.batch_id)
+        if announced is not None and announced.expected_episodes not in (0,
+                                                                        msg.episodes_in_batch):
+            return (f'episodes_in_batch {msg.episodes_in_batch}, but batch {msg.batch_id} '
+                    f'announced {announced.expected_episodes}')
         if self.specs is not None and any(p >= len(self.specs) for p in msg.template_sequence):
             return f'template_sequence {list(msg.template_sequence)} names an unknown template'
         if not np.isfinite(msg.episode_return):
@@ -188,6 +201,8 @@ class LearnerNode(Node):
 
     def _check_transition(self, msg: Transition) -> str:
         specs = self.specs
+        if msg.batch_id >= MAX_BATCH:
+            return f'batch id {msg.batch_id} is implausible (>= {MAX_BATCH})'
         if msg.template_id >= len(specs):
             return f'template_id {msg.template_id} but the task has {len(specs)} templates'
         if any(p >= len(specs) for p in msg.next_allowed):
