@@ -37,6 +37,7 @@ from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
                                config_from_parameters)
 from mt_learner.policy import read_policy_file  # noqa: E402
+from mt_sim.diagnostics import read_exit_line  # noqa: E402
 
 ROOT = _env.ROOT
 CONFIG = ROOT / 'config'
@@ -217,6 +218,17 @@ class Graph:
             if code is not None and (code != 0 or name != 'mt_executor'):
                 return name, code
         return None
+
+    def refusals(self) -> str:
+        """'mt_learner: rejected_episode 2; ...' from the nodes' exit lines ('' if none)."""
+        parts = []
+        for name in self.procs:
+            path = self.run_dir / 'logs' / f'{name}.log'
+            counts = read_exit_line(path.read_text(errors='replace')) if path.exists() else None
+            if counts and counts.get('rejected'):
+                parts.append(f'{name}: ' + ', '.join(f'{k} {v}'
+                                                     for k, v in counts['rejected'].items()))
+        return '; '.join(parts)
 
     def log_tail(self, name: str, lines: int = 25) -> str:
         text = (self.run_dir / 'logs' / f'{name}.log').read_text(errors='replace')
@@ -417,6 +429,9 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         graph.stop()
     progress.close()
+    refused = graph.refusals()
+    if refused:
+        print(f'refused messages: {refused} (details in {run_dir / "logs"})', file=sys.stderr)
     wall = time.monotonic() - started
     summary = _report.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
                                     parameters=flat_params, wall_s=wall,

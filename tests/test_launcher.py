@@ -76,3 +76,14 @@ def test_a_second_launcher_in_a_locked_domain_is_refused_at_once(tmp_path):
         assert not (tmp_path / 'r').exists(), 'nothing was written'
     finally:
         lock.close()
+
+
+def test_the_launcher_sums_up_the_nodes_refusals_from_their_exit_lines(tmp_path):
+    graph = run_graph.Graph(tmp_path, tmp_path / 'params.yaml', {})
+    graph.procs = {'mt_sim': None, 'mt_learner': None}
+    (tmp_path / 'logs' / 'mt_sim.log').write_text(
+        '[mt_sim] step 9: ...\n[mt_sim] counts {"counts": {"applied": 9}, "rejected": {}}\n')
+    (tmp_path / 'logs' / 'mt_learner.log').write_text(
+        'noise\n[mt_learner] counts {"counts": {"episode": 3, "rejected_episode": 2}, '
+        '"rejected": {"rejected_episode": 2}}\n')
+    assert graph.refusals() == 'mt_learner: rejected_episode 2'

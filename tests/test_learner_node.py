@@ -10,6 +10,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, TaskTemplates,
                          Transition)
 
@@ -119,6 +120,16 @@ def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(con
                                         num_transitions=1))
         assert spin_until(executor, lambda: node.rejected >= 6)
         assert node.version == 1, 'no update came from the strays'
+        # the counts are on /diagnostics, as a warning of the learner
+        reports = []
+        watcher.node.create_subscription(DiagnosticArray, '/diagnostics', reports.append, 10)
+        assert spin_until(executor, lambda: any(
+            st.name.endswith('mt_learner') and st.level == DiagnosticStatus.WARN
+            for r in reports for st in r.status), timeout=10.0)
+        status = next(st for r in reversed(reports) for st in r.status
+                      if st.name.endswith('mt_learner'))
+        values = {kv.key: int(kv.value) for kv in status.values}
+        assert values['rejected_transition'] == 3 and values['rejected_episode'] == 3
         stored = len(node.store.transitions)
     finally:
         executor.remove_node(node)

@@ -53,6 +53,7 @@ from mt_msgs.srv import ResetEnvs
 from mt_learner import policy_msg, spec_msg
 from mt_learner.policy import read_policy_file
 from mt_sim import topics
+from mt_sim.diagnostics import Diagnostics
 from mt_sim.spin import run_node
 
 from mt_executor.evaluation import evaluation_record, write_evaluation
@@ -91,6 +92,8 @@ class ExecutorNode(Node):
         log = self.get_logger()
         self.finished = Future()
         self.rejected_policies: list[str] = []
+        self.diagnostics = Diagnostics(self, ('malformed_state', 'rejected_policy'),
+                                       lambda: f'{self._phase}, batch {self.batch_id}')
         self.batch_log: list[dict] = []
         self.evaluation: dict | None = None  # the final greedy evaluation, once written
         self.policy = InitialPolicy(self.task)
@@ -193,11 +196,13 @@ class ExecutorNode(Node):
         except ValueError as error:
             reason = f'version {msg.version}: {error}'
             self.rejected_policies.append(reason)
+            self.diagnostics.counts['rejected_policy'] += 1
             self.get_logger().error(
                 f'rejected policy {reason}; keeping version {self.policy_version} '
                 f'[{len(self.rejected_policies)} rejected so far]')
             return
         self.policy, self.policy_version = policy, int(msg.version)
+        self.diagnostics.counts['policy'] += 1
         self.get_logger().info(f'policy version {msg.version} accepted'
                                f'{"; used from the next batch" if self._phase == "running" else ""}')
 
@@ -325,13 +330,16 @@ class ExecutorNode(Node):
         pos, vel, eff = as_array(msg.position), as_array(msg.velocity), as_array(msg.effort)
         if msg.num_joints != n or E < B or pos.size != E * n or vel.size != E * n \
                 or eff.size != E * n or len(msg.fallen) != E:
+            self.diagnostics.counts['malformed_state'] += 1
             self.get_logger().error(
                 f'ignored malformed StateBatch (step {msg.step}): {E} envs x '
                 f'{msg.num_joints} joints with {pos.size}/{vel.size}/{eff.size} values and '
-                f'{len(msg.fallen)} fallen flags; need >= {B} envs x {n}',
+                f'{len(msg.fallen)} fallen flags; need >= {B} envs x {n} '
+                f'[{self.diagnostics.counts["malformed_state"]} so far]',
                 throttle_duration_sec=1.0)
             return
         self._expected_step = None  # answered; a repeat of this step is ignored
+        self.diagnostics.counts['state'] += 1
         u = rollout.act(pos.reshape(E, n)[:B], vel.reshape(E, n)[:B],
                         np.asarray(msg.fallen, dtype=bool)[:B], eff.reshape(E, n)[:B])
         self._publish_records()
@@ -392,6 +400,11 @@ class ExecutorNode(Node):
                 f'{c} {v["return"]:.3f}' for c, v in evaluation['conditions'].items()))
         if self.rollout_dir:
             write_evaluation(self.rollout_dir, evaluation)
+
+    def destroy_node(self):
+        if hasattr(self, 'diagnostics'):  # not when the parameters were refused
+            self.diagnostics.print_exit_line()
+        return super().destroy_node()
 
     def _fail(self, why: str) -> None:
         self._phase = 'done'

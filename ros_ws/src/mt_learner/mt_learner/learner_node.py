@@ -29,6 +29,7 @@ from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, T
                          Transition)
 
 from mt_sim import topics
+from mt_sim.diagnostics import Diagnostics
 from mt_sim.spin import run_node
 
 from mt_learner import policy_msg, spec_msg
@@ -88,7 +89,9 @@ class LearnerNode(Node):
         self.wall_offset = float(self.learned[-1]['wall_s']) if self.learned else 0.0
         self.started = time.monotonic()
         self.policy: Policy | None = None
-        self.rejected = 0
+        self.diagnostics = Diagnostics(
+            self, ('rejected_transition', 'rejected_episode', 'rejected_templates'),
+            lambda: f'policy version {self.version}' + ('' if self.specs else ', no specs yet'))
 
         self.policy_pub = self.create_publisher(PolicyMsg, topics.POLICY, topics.LATCHED_QOS)
         self.progress_pub = self.create_publisher(LearnerProgress, topics.LEARNER_PROGRESS, 10)
@@ -146,6 +149,7 @@ class LearnerNode(Node):
                                  f'with {self.beta}; give both the same beta')
             specs = spec_msg.from_msg(msg)
         except ValueError as error:
+            self.diagnostics.counts['rejected_templates'] += 1
             self.get_logger().error(f'refused the template specs on /mt/templates: {error}')
             return
         if self.specs is not None:
@@ -164,20 +168,29 @@ class LearnerNode(Node):
         if self.specs is None:
             self.pending.append(msg)
             return
-        if not self._rejected(self._check_transition(msg), f'transition (episode '
-                              f'{msg.episode_id}, decision {msg.decision_index})'):
+        if not self._rejected(self._check_transition(msg), 'transition',
+                              f'transition (episode {msg.episode_id}, decision '
+                              f'{msg.decision_index})'):
             self.store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
+            self.diagnostics.counts['transition'] += 1
             self._maybe_learn(msg.batch_id)
 
     def on_episode(self, msg: EpisodeSummary) -> None:
-        if not self._rejected(self._check_episode(msg), f'episode {msg.episode_id}'):
+        if not self._rejected(self._check_episode(msg), 'episode', f'episode {msg.episode_id}'):
             self.store.add_episode(message_to_record(msg, EPISODE_FIELDS))
+            self.diagnostics.counts['episode'] += 1
             self._maybe_learn(msg.batch_id)
 
-    def _rejected(self, problem: str, what: str) -> bool:
-        """Log and count a malformed message; it is never stored."""
+    @property
+    def rejected(self) -> int:
+        """How many transitions and episodes were refused so far."""
+        return self.diagnostics.counts['rejected_transition'] + \
+            self.diagnostics.counts['rejected_episode']
+
+    def _rejected(self, problem: str, kind: str, what: str) -> bool:
+        """Log and count a malformed message of ``kind``; it is never stored."""
         if problem:
-            self.rejected += 1
+            self.diagnostics.counts[f'rejected_{kind}'] += 1
             self.get_logger().warning(f'rejected {what}: {problem} [{self.rejected} so far]')
         return bool(problem)
 
@@ -272,6 +285,7 @@ class LearnerNode(Node):
 
     def destroy_node(self):
         self.store.close()
+        self.diagnostics.print_exit_line()
         return super().destroy_node()
 
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 import array
 import sys
 import time
-from collections import Counter
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -63,6 +62,7 @@ from sensor_msgs.msg import JointState
 from mt_sim import dynamics as dyn, topics
 from mt_sim.batch import BatchSim
 from mt_sim.robots import ROBOT_NAMES, make_robot
+from mt_sim.diagnostics import Diagnostics
 from mt_sim.spin import run_node
 
 NODE_NAME = 'mt_sim'
@@ -90,7 +90,10 @@ class SimNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self.counts = Counter()
+        self.diagnostics = Diagnostics(
+            self, ('stale', 'malformed', 'resets_refused'),
+            lambda: f'step {self.sim.step}' if hasattr(self, 'sim') else 'starting')
+        self.counts = self.diagnostics.counts
         try:
             self._declare_parameters()
         except Exception:
@@ -260,6 +263,7 @@ class SimNode(Node):
     def destroy_node(self):
         if hasattr(self, 'sim'):  # a node refused during construction has nothing to count
             print(f'[mt_sim] {self.counts_text()}', file=sys.stderr)  # the context may be gone
+            self.diagnostics.print_exit_line()
         return super().destroy_node()
 
     def counts_text(self) -> str:
@@ -269,7 +273,8 @@ class SimNode(Node):
                 f'republished {c["republished"]}')
 
     def _log_counts(self) -> None:
-        self.get_logger().debug(self.counts_text())
+        log = self.get_logger().warning if self.diagnostics.rejected() else self.get_logger().info
+        log(self.counts_text())
 
 
 def main(args=None) -> int:

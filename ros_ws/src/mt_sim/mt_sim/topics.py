@@ -20,6 +20,7 @@ TRANSITIONS = '/mt/transitions'        #: mt_msgs/Transition, executor -> learne
 EPISODES = '/mt/episodes'              #: mt_msgs/EpisodeSummary, executor -> learner
 POLICY = '/mt/policy'                  #: mt_msgs/Policy, learner -> executor, latched
 LEARNER_PROGRESS = '/mt/learner_progress'  #: mt_msgs/LearnerProgress, learner -> anyone
+DIAGNOSTICS = '/diagnostics'           #: diagnostic_msgs/DiagnosticArray, every node: counts
 
 #: lockstep ticks: reliable, a short queue (one message in flight per tick)
 TICK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
