@@ -343,6 +343,21 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
     return run_dir
 
 
+def missing_transitions(run_dir: pathlib.Path, learned: int) -> int:
+    """How many transitions the episodes of batches < ``learned`` announce but the run
+    folder's log does not hold (0 for a whole folder)."""
+    from mt_learner.run_store import RunStore
+    store = RunStore(run_dir, log=lambda text: None)
+    try:
+        counts = {}
+        for episode_id, _ in store.transitions:
+            counts[episode_id] = counts.get(episode_id, 0) + 1
+        return sum(max(0, e['num_transitions'] - counts.get(e['episode_id'], 0))
+                   for e in store.episodes.values() if e['batch_id'] < learned)
+    finally:
+        store.close()
+
+
 def check_writable(run_dir: pathlib.Path) -> None:
     """Exit with one line unless the run folder can be created and written."""
     try:
@@ -372,6 +387,11 @@ def run(args: argparse.Namespace) -> int:
         params = yaml.safe_load(params_file.read_text())
         rows = _report.read_curve(run_dir)
         done = int(rows[-1]['iteration']) if rows else 0  # the version, even after a gap
+        missing = missing_transitions(run_dir, done)
+        if missing:
+            raise SystemExit(f'{run_dir / "data" / "transitions.jsonl"} lacks {missing} '
+                             'transition(s) of the batches already learned (a truncated or '
+                             'partial copy?); restore the file, or start a new run')
         params['mt_executor']['ros__parameters']['first_batch'] = done
         # folders written before run-folder paths were relative named themselves absolutely
         params['mt_learner']['ros__parameters']['run_dir'] = '.'

@@ -203,3 +203,18 @@ def test_sigterm_stops_the_nodes_and_still_writes_the_summary(tmp_path):
     assert proc.returncode == 130, err[-3000:]
     assert 'interrupted' in err and (out / 'summary.json').exists()
 
+
+def test_resume_refuses_a_folder_whose_transitions_were_cut_short(short_run, tmp_path):
+    import shutil
+    out, _ = short_run
+    copy = tmp_path / 'cut'
+    shutil.copytree(out, copy)
+    log = copy / 'data' / 'transitions.jsonl'
+    lines = log.read_text().splitlines(keepends=True)
+    log.write_text(''.join(lines[:len(lines) // 2]))  # a partial copy, cut at a line end
+    result = launch('swingup1', '--resume', str(copy), '--iterations', '3', timeout=60)
+    assert result.returncode == 2
+    assert 'lacks' in result.stderr and 'transition(s) of the batches already learned' in \
+        result.stderr
+    assert len((copy / 'learning_curve.csv').read_text().splitlines()) == 3, 'unchanged'
+
