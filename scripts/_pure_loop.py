@@ -15,20 +15,20 @@ rollout seconds per iteration).
 """
 from __future__ import annotations
 
-import csv
 import json
 import pathlib
 import time
 
 import numpy as np
 
-from _report import CURVE_HEADER, write_summary
+from _report import write_summary
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import episode_to_msg, transition_to_msg
 from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
 from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import config_from_parameters
+from mt_learner.curve import append_row, start_curve
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
 from mt_learner.policy_folder import PolicyFolder
@@ -81,9 +81,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
     policies = PolicyFolder(run_dir, task.name, int(params.get('keep_policy_every', 10)))
     specs = task.template_specs()
     learned, acting, version = None, InitialPolicy(task), 0
-    curve_path = run_dir / 'learning_curve.csv'
-    with open(curve_path, 'w', newline='') as f:
-        csv.writer(f).writerow(CURVE_HEADER)
+    start_curve(run_dir)
     rows, learn_s, rollout_s, started = [], 0.0, 0.0, time.monotonic()
     try:
         schedule = BatchSchedule(0, iterations)
@@ -107,9 +105,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
             row = {'iteration': version, 'episodes': store.num_episodes(),
                    'greedy_return': greedy, 'mean_return': mean,
                    'wall_s': time.monotonic() - started}
-            with open(curve_path, 'a', newline='') as f:
-                csv.writer(f).writerow([row['iteration'], row['episodes'], f'{greedy:.6g}',
-                                        f'{mean:.6g}', f'{row["wall_s"]:.2f}'])
+            append_row(run_dir, version, row['episodes'], greedy, mean, row['wall_s'])
             with open(run_dir / 'timing.jsonl', 'a') as f:
                 f.write(json.dumps({'iteration': version, 'update_s': round(t2 - t1, 3),
                                     'rollout_s': round(t1 - t0, 3)}) + '\n')

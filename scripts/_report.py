@@ -12,12 +12,12 @@ import pathlib
 import re
 
 from mt_executor.evaluation import read_evaluation
+from mt_learner.curve import read_curve  # noqa: F401 -- the reports' reader, re-exported
 from mt_learner.policy_folder import PolicyFolder
 
 import _optima
 from _optima import fraction_of_optimum, known_optimum
 
-CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 LAST = 10  #: summaries report the worst greedy return of the last LAST policies
 
 
@@ -32,14 +32,6 @@ def policy_returns(greedy: list[float], final: float | None) -> list[float]:
     """The greedy return of every policy of a run: policy k - 1 in curve row k (the greedy
     episode of batch k - 1), then the final policy's evaluation."""
     return list(greedy) + ([final] if final is not None else [])
-
-
-def read_curve(run_dir: pathlib.Path) -> list[dict]:
-    path = pathlib.Path(run_dir) / 'learning_curve.csv'
-    if not path.exists():
-        return []
-    with open(path, newline='') as f:
-        return [row for row in csv.DictReader(f) if row.get('wall_s')]
 
 
 def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:

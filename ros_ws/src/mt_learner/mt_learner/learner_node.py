@@ -15,7 +15,6 @@ Transitions that arrive before it wait in memory.
 """
 from __future__ import annotations
 
-import csv
 import json
 import pathlib
 import sys
@@ -33,6 +32,7 @@ from mt_sim.diagnostics import Diagnostics
 from mt_sim.spin import run_node
 
 from mt_learner import policy_msg, spec_msg
+from mt_learner.curve import append_row, read_curve, start_curve
 from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_parameters
 from mt_learner.learning import learn
 from mt_learner.policy import Policy, read_policy_file
@@ -40,7 +40,6 @@ from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
                                   message_to_record)
 
-CURVE_HEADER = ['iteration', 'episodes', 'greedy_return', 'mean_return', 'wall_s']
 
 
 def _descriptor(setting: Setting, default) -> ParameterDescriptor:
@@ -82,8 +81,8 @@ class LearnerNode(Node):
         self.run_dir = pathlib.Path(run_dir or f'runs/{self.task_name}-learner').resolve()
         self.policies = PolicyFolder(self.run_dir, self.task_name, self.keep_policy_every)
         self.store = RunStore(self.run_dir, log=self.get_logger().warning)
-        self.curve_path = self.run_dir / 'learning_curve.csv'
-        self.learned = self._read_curve()
+        start_curve(self.run_dir)
+        self.learned = read_curve(self.run_dir)
         # the newest row's version (after a gap in batch ids it is more than the row count)
         self.version = int(self.learned[-1]['iteration']) if self.learned else 0
         self.wall_offset = float(self.learned[-1]['wall_s']) if self.learned else 0.0
@@ -118,14 +117,6 @@ class LearnerNode(Node):
             raise SystemExit(f'bad learner parameter: {error}') from None
 
     # -- persistence -------------------------------------------------------------------
-    def _read_curve(self) -> list[dict]:
-        if not self.curve_path.exists():
-            with open(self.curve_path, 'w', newline='') as f:
-                csv.writer(f).writerow(CURVE_HEADER)
-            return []
-        with open(self.curve_path, newline='') as f:
-            return [r for r in csv.DictReader(f) if r.get('wall_s')]
-
     def _republish_latest(self) -> None:
         path = self.policies.path(self.version)
         try:
@@ -267,10 +258,7 @@ class LearnerNode(Node):
         self.policy_pub.publish(msg)
 
         wall = self.wall_offset + time.monotonic() - self.started
-        row = [self.version, self.store.num_episodes(), f'{greedy:.6g}', f'{mean:.6g}',
-               f'{wall:.2f}']
-        with open(self.curve_path, 'a', newline='') as f:
-            csv.writer(f).writerow(row)
+        append_row(self.run_dir, self.version, self.store.num_episodes(), greedy, mean, wall)
         sizes = [len(d.rewards) for d in datasets]
         progress = LearnerProgress(iteration=self.version, episodes=self.store.num_episodes(),
                                    dataset_sizes=sizes, greedy_return=greedy,
