@@ -32,6 +32,7 @@ _env.ensure()
 
 import yaml  # noqa: E402  (importable once the environment is set up)
 
+import _animate  # noqa: E402
 import _report  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
@@ -456,7 +457,7 @@ def run(args: argparse.Namespace) -> int:
     summary = _report.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
                                     parameters=flat_params, wall_s=wall,
                                     replay=str(args.policy) if args.policy else None)
-    for path in _report.write_plots(run_dir):
+    for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
         print(f'plot: {path}', file=sys.stderr)
     print(json.dumps({k: summary[k] for k in ('task', 'iterations', 'final_greedy_return',
                                               'best_greedy_return', 'wall_s')}), flush=True)

@@ -53,6 +53,7 @@ def test_run_folder_has_curve_rollout_summary_policy_and_plots(short_run):
     assert policies == ['policy_0001.npz', 'policy_0002.npz'], 'the policy version advanced'
     for name in ('learning_curve.png', 'torques.png', 'angles.png'):
         assert (out / name).stat().st_size > 5000, name
+    assert (out / 'animation.gif').stat().st_size > 5000
     assert 'final_greedy_return' in result.stdout
 
 
