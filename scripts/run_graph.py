@@ -140,6 +140,13 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
     except (ValueError, TypeError) as error:
         raise SystemExit(f'bad learner parameter: {error}') from None
     nodes['mt_sim']['num_envs'] = task.batch_size()
+    # /joint_states and /mt/markers show the greedy episode of the first start condition
+    shown = nodes['mt_sim'].setdefault('joint_state_env', task.episodes)
+    if not 0 <= shown < task.batch_size():
+        raise SystemExit(f'joint_state_env must be an environment, 0 .. {task.batch_size() - 1}, '
+                         f'got {shown}')
+    if nodes['mt_sim'].get('marker_rate', 0.0) < 0:
+        raise SystemExit(f'marker_rate must be >= 0 Hz, got {nodes["mt_sim"]["marker_rate"]}')
     # relative to the run folder, where the nodes run: a copied or moved folder stays whole
     nodes['mt_learner']['run_dir'] = '.'
     nodes['mt_executor']['rollout_dir'] = '.'
@@ -152,6 +159,10 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
         nodes['mt_executor']['max_batches'] = 0
         nodes['mt_executor']['wait_for_policy'] = False
     return params
+
+
+#: simulator parameters --set may give although the task files leave them out, and their type
+SIM_VIEW = {'joint_state_env': int, 'marker_rate': float}
 
 
 def _set(params: dict, name: str, value) -> None:
@@ -167,6 +178,9 @@ def _set(params: dict, name: str, value) -> None:
                 value = [float(v) for v in value]
             values[name] = value
             found = True
+    if not found and name in SIM_VIEW:  # what the simulator shows; not in the task files
+        params['mt_sim']['ros__parameters'][name] = SIM_VIEW[name](value)
+        found = True
     if not found and name in PARAMETER_FIELDS:  # a learner setting the file leaves at default
         default = getattr(LearnerConfig(), name)
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
@@ -175,7 +189,7 @@ def _set(params: dict, name: str, value) -> None:
         found = True
     if not found:
         known = sorted({k for s in params.values() for k in s['ros__parameters']}
-                       | set(PARAMETER_FIELDS))
+                       | set(PARAMETER_FIELDS) | set(SIM_VIEW))
         raise SystemExit(f'unknown parameter {name!r} for this task; known: {", ".join(known)}')
 
 

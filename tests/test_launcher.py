@@ -61,6 +61,7 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
              (['swingup1', '--policy', str(bad_npz)], '--policy:'),
              (['swingup1', '--out', str(old)], 'holds the data of another run'),
              (['swingup1', '--set', 'episodes=0'], 'episodes'),
+             (['swingup1', '--set', 'joint_state_env=51'], 'joint_state_env must be'),
              (['swingup1', '--out', str(bad_npz / 'run')], 'cannot write the run folder')]
     for argv, text in cases:
         code, line = refused(argv)

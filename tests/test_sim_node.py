@@ -373,3 +373,20 @@ def test_main_shuts_down_cleanly_on_sigint():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_markers_show_the_chosen_env_only_while_someone_subscribes(harness_factory):
+    from visualization_msgs.msg import MarkerArray
+    h = harness_factory(num_envs=2, marker_rate=50.0, joint_state_env=1,
+                        initial_position=[0.0, 0.0, 0.5, -0.5])  # env 1: q1 = 0.5, q2 = -0.5
+    h.spin_for(0.3)
+    assert h.sim.counts['markers'] == 0, 'nobody subscribed: nothing was published'
+    seen = []
+    h.client.create_subscription(MarkerArray, '/mt/markers', seen.append, 10)
+    assert h.spin_until(lambda: seen)
+    links, joints = seen[-1].markers
+    assert links.header.frame_id == 'world' and len(links.points) == 3
+    elbow, tip = links.points[1], links.points[2]
+    assert (elbow.x, elbow.z) == pytest.approx((np.sin(0.5), np.cos(0.5)))
+    assert (tip.x, tip.z) == pytest.approx((np.sin(0.5), np.cos(0.5) + 1.0)), 'q2 relative'
+    assert [p.x for p in joints.points] == [p.x for p in links.points]

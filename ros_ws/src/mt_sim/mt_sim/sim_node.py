@@ -6,7 +6,10 @@ Interfaces (all names absolute):
 - subscribes ``/mt/effort_batch`` (mt_msgs/EffortBatch, reliable, depth 10);
 - service ``/mt/reset_envs`` (mt_msgs/ResetEnvs): set states, then push (N s);
 - publishes ``/joint_states`` (sensor_msgs/JointState, env ``joint_state_env``, names from
-  the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state.
+  the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state;
+- publishes ``/mt/markers`` (visualization_msgs/MarkerArray: the links of env
+  ``joint_state_env`` in frame ``world``) at ``marker_rate`` Hz, only while subscribed;
+- publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) once a second.
 
 Modes (parameter ``mode``):
 
@@ -42,6 +45,7 @@ module converts messages <-> numpy. Timers use the steady clock, also with use_s
 from __future__ import annotations
 
 import array
+import math
 import sys
 import time
 
@@ -57,7 +61,9 @@ from builtin_interfaces.msg import Time
 from mt_msgs.msg import EffortBatch, StateBatch
 from mt_msgs.srv import ResetEnvs
 from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import Point
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker, MarkerArray
 
 from mt_sim import dynamics as dyn, topics
 from mt_sim.batch import BatchSim
@@ -126,6 +132,10 @@ class SimNode(Node):
             self._republish_timer = self.create_timer(self._republish_period, self._on_republish_timer,
                                                       clock=steady)
         self._stats_timer = self.create_timer(10.0, self._log_counts, clock=steady)
+        self.marker_pub = self.create_publisher(MarkerArray, topics.MARKERS, 10)
+        if self._marker_rate > 0.0:
+            self._marker_timer = self.create_timer(1.0 / self._marker_rate,
+                                                   self._publish_markers, clock=steady)
         self.publish_state()
         limits = ', '.join(f'{n} +-{t:g} N m' for n, t in zip(self.model.joint_names, self.model.torque_limit))
         log.info(f'{self.model.name} x {self.sim.num_envs} envs, {self.mode}, control period '
@@ -159,8 +169,14 @@ class SimNode(Node):
             '(0 = never)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0, step=0.0)])).value
         self._joint_state_env = self.declare_parameter('joint_state_env', 0, desc(
-            '[-] environment shown on /joint_states', read_only=False,
+            '[-] environment shown on /joint_states and /mt/markers (run_graph.py: the first '
+            'greedy one)', read_only=False,
             integer_range=[IntegerRange(from_value=0, to_value=num_envs - 1, step=1)])).value
+        self._marker_rate = self.declare_parameter('marker_rate', 20.0, desc(
+            '[Hz] how often /mt/markers shows the links (only while someone subscribes; '
+            '0 = never)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0,
+                                                     step=0.0)])).value
 
         if robot not in ROBOT_NAMES:
             raise ValueError(f"parameter 'robot' is {robot!r}; allowed: {', '.join(ROBOT_NAMES)}")
@@ -259,6 +275,32 @@ class SimNode(Node):
         response.success, response.step = True, self.sim.step
         response.message = f'reset {ids} env(s){", pushed" if len(request.push) else ""}; step {self.sim.step}'
         return response
+
+    def _publish_markers(self) -> None:
+        """The links of the shown environment as a line strip in the fixed frame ``world``
+        (x horizontal, z up; angle 0 = upright), for RViz or Foxglove."""
+        if self.marker_pub.get_subscription_count() == 0:
+            return  # nobody looks: no work, no traffic
+        q = self.sim.state[self._joint_state_env, :self.sim.num_joints]
+        points, angle, x, z = [Point()], 0.0, 0.0, 0.0
+        for qj, length in zip(q, self.model.link_length):
+            angle += float(qj)  # q2 is relative to link 1
+            x, z = x + length * math.sin(angle), z + length * math.cos(angle)
+            points.append(Point(x=x, y=0.0, z=z))
+        stamp = _stamp(self.sim.sim_time_ns)
+        links = Marker(ns='mt_links', id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
+                       points=points)
+        joints = Marker(ns='mt_joints', id=1, type=Marker.SPHERE_LIST, action=Marker.ADD,
+                        points=points)
+        for marker, width, rgb in ((links, 0.06, (0.12, 0.47, 0.71)),
+                                   (joints, 0.12, (0.2, 0.2, 0.2))):
+            marker.header.frame_id, marker.header.stamp = 'world', stamp
+            marker.pose.orientation.w = 1.0
+            marker.scale.x = marker.scale.y = marker.scale.z = width
+            marker.color.r, marker.color.g, marker.color.b = rgb
+            marker.color.a = 1.0
+        self.marker_pub.publish(MarkerArray(markers=[links, joints]))
+        self.counts['markers'] += 1
 
     def destroy_node(self):
         if hasattr(self, 'sim'):  # a node refused during construction has nothing to count

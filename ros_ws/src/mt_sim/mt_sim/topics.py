@@ -14,6 +14,7 @@ EFFORT_BATCH = '/mt/effort_batch'      #: mt_msgs/EffortBatch, executor -> simul
 RESET_ENVS = '/mt/reset_envs'          #: mt_msgs/srv/ResetEnvs, served by the simulator
 JOINT_STATES = '/joint_states'         #: sensor_msgs/JointState of one environment
 CLOCK = '/clock'                       #: rosgraph_msgs/Clock, simulated time
+MARKERS = '/mt/markers'                #: visualization_msgs/MarkerArray, the links of one env
 # executor <-> learner
 TEMPLATES = '/mt/templates'            #: mt_msgs/TaskTemplates, executor -> learner, latched
 TRANSITIONS = '/mt/transitions'        #: mt_msgs/Transition, executor -> learner
