@@ -359,16 +359,11 @@ def prepare_run_dir(args: argparse.Namespace) -> pathlib.Path:
 
 
 def missing_transitions(run_dir: pathlib.Path, learned: int) -> int:
-    """How many transitions the episodes of batches < ``learned`` announce but the run
-    folder's log does not hold (0 for a whole folder)."""
+    """How many transitions of batches < ``learned`` the run folder's log lacks."""
     from mt_learner.run_store import RunStore
     store = RunStore(run_dir, log=lambda text: None)
     try:
-        counts = {}
-        for episode_id, _ in store.transitions:
-            counts[episode_id] = counts.get(episode_id, 0) + 1
-        return sum(max(0, e['num_transitions'] - counts.get(e['episode_id'], 0))
-                   for e in store.episodes.values() if e['batch_id'] < learned)
+        return store.missing_transitions(learned)
     finally:
         store.close()
 

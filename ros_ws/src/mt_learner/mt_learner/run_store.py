@@ -168,6 +168,12 @@ class RunStore:
         batch = self.batches.get(batch_id)
         return batch is not None and batch.complete(self._per_episode)
 
+    def missing_transitions(self, before_batch: int) -> int:
+        """Transitions that the episodes of batches < ``before_batch`` announce but the log
+        does not hold (0 for a whole log)."""
+        return sum(max(0, e['num_transitions'] - self._per_episode.get(e['episode_id'], 0))
+                   for e in self.episodes.values() if e['batch_id'] < before_batch)
+
     def batch_returns(self, batch_id: int) -> tuple[float, float]:
         """(greedy return, mean exploration return) of a batch."""
         episodes = self.batches[batch_id].episodes.values()
