@@ -215,5 +215,9 @@ def _summary(run_dir: pathlib.Path) -> dict:
 
 
 def _template_names(run_dir: pathlib.Path) -> list[str]:
-    evaluation = read_evaluation(run_dir)
-    return list(evaluation.get('template_names', []))
+    """From evaluation.json, or robot_result.json of a run_robot.py folder."""
+    found = read_evaluation(run_dir)
+    robot = pathlib.Path(run_dir) / 'robot_result.json'
+    if not found and robot.exists():
+        found = json.loads(robot.read_text())
+    return list(found.get('template_names', []))

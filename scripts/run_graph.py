@@ -212,16 +212,20 @@ def _die_with_parent() -> None:
 
 
 class Graph:
-    """The node processes of one run, each logging to run_dir/logs/<node>.log."""
+    """The node processes of one run, each logging to run_dir/logs/<node>.log; ``nodes``
+    maps a node name to the module whose main() runs it, ``finisher`` names the node that
+    ends the run by exiting with status 0 (any other exit is a failure)."""
 
-    def __init__(self, run_dir: pathlib.Path, params_file: pathlib.Path, env: dict):
-        self.run_dir, self.params_file, self.env = run_dir, params_file, env
+    def __init__(self, run_dir: pathlib.Path, params_file: pathlib.Path, env: dict,
+                 nodes: dict = NODES, finisher: str = 'mt_executor'):
+        self.run_dir, self.params_file, self.env, self.nodes = run_dir, params_file, env, nodes
+        self.finisher = finisher  # the node whose exit status 0 means the run is done
         self.procs: dict[str, subprocess.Popen] = {}
         (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
 
     def start(self, name: str) -> None:
         log = open(self.run_dir / 'logs' / f'{name}.log', 'ab')
-        cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file',
+        cmd = [sys.executable, '-m', self.nodes[name], '--ros-args', '--params-file',
                str(self.params_file), '-r', f'__node:={name}']
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                             env=self.env, cwd=self.run_dir,
@@ -230,7 +234,7 @@ class Graph:
     def failed(self) -> tuple[str, int] | None:
         for name, proc in self.procs.items():
             code = proc.poll()
-            if code is not None and (code != 0 or name != 'mt_executor'):
+            if code is not None and (code != 0 or name != self.finisher):
                 return name, code
         return None
 

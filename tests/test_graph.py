@@ -161,6 +161,30 @@ def test_replaying_best_npz_gives_the_return_it_was_kept_for(short_run, tmp_path
     assert replay['final_greedy_return'] == pytest.approx(best['greedy_return'], rel=1e-5)
 
 
+def test_run_robot_drives_the_free_running_simulator_with_a_learned_policy(short_run,
+                                                                          tmp_path):
+    """scripts/run_robot.py end to end: two processes, the ros2_control contract, real time."""
+    from mt_executor.policy_check import policy_from_file
+    from mt_executor.tasks import make_task
+    from test_robot import lockstep_return
+    out, _ = short_run
+    policy_file = out / json.loads((out / 'summary.json').read_text())['best_policy']['file']
+    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 11) % 100))
+    result = subprocess.run(
+        [sys.executable, str(ROOT / 'scripts' / 'run_robot.py'), 'swingup1', '--policy',
+         str(policy_file), '--set', 'balance_duration=1.0', '--out', str(tmp_path / 'robot')],
+        capture_output=True, text=True, timeout=120, env=env)
+    assert result.returncode == 0, result.stderr[-4000:]
+    robot = json.loads((tmp_path / 'robot' / 'robot_result.json').read_text())
+    task = make_task('swingup1', balance_duration=1.0)
+    expected = lockstep_return(task, policy_from_file(task, policy_file)[0])
+    assert robot['fault'] is None and robot['template_sequence'] == expected.template_sequence
+    assert robot['return'] == pytest.approx(expected.episode_return, rel=0.05)
+    for name in ('greedy_rollout.csv', 'torques.png', 'animation.gif'):
+        assert (tmp_path / 'robot' / name).exists(), name
+    assert '"return"' in result.stdout
+
+
 def test_a_copied_run_folder_resumes_into_the_copy_only(short_run, tmp_path):
     import shutil
     out, _ = short_run

@@ -15,5 +15,6 @@ setup(
     license='Apache-2.0',
     entry_points={'console_scripts': [
         'executor_node = mt_executor.executor_node:main',
+        'robot_node = mt_executor.robot_node:main',
     ]},
 )

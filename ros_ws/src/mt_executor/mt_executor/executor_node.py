@@ -51,14 +51,13 @@ from mt_msgs.msg import (EffortBatch, EpisodeSummary, Policy as PolicyMsg, State
 from mt_msgs.srv import ResetEnvs
 
 from mt_learner import policy_msg, spec_msg
-from mt_learner.policy import read_policy_file
 from mt_sim import topics
 from mt_sim.diagnostics import Diagnostics
 from mt_sim.spin import run_node
 
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import as_array, doubles, episode_to_msg, transition_to_msg
-from mt_executor.policy_check import checked_policy
+from mt_executor.policy_check import checked_policy, policy_from_file
 from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
 from mt_executor.schedule import BatchSchedule, simulator_mismatch
 from mt_executor.tasks import make_task, parameter_table, task_parameters
@@ -75,6 +74,27 @@ def _descriptor(text: str, lower=None, upper=None, kind=None) -> ParameterDescri
     if kind is int and lower is not None and upper is not None:
         d.integer_range = [IntegerRange(from_value=int(lower), to_value=int(upper), step=1)]
     return d
+
+
+def declare_task(node: Node, task_name: str):
+    """Declare every parameter of task ``task_name`` on ``node`` (read-only, with its
+    description and range) and build the task from their values; ValueError if refused."""
+    try:
+        table = {p.name: p for p in parameter_table(task_name)}
+        defaults = task_parameters(task_name)
+    except ValueError as error:
+        raise ValueError(f"parameter 'task': {error}") from None
+    values = {}
+    for name, default in defaults.items():
+        p = table[name]
+        kind = float if isinstance(default, float) else (
+            int if isinstance(default, int) and not isinstance(default, bool) else None)
+        values[name] = node.declare_parameter(name, default, _descriptor(
+            p.description, p.lower, p.upper, kind)).value
+    try:
+        return make_task(task_name, **values)
+    except ValueError as error:
+        raise ValueError(f'task parameters refused: {error}') from None
 
 
 class ExecutorNode(Node):
@@ -155,33 +175,14 @@ class ExecutorNode(Node):
             'replay this saved policy (.npz from the learner), greedy episodes only')).value
         self.rollout_dir = self.declare_parameter('rollout_dir', '', _descriptor(
             'folder for greedy_rollout*.csv and evaluation.json (empty: not written)')).value
-        try:
-            table = {p.name: p for p in parameter_table(task_name)}
-            defaults = task_parameters(task_name)
-        except ValueError as error:
-            raise ValueError(f"parameter 'task': {error}") from None
-        values = {}
-        for name, default in defaults.items():
-            p = table[name]
-            kind = float if isinstance(default, float) else (
-                int if isinstance(default, int) and not isinstance(default, bool) else None)
-            values[name] = self.declare_parameter(name, default, _descriptor(
-                p.description, p.lower, p.upper, kind)).value
-        try:
-            self.task = make_task(task_name, **values)
-        except ValueError as error:
-            raise ValueError(f'task parameters refused: {error}') from None
+        self.task = declare_task(self, task_name)
 
     # ------------------------------------------------------------------ policies
     def _load_policy_file(self, path: str) -> None:
         try:
-            meta, arrays, info = read_policy_file(path)
-            version = int(info.get('version', 0)) if isinstance(info, dict) else 0
-            task = info.get('task', self.task.name) if isinstance(info, dict) else self.task.name
-            self.policy = checked_policy(self.task, meta, arrays, task)
+            self.policy, self.policy_version = policy_from_file(self.task, path)
         except ValueError as error:
             raise ValueError(f"parameter 'policy_file': {error}") from None
-        self.policy_version = version
         self.get_logger().info(f'replaying policy {path} (version {version})')
 
     def _on_policy(self, msg: PolicyMsg) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mt_learner.policy import Policy
+from mt_learner.policy import Policy, read_policy_file
 
 from mt_executor.tasks.task import Task
 
@@ -32,6 +32,14 @@ def checked_policy(task: Task, meta: dict, arrays: dict, task_name: str) -> Poli
                              f'{tmpl.name} (state {tmpl.state_dim}, {tmpl.num_params})')
     trial_selection(task, policy)
     return policy
+
+
+def policy_from_file(task: Task, path) -> tuple[Policy, int]:
+    """(policy, version) of a saved policy file, checked for ``task``; ValueError if not."""
+    meta, arrays, info = read_policy_file(path)
+    info = info if isinstance(info, dict) else {}
+    policy = checked_policy(task, meta, arrays, info.get('task', task.name))
+    return policy, int(info.get('version', 0))
 
 
 def trial_selection(task: Task, policy) -> None:

@@ -26,7 +26,10 @@ Modes (parameter ``mode``):
   repeated answer is rejected as stale and changes nothing.
 - ``free_running``: a wall-clock timer at ``control_period`` advances the batch with the
   last valid command held (zero-order hold; zeros until the first); the command's step is
-  not checked.
+  not checked. With ``command_topic`` set (one environment), the simulator also takes
+  std_msgs/Float64MultiArray torques there, in the order of the robot's joint names: the
+  contract of a ros2_control forward effort controller (``<controller>/commands``), next
+  to a joint_state_broadcaster's ``joint_states``. `mt_executor.robot_node` drives either.
 
 StateBatch fields: ``effort`` is the torque actually applied during the last period (after
 the limits; zero after a reset); ``fallen`` is sticky from the first state outside the joint
@@ -37,7 +40,8 @@ Parameters (read-only unless noted; from a task's parameter file): ``robot``
 (pendulum1 | pendulum2 | balancer2), ``num_envs``, ``control_period`` [s], ``substeps``,
 ``mode``, ``torque_limit`` [N m] (unset/empty = robot default), ``initial_position`` [rad]
 (n or B*n values; unset/empty = upright), ``republish_period`` [s] (0 = never),
-``joint_state_env`` (may be changed at run time). No seed: the simulator has no randomness.
+``joint_state_env`` (may be changed at run time), ``command_topic`` (free-running
+``Float64MultiArray`` torques, see Modes). No seed: the simulator has no randomness.
 
 All physics and bookkeeping are in ``mt_sim.batch`` / ``mt_sim.dynamics`` (no rclpy); this
 module converts messages <-> numpy. Timers use the steady clock, also with use_sim_time.
@@ -63,6 +67,7 @@ from mt_msgs.srv import ResetEnvs
 from rosgraph_msgs.msg import Clock
 from geometry_msgs.msg import Point
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mt_sim import dynamics as dyn, topics
@@ -114,6 +119,9 @@ class SimNode(Node):
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, QoSProfile(depth=1))
         self.effort_sub = self.create_subscription(EffortBatch, topics.EFFORT_BATCH, self._on_effort, topics.TICK_QOS)
         self.reset_srv = self.create_service(ResetEnvs, topics.RESET_ENVS, self._on_reset)
+        if self._command_topic:
+            self.command_sub = self.create_subscription(
+                Float64MultiArray, self._command_topic, self._on_command, topics.TICK_QOS)
 
         self._state_msg = StateBatch(num_envs=self.sim.num_envs, num_joints=self.sim.num_joints,
                                      control_period=self.sim.control_period)
@@ -178,6 +186,11 @@ class SimNode(Node):
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0,
                                                      step=0.0)])).value
 
+        self._command_topic = self.declare_parameter('command_topic', '', desc(
+            'free_running, one env: also take std_msgs/Float64MultiArray torques on this topic '
+            '(a ros2_control forward effort controller\'s <controller>/commands); empty: none'
+        )).value
+
         if robot not in ROBOT_NAMES:
             raise ValueError(f"parameter 'robot' is {robot!r}; allowed: {', '.join(ROBOT_NAMES)}")
         if mode not in MODES:
@@ -192,6 +205,9 @@ class SimNode(Node):
         except ValueError as error:
             raise ValueError(f"parameter refused: {error}") from None
         self.mode = mode
+        if self._command_topic and (mode != 'free_running' or num_envs != 1):
+            raise ValueError(f"parameter 'command_topic' needs mode free_running and num_envs 1 "
+                             f"(one robot in real time), got {mode} and {num_envs}")
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
     def _on_parameters_set(self, parameters) -> None:
@@ -257,6 +273,19 @@ class SimNode(Node):
             self.publish_state()
         else:
             self._held = torque.copy()
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        """A forward effort controller's command: n torques [N m], held until the next."""
+        torque, error = self.sim.check_effort(np.asarray(msg.data, dtype=float), 1,
+                                              self.sim.num_joints, None)
+        if error is not None:
+            kind, why = error
+            self.counts[kind] += 1
+            self.get_logger().warning(f'rejected {kind} command on {self._command_topic}: '
+                                      f'{why}', throttle_duration_sec=1.0)
+            return
+        self.counts['applied'] += 1
+        self._held = torque.copy()
 
     def _on_tick(self) -> None:
         self.sim.advance(self._held)

@@ -1,0 +1,162 @@
+"""One greedy episode on a robot that runs in real time: the pure core of ``robot_node``.
+
+No rclpy. A ros2_control robot (or ``mt_sim`` in free-running mode, which offers the same
+contract) publishes its joint states at the control rate; every new state is one control
+tick of a `BatchRollout` of one greedy episode, and the torque it returns goes out to a
+forward effort controller. Three things differ from the simulator's lockstep batches, and
+they live here:
+
+- `JointMap`: a joint_state_broadcaster publishes every joint of the robot, in its own
+  order; the task's joints are picked out by name.
+- `StateWatchdog`: the robot does not wait for the learner. A state missing for more
+  than ``max_missed`` control periods is a fault: the episode stops, torques go to zero.
+- `RobotEpisode`: a fall is seen from the robot's joint limits (there is no simulator to
+  report it), and a fault ends the episode without a transition (nothing to learn from).
+
+Time inside the episode counts ticks (one per state), as in the simulator; the torque
+really applied (``JointState.effort``, when the robot reports it) enters the reward, so a
+command that came too late is paid for as what the robot did.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+from mt_executor.rollout import BatchRollout, GreedyTrajectory, batch_rng
+from mt_executor.tasks.task import EpisodeSpec, Task
+
+
+class JointMap:
+    """Picks the task's joints, in the task's order, out of a JointState's name list."""
+
+    def __init__(self, joint_names: Sequence[str]):
+        self.joint_names = tuple(joint_names)
+        self._names: Optional[tuple] = None
+        self._index: Optional[np.ndarray] = None
+
+    def index(self, names: Sequence[str]) -> np.ndarray:
+        """Indices of the task's joints in ``names``; raises ValueError naming what is missing."""
+        names = tuple(names)
+        if names != self._names:  # a broadcaster's list rarely changes: look it up once
+            missing = [j for j in self.joint_names if j not in names]
+            if missing:
+                raise ValueError(f'the joint state lacks joint(s) {missing} (it has '
+                                 f'{list(names)}); set joint_names to the robot\'s names')
+            self._index = np.array([names.index(j) for j in self.joint_names])
+            self._names = names
+        return self._index
+
+    def pick(self, names, position, velocity, effort):
+        """(q, dq, applied or None) of the task's joints from one JointState's fields.
+
+        Raises ValueError for a message that cannot be a state of this robot: too few
+        positions or velocities, or non-numbers. An effort list of the wrong length (many
+        broadcasters send none) gives ``None``: the commanded torque is used instead.
+        """
+        index = self.index(names)
+        n = len(names)
+        if len(position) != n or len(velocity) != n:
+            raise ValueError(f'the joint state has {len(position)} positions and '
+                             f'{len(velocity)} velocities for {n} names; both are needed')
+        q = np.asarray(position, dtype=float)[index]
+        dq = np.asarray(velocity, dtype=float)[index]
+        applied = np.asarray(effort, dtype=float)[index] if len(effort) == n else None
+        return q, dq, applied
+
+
+class StateWatchdog:
+    """Counts control periods without a joint state; more than ``max_missed`` is a fault."""
+
+    def __init__(self, control_period: float, max_missed: int):
+        if not control_period > 0 or max_missed < 1:
+            raise ValueError(f'need control_period > 0 and max_missed >= 1, got '
+                             f'{control_period} and {max_missed}')
+        self.control_period, self.max_missed = float(control_period), int(max_missed)
+        self.last: Optional[float] = None
+
+    def seen(self, now: float) -> None:
+        self.last = now
+
+    def missed(self, now: float) -> int:
+        """Whole control periods since the last state (0 before the first)."""
+        if self.last is None:
+            return 0
+        return int(math.floor((now - self.last) / self.control_period + 1e-9))
+
+    def expired(self, now: float) -> bool:
+        return self.missed(now) > self.max_missed
+
+
+class RobotEpisode:
+    """One greedy episode of ``task`` under ``policy`` from the state the robot is in.
+
+    ``joint_lower``/``joint_upper`` [rad]: leaving them is a fall (None: no limits).
+    Call `act` with every new state until `done`; `fault` stops it early.
+    """
+
+    def __init__(self, task: Task, policy, condition: str | None = None, *,
+                 joint_lower=None, joint_upper=None, control_period: float | None = None,
+                 seed: int = 0):
+        condition = condition or next(iter(task.conditions))
+        self.task, self.condition = task, condition
+        self.rollout = BatchRollout(task, policy, [EpisodeSpec(condition, greedy=True)],
+                                    batch_rng(seed, 0, evaluation=True),
+                                    control_period=control_period)
+        self.lower = None if joint_lower is None else np.asarray(joint_lower, dtype=float)
+        self.upper = None if joint_upper is None else np.asarray(joint_upper, dtype=float)
+        self.fault_reason: str | None = None
+        self.transitions: list = []
+        self.episode = None
+        self.trajectory: GreedyTrajectory | None = None
+        self.last_state: tuple | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.fault_reason is not None or self.rollout.done
+
+    def start_state(self):
+        """(position, velocity, push) of the start condition, for a robot that can be reset."""
+        request = self.rollout.reset_request()
+        return request.position[0], request.velocity[0], float(request.push[0])
+
+    def act(self, q, dq, applied=None) -> np.ndarray:
+        """The torque (n,) [N m] for the state (q, dq); zeros once the episode is over."""
+        n = self.task.num_joints
+        if self.done:
+            return np.zeros(n)
+        q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
+        fallen = False
+        if self.lower is not None:
+            fallen = bool(np.any(q < self.lower) or np.any(q > self.upper))
+        self.last_state = (q.tolist(), dq.tolist())
+        u = self.rollout.act(q[None], dq[None], np.array([fallen]),
+                             None if applied is None else np.asarray(applied, float)[None])
+        self.transitions += self.rollout.pop_transitions()
+        episodes = self.rollout.pop_episodes()
+        if episodes:
+            self.episode = episodes[0]
+            trajectories = self.rollout.pop_trajectories()
+            self.trajectory = trajectories[0] if trajectories else None
+        return np.zeros(n) if self.rollout.done else u[0]
+
+    def fault(self, reason: str) -> None:
+        """End the episode now (zero torque from here on); it has no return."""
+        if not self.done:
+            self.fault_reason = reason
+
+    def result(self) -> dict:
+        """What ``robot_result.json`` holds."""
+        out = {'task': self.task.name, 'condition': self.condition,
+               'ticks': int(self.rollout.ticks), 'fault': self.fault_reason,
+               'template_names': self.task.template_names}
+        if self.episode is not None:
+            e = self.episode
+            out.update({'return': e.episode_return, 'duration': e.duration,
+                        'template_sequence': e.template_sequence,
+                        'params': [p.tolist() for p in e.params],
+                        'fallen': e.fallen, 'diverged': e.diverged})
+        if self.last_state is not None:
+            out['last_q'], out['last_dq'] = self.last_state
+        return out

@@ -1,0 +1,185 @@
+"""Run a saved policy on a ros2_control robot, in real time: `python scripts/run_robot.py
+swingup1 --policy runs/.../policy/best.npz`.
+
+One greedy episode through the ros2_control contract (README, "Driving a ros2_control
+robot"): the robot node `mt_robot` reads ``joint_states`` (sensor_msgs/JointState) and
+writes ``<controller>/commands`` (std_msgs/Float64MultiArray, torques [N m]). By default the
+robot is `mt_sim` in free-running mode offering exactly that contract (one pendulum, a wall
+clock timer at the control period), reset to the task's start condition first. With
+``--no-sim`` only `mt_robot` starts, for a robot that is already up (Gazebo's
+gz_ros2_control, a real arm): it starts from the state the robot is in.
+
+The run folder (default runs/robot-TASK-<time>/) gets robot_result.json (return, template
+sequence, or the fault), greedy_rollout*.csv, torques.png, angles.png, animation.gif,
+params.yaml and logs/. Exit status 0 after the episode, 1 if a node failed (a fault: no
+joint state for more than --state-timeout-ticks control periods; zero torque was
+commanded), 2 for a refused input.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import signal
+import sys
+import time
+
+import _env
+
+_env.ensure()
+
+import yaml  # noqa: E402
+
+import _animate  # noqa: E402
+import _report  # noqa: E402
+import run_graph  # noqa: E402
+from mt_executor.policy_check import policy_from_file  # noqa: E402
+from mt_executor.robot_node import command_topic  # noqa: E402
+from mt_executor.tasks import make_task, task_parameters  # noqa: E402
+from mt_sim import topics  # noqa: E402
+
+NODES = {'mt_sim': 'mt_sim.sim_node', 'mt_robot': 'mt_executor.robot_node'}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description='Run a saved motion-template policy on a ros2_control robot (joint_states '
+                    'in, <controller>/commands out), by default against mt_sim in real time.')
+    parser.add_argument('task', choices=run_graph.tasks(), help='task (a file in config/)')
+    parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
+                        help='saved policy (RUN/policy/best.npz); default: the task\'s initial '
+                             'distributions')
+    parser.add_argument('--controller', default='effort_controller',
+                        help='forward effort controller taking <controller>/commands '
+                             '(default effort_controller)')
+    parser.add_argument('--joint-names', metavar='A,B',
+                        help='the robot\'s names of the task\'s joints, in order (default: '
+                             'mt_sim\'s, e.g. joint1,joint2)')
+    parser.add_argument('--condition', help='start condition (balance2: F10, F15, F20, F25)')
+    parser.add_argument('--state-timeout-ticks', type=int, default=5, metavar='N',
+                        help='a fault after more than N control periods without a joint state')
+    parser.add_argument('--no-sim', action='store_true',
+                        help='do not start mt_sim: drive the robot that is already running')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='a task parameter, e.g. --set balance_duration=5.0')
+    parser.add_argument('--out', type=pathlib.Path, help='run folder (default runs/robot-TASK-<time>)')
+    parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the shell\'s, else 0)')
+    args = parser.parse_args(argv)
+    if args.state_timeout_ticks < 1:
+        parser.error(f'--state-timeout-ticks must be >= 1, got {args.state_timeout_ticks}')
+    for name in ('out', 'policy'):
+        if getattr(args, name) is not None:
+            setattr(args, name, getattr(args, name).resolve())
+    return args
+
+
+def build_parameters(args: argparse.Namespace) -> dict:
+    """The task file's common parameters, the --set changes, and the two nodes' sections."""
+    params = yaml.safe_load((run_graph.CONFIG / f'{args.task}.yaml').read_text())
+    for item in args.set:
+        name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise SystemExit(f'--set expects NAME=VALUE, got {item!r}')
+        if name.strip() not in params['/**']['ros__parameters']:
+            raise SystemExit(f'unknown task parameter {name.strip()!r}; known: '
+                             f'{", ".join(params["/**"]["ros__parameters"])}')
+        run_graph._set(params, name.strip(), run_graph._parse_value(text.strip()))
+    common = params['/**']['ros__parameters']
+    try:
+        task = make_task(args.task, **{k: v for k, v in common.items()
+                                       if k in task_parameters(args.task)})
+    except ValueError as error:
+        raise SystemExit(f'bad task parameter: {error}') from None
+    if args.condition and args.condition not in task.conditions:
+        raise SystemExit(f'--condition {args.condition!r}: {args.task} has '
+                         f'{", ".join(task.conditions)}')
+    if args.policy:
+        try:
+            policy_from_file(task, args.policy)
+        except ValueError as error:
+            raise SystemExit(f'--policy: {error}') from None
+    sim = dict(params['mt_sim']['ros__parameters'], mode='free_running', num_envs=1,
+               joint_state_env=0, command_topic=command_topic(args.controller))
+    if args.joint_names:
+        names = [n.strip() for n in args.joint_names.split(',')]
+        if len(names) != task.num_joints or not all(names):
+            raise SystemExit(f'--joint-names needs {task.num_joints} name(s) for {args.task}, '
+                             f'got {args.joint_names!r}')
+        if not args.no_sim:
+            raise SystemExit('--joint-names is for --no-sim: mt_sim names its joints itself')
+    robot = {'policy_file': str(args.policy or ''), 'controller': args.controller,
+             'condition': args.condition or '', 'rollout_dir': '.',
+             'state_timeout_ticks': args.state_timeout_ticks,
+             'reset_service': '' if args.no_sim else topics.RESET_ENVS}
+    if args.joint_names:
+        robot['joint_names'] = names
+    return {'/**': params['/**'], 'mt_sim': {'ros__parameters': sim},
+            'mt_robot': {'ros__parameters': robot}}
+
+
+def run(args: argparse.Namespace) -> int:
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
+    domain = env.get('ROS_DOMAIN_ID', '0')
+    params = build_parameters(args)
+    lock = None if args.no_sim else run_graph.lock_domain(domain)  # noqa: F841 -- held
+    run_dir = args.out or run_graph.ROOT / 'runs' / f'robot-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
+    run_graph.check_writable(run_dir)
+    params_file = run_dir / 'params.yaml'
+    params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+
+    def terminated(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, terminated)
+    graph = run_graph.Graph(run_dir, params_file, env, NODES, finisher='mt_robot')
+    names = ['mt_robot'] if args.no_sim else ['mt_sim', 'mt_robot']
+    controller = command_topic(args.controller)
+    print(f'run folder: {run_dir}\nstarting {", ".join(names)} in ROS_DOMAIN_ID {domain}: '
+          f'{topics.JOINT_STATES} -> {controller} (logs in {run_dir / "logs"})', file=sys.stderr)
+    code = 0
+    try:
+        for name in names:
+            graph.start(name)
+        while graph.procs['mt_robot'].poll() is None:
+            failure = graph.failed()
+            if failure:
+                break
+            time.sleep(0.2)
+        failure = graph.failed()
+        if failure:
+            name, status = failure
+            print(f'error: {name} exited with status {status}; last lines of its log:\n'
+                  f'{graph.log_tail(name)}', file=sys.stderr)
+            code = 1
+    except KeyboardInterrupt:
+        print('\ninterrupted: stopping (zero torque is commanded)', file=sys.stderr)
+        code = 130
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        graph.stop()
+    result_file = run_dir / 'robot_result.json'
+    if not result_file.exists():
+        return code or 1
+    result = json.loads(result_file.read_text())
+    for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
+        print(f'plot: {path}', file=sys.stderr)
+    print(json.dumps({k: result.get(k) for k in ('task', 'condition', 'return', 'ticks',
+                                                 'fallen', 'fault')}), flush=True)
+    return code
+
+
+def main() -> int:
+    try:
+        return run(parse_args())
+    except SystemExit as stop:
+        if isinstance(stop.code, str):
+            print(f'run_robot.py: error: {stop.code}', file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == '__main__':
+    sys.exit(main())

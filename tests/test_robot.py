@@ -1,0 +1,202 @@
+"""The ros2_control robot mode: the pure core (`mt_executor.robot_loop`) and the robot node
+against the free-running simulator, in process (one Context, one executor, bounded waits)."""
+import json
+import re
+import time
+
+import numpy as np
+import pytest
+
+import rclpy  # noqa: F401  (the node tests need the built workspace: scripts/run_tests.py)
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from mt_executor.robot_loop import JointMap, RobotEpisode, StateWatchdog
+from mt_executor.robot_node import COMMAND_QOS, RobotNode
+from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
+from mt_executor.tasks import make_task
+from mt_executor.tasks.task import EpisodeSpec
+from mt_sim.batch import BatchSim
+from mt_sim.robots import make_robot
+from mt_sim.sim_node import SimNode
+
+TIMEOUT = 20.0  #: [s] cap of every wait
+SHORT = dict(balance_duration=0.5)  #: swingup1 episodes of about 2 s of real time
+
+
+def lockstep_return(task, policy, condition=None):
+    """The same greedy episode in lockstep: the answer the real-time loop should give."""
+    condition = condition or next(iter(task.conditions))
+    rollout = BatchRollout(task, policy, [EpisodeSpec(condition, True)],
+                           batch_rng(0, 0, evaluation=True))
+    sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)), 1,
+                   task.control_period, 4)
+    req = rollout.reset_request()
+    sim.reset((), req.position.ravel(), req.velocity.ravel(), req.push if req.push.any() else ())
+    while True:
+        u = rollout.act(sim.state[:, :1 * task.num_joints], sim.state[:, task.num_joints:],
+                        sim.fallen, sim.applied)
+        if rollout.done:
+            return rollout.pop_episodes()[0]
+        sim.advance(u)
+
+
+# --- the pure core ------------------------------------------------------------------------
+
+def test_joint_map_picks_the_tasks_joints_by_name_in_the_tasks_order():
+    joints = JointMap(['joint1', 'joint2'])
+    q, dq, applied = joints.pick(['gripper', 'joint2', 'joint1'], [9.0, 2.0, 1.0],
+                                 [9.0, 20.0, 10.0], [9.0, 0.2, 0.1])
+    assert q.tolist() == [1.0, 2.0] and dq.tolist() == [10.0, 20.0]
+    assert applied.tolist() == [0.1, 0.2]
+    _, _, applied = joints.pick(['joint1', 'joint2'], [1.0, 2.0], [0.0, 0.0], [])
+    assert applied is None, 'no efforts reported: the commanded torque counts'
+
+
+@pytest.mark.parametrize('names, position, velocity, message', [
+    (['joint1'], [0.0], [0.0], "lacks joint(s) ['joint2']"),
+    (['joint1', 'joint2'], [0.0, 0.0], [], '2 positions and 0 velocities'),
+])
+def test_joint_map_refuses_a_state_it_cannot_use_and_says_why(names, position, velocity,
+                                                             message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        JointMap(['joint1', 'joint2']).pick(names, position, velocity, [])
+
+
+def test_watchdog_counts_missed_control_periods():
+    dog = StateWatchdog(0.01, max_missed=5)
+    assert not dog.expired(100.0), 'nothing seen yet: not armed'
+    dog.seen(100.0)
+    assert dog.missed(100.055) == 5 and not dog.expired(100.055)
+    assert dog.missed(100.061) == 6 and dog.expired(100.061)
+    dog.seen(100.061)
+    assert not dog.expired(100.07)
+
+
+def test_episode_driven_tick_by_tick_gives_the_lockstep_return():
+    task = make_task('swingup1', **SHORT)
+    expected = lockstep_return(task, InitialPolicy(task))
+    episode = RobotEpisode(task, InitialPolicy(task))
+    sim = BatchSim(make_robot('pendulum1', torque_limit=tuple(task.torque_limit)), 1, 0.01, 4)
+    position, velocity, _ = episode.start_state()
+    sim.reset((), position, velocity, ())
+    while not episode.done:
+        u = episode.act(sim.state[0, :1], sim.state[0, 1:], sim.applied[0])
+        sim.advance(u[None])
+    result = episode.result()
+    assert result['fault'] is None
+    assert result['return'] == pytest.approx(expected.episode_return, rel=1e-12)
+    assert result['template_sequence'] == expected.template_sequence
+    assert episode.trajectory is not None and episode.trajectory.t.size == result['ticks'] - 1
+
+
+def test_leaving_the_joint_limits_is_a_fall_and_a_fault_has_no_return():
+    task = make_task('balance2')
+    model = make_robot('balancer2')
+    episode = RobotEpisode(task, InitialPolicy(task), 'F10', joint_lower=model.joint_lower,
+                           joint_upper=model.joint_upper)
+    episode.act([0.0, 0.0], [0.0, 0.0])
+    assert not episode.done
+    episode.act([-1.0, 0.0], [0.0, 0.0])  # the ankle beyond -0.8 rad
+    assert episode.done and episode.result()['fallen'] is True
+    assert np.all(episode.act([0.0, 0.0], [0.0, 0.0]) == 0.0), 'zero torque once over'
+
+    faulted = RobotEpisode(task, InitialPolicy(task), 'F10')
+    faulted.act([0.0, 0.0], [0.0, 0.0])
+    faulted.fault('no joint state')
+    result = faulted.result()
+    assert faulted.done and result['fault'] == 'no joint state' and 'return' not in result
+
+
+# --- the nodes ----------------------------------------------------------------------------
+
+def spin_until(executor, predicate, timeout=TIMEOUT):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        executor.spin_once(timeout_sec=0.005)
+    return predicate()
+
+
+def robot_node(context, tmp_path, **params):
+    values = {'task': 'swingup1', 'rollout_dir': str(tmp_path), **SHORT, **params}
+    return RobotNode(context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in values.items()])
+
+
+def test_robot_node_swings_the_free_running_simulator_through_the_ros2_control_contract(
+        context, tmp_path):
+    task = make_task('swingup1', **SHORT)
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter('robot', value='pendulum1'), Parameter('num_envs', value=1),
+        Parameter('mode', value='free_running'),
+        Parameter('torque_limit', value=[float(v) for v in task.torque_limit]),
+        Parameter('command_topic', value='effort_controller/commands')])
+    robot = robot_node(context, tmp_path, reset_service='/mt/reset_envs')
+    executor = SingleThreadedExecutor(context=context)
+    for node in (sim, robot):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, robot.finished.done), f'stuck in phase {robot.phase}'
+        assert robot.finished.result() == 0
+        result = json.loads((tmp_path / 'robot_result.json').read_text())
+        expected = lockstep_return(task, InitialPolicy(task))
+        assert result['template_sequence'] == expected.template_sequence
+        # real time: a command that misses its tick is applied one tick late (and paid for)
+        assert result['return'] == pytest.approx(expected.episode_return, rel=0.05)
+        assert sim.counts['applied'] >= result['ticks'] - 1, 'the commands reached the robot'
+        assert (tmp_path / 'greedy_rollout.csv').exists()
+        assert spin_until(executor, lambda: np.all(sim._held == 0.0), timeout=2.0), \
+            'zero torque is left commanded at the end'
+    finally:
+        executor.shutdown()
+        robot.destroy_node()
+        sim.destroy_node()
+
+
+def test_a_robot_that_stops_publishing_is_a_fault_with_zero_torque(context, tmp_path):
+    robot = robot_node(context, tmp_path, state_timeout_ticks=3)
+    fake = Node('fake_robot', context=context)
+    states = fake.create_publisher(JointState, '/joint_states', 10)
+    commands = []
+    fake.create_subscription(Float64MultiArray, 'effort_controller/commands',
+                             lambda m: commands.append(list(m.data)), COMMAND_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (robot, fake):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: states.get_subscription_count() > 0
+                          and fake.count_subscribers('effort_controller/commands') > 0
+                          and robot.command_pub.get_subscription_count() > 0)
+        for k in range(5):  # five states of a hanging pendulum, one every 10 ms
+            msg = JointState(name=['joint1'], position=[np.pi], velocity=[0.0])
+            msg.header.stamp.nanosec = (k + 1) * 10_000_000
+            states.publish(msg)
+            spin_until(executor, lambda: len(commands) > k, timeout=2.0)
+        bad = JointState(name=['elbow'], position=[0.0], velocity=[0.0])
+        bad.header.stamp.sec = 1
+        states.publish(bad)  # a malformed state: counted, not fatal
+        assert spin_until(executor, robot.finished.done), 'the watchdog did not fire'
+        assert 'fault: no joint state for' in robot.finished.result()
+        assert robot.diagnostics.counts['malformed_state'] == 1
+        assert spin_until(executor, lambda: commands and commands[-1] == [0.0], timeout=2.0)
+        assert any(c != [0.0] for c in commands), 'it did command the policy\'s torques first'
+        result = json.loads((tmp_path / 'robot_result.json').read_text())
+        assert result['fault'].startswith('no joint state') and result['ticks'] == 5
+    finally:
+        executor.shutdown()
+        robot.destroy_node()
+        fake.destroy_node()
+
+
+def test_bad_robot_parameters_are_refused_with_a_reason(context, tmp_path):
+    with pytest.raises(ValueError, match="'joint_names' has 2 names"):
+        robot_node(context, tmp_path, joint_names=['a', 'b'])
+    with pytest.raises(ValueError, match="'condition' is 'F99'"):
+        robot_node(context, tmp_path, condition='F99')
+    with pytest.raises(ValueError, match='command_topic.*free_running'):
+        SimNode(context=context, parameter_overrides=[
+            Parameter('robot', value='pendulum1'),
+            Parameter('command_topic', value='effort_controller/commands')])
