@@ -200,3 +200,27 @@ def test_bad_robot_parameters_are_refused_with_a_reason(context, tmp_path):
         SimNode(context=context, parameter_overrides=[
             Parameter('robot', value='pendulum1'),
             Parameter('command_topic', value='effort_controller/commands')])
+
+
+def test_free_running_simulator_refuses_a_malformed_command_and_keeps_the_last(context):
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter('robot', value='pendulum2'), Parameter('num_envs', value=1),
+        Parameter('mode', value='free_running'),
+        Parameter('command_topic', value='effort_controller/commands')])
+    fake = Node('fake_controller_user', context=context)
+    pub = fake.create_publisher(Float64MultiArray, 'effort_controller/commands', COMMAND_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (sim, fake):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0)
+        pub.publish(Float64MultiArray(data=[1.0, -0.5]))
+        assert spin_until(executor, lambda: sim.counts['applied'] == 1)
+        for bad in ([1.0], [float('nan'), 0.0]):  # one torque too few, a NaN
+            pub.publish(Float64MultiArray(data=bad))
+        assert spin_until(executor, lambda: sim.counts['malformed'] == 2)
+        assert sim._held.tolist() == [[1.0, -0.5]], 'the last valid command is held'
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+        fake.destroy_node()
