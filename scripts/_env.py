@@ -12,7 +12,8 @@ and then re-executes the calling script inside that environment (overlay sourced
 that is already done is skipped, so a second call costs well under a second.
 
 `python scripts/_env.py` only does the set-up; `python scripts/_env.py --relock` re-pins
-`requirements.lock` from `requirements.in` in a scratch environment.
+`requirements.lock` from `requirements.in` in a scratch environment; `python scripts/_env.py
+--with-ray` adds the optional Ray of `requirements-ray.txt` (for `scripts/sweep.py --ray`).
 """
 from __future__ import annotations
 
@@ -257,6 +258,11 @@ if __name__ == '__main__':
         say(f'rewrote {_fix_wheel_cmake_paths()} CMake files')
     elif '--relock' in sys.argv:
         relock()
+    elif '--with-ray' in sys.argv:  # the optional extra of scripts/sweep.py --ray
+        ensure_venv()
+        _run([str(venv_python()), '-m', 'pip', 'install', '--disable-pip-version-check',
+              '-r', str(ROOT / 'requirements-ray.txt')])
+        say('Ray installed into .venv')
     else:
         ensure()
         say('environment ready')
