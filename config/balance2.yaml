@@ -27,6 +27,14 @@ mt_sim:
     num_envs: 84                 # [-] B = (L + 1) x start conditions = 21 x 4 (run_graph.py sets it from episodes and pushes)
     mode: lockstep               # lockstep (advance on each command) or free_running (real time)
     substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
+    # The robot (mt_sim/robots.py): uniform rods, one value per joint (link 1 first), e.g.
+    # --set link_mass=[35.0,50.0]; its torque_limit is above (the executor clips to it too).
+    link_length: [1.0, 1.0]      # [m] joint-to-joint length of each link
+    link_mass: [35.0, 35.0]      # [kg] mass of each link
+    # link_com: [0.5, 0.5]       # [m] COM from the proximal joint; unset: half the link length (a uniform rod, also when link_length is set)
+    # link_inertia: [2.92, 2.92]  # [kg m^2] about the COM; unset: m l^2 / 12 of link_mass and link_length (a uniform rod)
+    joint_lower: [-0.8, -0.1]    # [rad] (ankle, hip) lower joint limits: leaving [joint_lower, joint_upper] is a fall
+    joint_upper: [0.4, 1.5]      # [rad] (ankle, hip) upper joint limits
 
 mt_executor:
   ros__parameters:

@@ -27,6 +27,13 @@ mt_sim:
     num_envs: 51                 # [-] B = (L + 1) x start conditions = 51 x 1 (run_graph.py sets it from episodes)
     mode: lockstep               # lockstep (advance on each command) or free_running (real time)
     substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
+    # The robot (mt_sim/robots.py): uniform rods, one value per joint (link 1 first), e.g.
+    # --set link_mass=[1.5,1.0]; its torque_limit is above (the executor clips to it too).
+    link_length: [1.0, 1.0]      # [m] joint-to-joint length of each link
+    link_mass: [1.0, 1.0]        # [kg] mass of each link
+    # link_com: [0.5, 0.5]       # [m] COM from the proximal joint; unset: half the link length (a uniform rod, also when link_length is set)
+    # link_inertia: [0.0833, 0.0833]# [kg m^2] about the COM; unset: m l^2 / 12 of link_mass and link_length (a uniform rod)
+    # no joint_lower/joint_upper: the joints are continuous (joint limits are balancer2's)
 
 mt_executor:
   ros__parameters:

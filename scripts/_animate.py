@@ -1,9 +1,9 @@
 """A GIF of each greedy rollout of a run folder: the links moving, the running motion
 template named in every frame (`python scripts/plot_run.py DIR --animate`).
 
-Reads only the run folder (greedy_rollout*.csv, evaluation.json for the template names).
-Angles as everywhere here: 0 = upright, positive tilts towards +x, q2 relative to link 1,
-links 1 m long. The animation runs in real time at 10 frames/s and stops 3 s into a long
+Reads only the run folder (greedy_rollout*.csv, evaluation.json for the template names,
+summary.json for the robot's link lengths). Angles as everywhere here: 0 = upright, positive
+tilts towards +x, q2 relative to link 1. The animation runs in real time at 10 frames/s and stops 3 s into a long
 final template (the balancer), as the plots' time axes do.
 """
 from __future__ import annotations
@@ -12,8 +12,20 @@ import math
 import pathlib
 
 import _report
+from mt_sim.robots import robot_from_parameters
 
 FRAME_S = 0.1  #: [s] between frames (real time)
+
+
+def link_lengths(run_dir: pathlib.Path, joints: int) -> tuple:
+    """[m] the run's link lengths, as its simulator built the robot (1 m each for a folder
+    whose summary does not say)."""
+    parameters = _report._summary(run_dir).get('parameters', {})
+    try:
+        lengths = robot_from_parameters(parameters['robot'], parameters).link_length
+    except (KeyError, ValueError):
+        lengths = ()
+    return lengths if len(lengths) == joints else (1.0,) * joints
 
 
 def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
@@ -33,9 +45,10 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
         step = max(1, round(FRAME_S / dt))
         frames = [i for i in range(0, len(t), step) if t[i] <= end]
         two_links = 'q2' in data
+        lengths = link_lengths(run_dir, 2 if two_links else 1)
 
         fig, ax = plt.subplots(figsize=(4, 4))
-        reach = 2.2 if two_links else 1.2
+        reach = sum(lengths) + 0.2
         ax.set_xlim(-reach, reach)
         ax.set_ylim(-reach, reach)
         ax.set_aspect('equal')
@@ -48,11 +61,11 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
 
         def draw(i):
             q1 = data['q1'][i]
-            xs, ys = [0.0, math.sin(q1)], [0.0, math.cos(q1)]
+            xs, ys = [0.0, lengths[0] * math.sin(q1)], [0.0, lengths[0] * math.cos(q1)]
             if two_links:
                 q12 = q1 + data['q2'][i]
-                xs.append(xs[1] + math.sin(q12))
-                ys.append(ys[1] + math.cos(q12))
+                xs.append(xs[1] + lengths[1] * math.sin(q12))
+                ys.append(ys[1] + lengths[1] * math.cos(q12))
             links.set_data(xs, ys)
             p = int(template[i])
             label.set_text(f't = {t[i]:4.1f} s   {names[p] if p < len(names) else f"m{p}"}')

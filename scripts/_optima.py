@@ -1,7 +1,9 @@
 """Known optima of the swing-ups: ``results/optimal/*/optimal.json`` (scripts/optimal_reference.py).
 
 A run's return is read against the optimum of the same problem: the same task (robot and start
-state; flat or templates alike), torque limits, c1, c2, beta and control period. Each folder
+state; flat or templates alike), torque limits, c1, c2, beta and control period, and the same
+robot body (link lengths, masses, COMs, inertias, gravity: a run with a heavier link has no
+stored optimum unless one was computed for that link). Each folder
 holds one optimum as optimal_reference.py wrote it, plus its torques (CSV, PNG) to warm-start
 a refinement. No casadi needed to read them.
 """
@@ -11,11 +13,17 @@ import json
 import math
 import pathlib
 
+from mt_sim.robots import make_robot, robot_from_parameters
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FOLDER = ROOT / 'results' / 'optimal'
 #: task parameter -> the optimum's settings key (what defines the optimal-control problem)
 PROBLEM = {'torque_limit': 'torque_limit_Nm', 'c1': 'c1', 'c2': 'c2', 'beta': 'beta',
            'control_period': 'control_period_s'}
+#: robot field -> the optimum's settings key; entries written before these keys existed
+#: solved the default robot, so a missing key means the default robot's value
+BODY = {'link_length': 'link_length_m', 'link_mass': 'link_mass_kg', 'link_com': 'link_com_m',
+        'link_inertia': 'link_inertia_kgm2', 'gravity': 'gravity'}
 
 
 def _close(a, b) -> bool:
@@ -36,10 +44,22 @@ def known_optimum(task: str, parameters: dict, folder=FOLDER) -> dict | None:
         settings = entry.get('settings', {})
         if entry.get('task') == base and all(
                 name in parameters and key in settings and _close(parameters[name], settings[key])
-                for name, key in PROBLEM.items()):
+                for name, key in PROBLEM.items()) and _same_body(entry, parameters):
             return {**entry, 'folder': str(path.parent.relative_to(ROOT))
                     if path.is_relative_to(ROOT) else str(path.parent)}
     return None
+
+
+def _same_body(entry: dict, parameters: dict) -> bool:
+    """The run's robot (as the simulator builds it from the parameters) is the optimum's."""
+    try:
+        run = robot_from_parameters(parameters.get('robot', entry.get('robot')), parameters)
+        default = make_robot(entry.get('robot'))
+    except ValueError:  # a robot this stored optimum cannot be for
+        return False
+    settings = entry.get('settings', {})
+    return all(_close(getattr(run, name), settings.get(key, getattr(default, name)))
+               for name, key in BODY.items())
 
 
 def fraction_of_optimum(value: float, optimum: float) -> float:

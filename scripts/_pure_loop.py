@@ -35,7 +35,7 @@ from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
                                   message_to_record)
 from mt_sim.batch import BatchSim
-from mt_sim.dynamics import make_robot
+from mt_sim.robots import robot_from_parameters
 
 
 def _store(store: RunStore, rollout: BatchRollout) -> None:
@@ -75,7 +75,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
     name, seed, iterations = params['task'], int(params['seed']), int(params['max_batches'])
     task = make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
     config = config_from_parameters(params, task.flat, task.beta)
-    model = make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    model = robot_from_parameters(task.robot, {**params, 'torque_limit': task.torque_limit})
     sim = BatchSim(model, task.batch_size(), task.control_period, int(params.get('substeps', 4)))
     store = RunStore(run_dir)
     policies = PolicyFolder(run_dir, task.name, int(params.get('keep_policy_every', 10)))

@@ -43,6 +43,7 @@ import _report  # noqa: E402
 from mt_executor.rollout import BatchRollout, InitialPolicy  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
+from mt_sim.robots import robot_from_parameters  # noqa: E402
 
 ROOT = _env.ROOT
 DEFAULT = [('swingup1', s) for s in (0, 1, 2)] + [('swingup2', s) for s in (0, 1, 2)] + \
@@ -53,7 +54,7 @@ def pure_batch_seconds(task_name: str, parameters: dict) -> float:
     """Wall time of one batch of the initial policy, simulated without ROS."""
     names = task_parameters(task_name)
     task = make_task(task_name, **{k: v for k, v in parameters.items() if k in names})
-    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    model = robot_from_parameters(task.robot, {**parameters, 'torque_limit': task.torque_limit})
     started = time.perf_counter()
     rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
                            np.random.default_rng(0))

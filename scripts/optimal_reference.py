@@ -22,7 +22,9 @@ uses *the same discrete map as the simulator*:
 - the reward of `mt_executor.rollout` / `mt_executor.smdp`: tick k (state x_k at the tick
   start, torque u_k applied during it) has the rate r_k = -c1 |wrap(q_k)|^2 - c2 |u_k|^2,
   weighted by exp(-beta k dt) (1 - exp(-beta dt)) / beta; the return is the sum over ticks;
-- torques bounded by the task's ``torque_limit``.
+- torques bounded by the task's ``torque_limit``; the robot built from the task's robot
+  parameters as the simulator builds it (`mt_sim.robots.robot_from_parameters`, e.g.
+  ``--set link_mass=[1.5]``).
 
 Horizon: ``--horizon T`` seconds (default 8 s) with the final state constrained upright at
 rest (q_j = 0 mod 2 pi, dq = 0). From there zero torque keeps the exact equilibrium, so the
@@ -93,7 +95,7 @@ from mt_executor.evaluation import BALANCED_ANGLE, BALANCED_SPEED  # noqa: E402
 from mt_executor.tasks import make_task  # noqa: E402
 from mt_executor.templates import wrap_angle  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
-from mt_sim.robots import RobotModel, make_robot  # noqa: E402
+from mt_sim.robots import ROBOT_PARAMETERS, RobotModel, robot_from_parameters  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TWO_PI = 2.0 * math.pi
@@ -140,6 +142,12 @@ class Problem:
         return tick_weights(self.ticks, self.dt, self.beta)
 
 
+def task_overrides(overrides: dict) -> dict:
+    """The task parameters among ``overrides`` (the rest are the simulator's robot's)."""
+    return {k: v for k, v in overrides.items()
+            if k not in ROBOT_PARAMETERS or k == 'torque_limit'}
+
+
 def tick_weights(ticks: int, dt: float, beta: float) -> np.ndarray:
     """(K,) reward weights of ticks 0..K-1, as `mt_executor.smdp.discounted_integral`."""
     return np.exp(-beta * np.arange(ticks) * dt) * smdp.tick_weight(dt, beta)
@@ -149,16 +157,18 @@ def make_problem(task_name: str, overrides: Optional[dict] = None, *,
                  horizon: float = DEFAULT_HORIZON, robot_overrides: Optional[dict] = None,
                  x0: Optional[Sequence[float]] = None,
                  substeps: int = dynamics.DEFAULT_SUBSTEPS) -> Problem:
-    """The problem of task ``task_name`` with task parameter ``overrides`` (validated by
-    `make_task`), the robot as the simulator builds it (``make_robot(task.robot,
-    torque_limit=...)``, plus ``robot_overrides`` for tests, e.g. ``{'gravity': 0.0}``) and
-    the task's start state unless ``x0`` is given."""
+    """The problem of task ``task_name`` with ``overrides`` of its task and robot parameters
+    (validated by `make_task` and `robot_from_parameters`, e.g. ``{'c2': 0.075,
+    'link_mass': [1.5]}``), the robot as the simulator builds it, plus ``robot_overrides``
+    of any `RobotModel` field for tests (e.g. ``{'gravity': 0.0}``), and the task's start
+    state unless ``x0`` is given."""
     overrides = dict(overrides or {})
-    task = make_task(task_name, **overrides)
+    task = make_task(task_name, **task_overrides(overrides))
     if task.flat or not task.name.startswith('swingup'):
         raise ValueError(f'the optimal reference covers the swing-up tasks, not {task_name!r}')
-    model = make_robot(task.robot, torque_limit=tuple(task.torque_limit),
-                       **dict(robot_overrides or {}))
+    model = robot_from_parameters(task.robot, {**overrides, 'torque_limit': task.torque_limit})
+    if robot_overrides:
+        model = dataclasses.replace(model, **robot_overrides)
     if x0 is None:
         start = task.conditions['start']
         x0 = np.r_[start.position, start.velocity]
@@ -566,7 +576,7 @@ def template_guesses(problem: Problem, count: int, seed: int,
     if count <= 0:
         return []
     n, N = problem.n, problem.ticks
-    overrides = dict(problem.overrides)
+    overrides = task_overrides(problem.overrides)
     overrides['balance_duration'] = max(float(overrides.get('balance_duration', 0.0)),
                                         (N + 1) * problem.dt)  # m5 holds past the horizon
     task = make_task(problem.task, **overrides)
@@ -736,6 +746,11 @@ class Result:
                          'torque_limit_Nm': p.torque_limit.tolist(), 'c1': p.c1, 'c2': p.c2,
                          'beta': p.beta, 'x0': p.x0.tolist(),
                          'gravity': p.model.gravity,
+                         # the body (scripts/_optima.py keys the stored optima by it)
+                         'link_length_m': list(p.model.link_length),
+                         'link_mass_kg': list(p.model.link_mass),
+                         'link_com_m': list(p.model.link_com),
+                         'link_inertia_kgm2': list(p.model.link_inertia),
                          'single_push_sign': self.shoulder_sign},
             'starts': self.starts, 'wall_s': self.wall_s,
         }
@@ -1049,8 +1064,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                     'the project\'s exact dynamics and reward; prints the best discounted return.')
     parser.add_argument('task', choices=('swingup1', 'swingup2'))
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
-                        help='a task parameter, e.g. --set c2=0.075 or '
-                             '--set torque_limit=[6.0,3.0] (repeatable)')
+                        help='a task or robot parameter, e.g. --set c2=0.075, '
+                             '--set torque_limit=[6.0,3.0] or --set link_mass=[1.5] '
+                             '(repeatable)')
     parser.add_argument('--horizon', type=float, default=DEFAULT_HORIZON,
                         help=f'[s] optimised horizon, ending upright at rest '
                              f'(default {DEFAULT_HORIZON:g})')
@@ -1093,7 +1109,7 @@ def main(argv=None) -> int:
     try:
         make_problem(args.task, args.overrides, horizon=args.horizon)
     except ValueError as error:
-        raise SystemExit(f'bad task parameter: {error}') from None
+        raise SystemExit(f'bad task or robot parameter: {error}') from None
     rollout = None
     if args.warm_start:
         path = args.warm_start

@@ -39,6 +39,7 @@ from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
                                config_from_parameters)
 from mt_learner.policy import read_policy_file  # noqa: E402
 from mt_sim.diagnostics import read_exit_line  # noqa: E402
+from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
 ROOT = _env.ROOT
 CONFIG = ROOT / 'config'
@@ -134,6 +135,14 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
         task = make_task(args.task, **task_values)
     except ValueError as error:
         raise SystemExit(f'bad task parameter: {error}') from None
+    sim = nodes['mt_sim']
+    try:  # the robot exactly as the simulator will build it
+        model = robot_from_parameters(task.robot, {**common, **sim,
+                                                   'torque_limit': task.torque_limit})
+    except ValueError as error:
+        raise SystemExit(f'bad robot parameter: {error}') from None
+    for name in ROBOT_PARAMETERS.keys() & sim.keys():  # as the node declares them: floats, one a joint
+        sim[name] = list(getattr(model, name))
     learner = {**common, **nodes['mt_learner']}
     try:
         config_from_parameters(learner, bool(common.get('flat', False)), common['beta'])
@@ -163,6 +172,9 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
 
 #: simulator parameters --set may give although the task files leave them out, and their type
 SIM_VIEW = {'joint_state_env': int, 'marker_rate': float}
+#: the robot's parameters a task file may leave out (or list only as a comment): unset, the
+#: simulator derives them (mt_sim.robots.robot_from_parameters), so they are added when --set
+SIM_ROBOT = sorted(set(ROBOT_PARAMETERS) - {'torque_limit'})
 
 
 def _set(params: dict, name: str, value) -> None:
@@ -175,11 +187,17 @@ def _set(params: dict, name: str, value) -> None:
             if isinstance(old, float) and isinstance(value, int):
                 value = float(value)  # ROS parameters are typed: 1 would not set a double
             if isinstance(old, list) and isinstance(value, list):
-                value = [float(v) for v in value]
+                try:
+                    value = [float(v) for v in value]
+                except (TypeError, ValueError):
+                    pass  # refused with a clear line by the task's or the robot's validation
             values[name] = value
             found = True
     if not found and name in SIM_VIEW:  # what the simulator shows; not in the task files
         params['mt_sim']['ros__parameters'][name] = SIM_VIEW[name](value)
+        found = True
+    if not found and name in SIM_ROBOT:  # validated with the whole robot in build_parameters
+        params['mt_sim']['ros__parameters'][name] = value
         found = True
     if not found and name in PARAMETER_FIELDS:  # a learner setting the file leaves at default
         default = getattr(LearnerConfig(), name)
@@ -189,7 +207,7 @@ def _set(params: dict, name: str, value) -> None:
         found = True
     if not found:
         known = sorted({k for s in params.values() for k in s['ros__parameters']}
-                       | set(PARAMETER_FIELDS) | set(SIM_VIEW))
+                       | set(PARAMETER_FIELDS) | set(SIM_VIEW) | set(SIM_ROBOT))
         raise SystemExit(f'unknown parameter {name!r} for this task; known: {", ".join(known)}')
 
 

@@ -7,10 +7,12 @@ import yaml
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import LearnerConfig
 from mt_learner.config import PARAMETER_FIELDS as LEARNER_PARAMETERS
+from mt_sim.robots import robot_from_parameters
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config'
 FILES = sorted(CONFIG.glob('*.yaml'))
-SIM = {'num_envs', 'mode', 'substeps', 'joint_state_env', 'republish_period'}
+SIM = {'num_envs', 'mode', 'substeps', 'joint_state_env', 'republish_period', 'link_length',
+       'link_mass', 'link_com', 'link_inertia', 'joint_lower', 'joint_upper'}
 EXECUTOR = {'max_batches', 'first_batch', 'wait_for_policy', 'policy_timeout', 'policy_file',
             'rollout_dir'}
 
@@ -27,7 +29,9 @@ def test_names_are_declared_and_values_valid(path):
     task_names = set(task_parameters(path.stem))
     assert set(common) - {'task', 'seed'} <= task_names, 'unknown shared parameter'
     make_task(path.stem, **{k: v for k, v in common.items() if k in task_names})
-    assert set(params['mt_sim']['ros__parameters']) <= SIM
+    sim = params['mt_sim']['ros__parameters']
+    assert set(sim) <= SIM
+    robot_from_parameters(common['robot'], {**common, **sim})
     assert set(params['mt_executor']['ros__parameters']) <= EXECUTOR
     learner = params['mt_learner']['ros__parameters']
     assert set(learner) <= set(LEARNER_PARAMETERS) | {'keep_policy_every'}

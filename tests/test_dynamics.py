@@ -14,7 +14,7 @@ import pytest
 
 from mt_sim import dynamics as dyn
 from mt_sim.integrators import rk4
-from mt_sim.robots import ROBOT_NAMES, make_robot
+from mt_sim.robots import ROBOT_NAMES, make_robot, robot_from_parameters
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -355,6 +355,52 @@ def test_overrides_are_normalised():
     assert model.torque_limit == (20.0, 30.0)
     assert make_robot('pendulum2', torque_limit=15).torque_limit == (15.0, 15.0)
     assert hash(model) == hash(make_robot('pendulum2', torque_limit=(20.0, 30.0)))
+
+
+# ---------------------------------------------------------------- robots from parameters
+
+@pytest.mark.parametrize('name', ROBOT_NAMES)
+def test_no_parameters_give_the_paper_robot(name):
+    assert robot_from_parameters(name, {'c2': 0.025, 'link_com': [], 'link_mass': None}) == \
+        make_robot(name)
+
+
+def test_a_changed_rod_gets_the_com_and_inertia_of_a_uniform_rod():
+    heavy = robot_from_parameters('pendulum2', {'link_mass': [1.5, 1.0], 'link_length': 0.8})
+    assert heavy.link_length == (0.8, 0.8) and heavy.link_mass == (1.5, 1.0)
+    assert heavy.link_com == pytest.approx((0.4, 0.4))
+    assert heavy.link_inertia == pytest.approx((1.5 * 0.64 / 12, 0.64 / 12))
+    assert heavy.push_offset == pytest.approx(0.4), 'the push stays at the COM of link 2'
+    point = robot_from_parameters('pendulum1', {'link_com': [1.0], 'link_inertia': [0.0]})
+    assert (point.link_com, point.link_inertia, point.link_mass) == ((1.0,), (0.0,), (1.0,))
+
+
+def test_a_heavier_link_moves_differently():
+    """Free swinging does not depend on a rod's mass (it cancels), a torque's effect does, and
+    so does the free motion of a 2-link chain whose links weigh differently."""
+    x0 = np.array([[2.0, 0.0]])
+    light, heavy = make_robot('pendulum1'), robot_from_parameters('pendulum1', {'link_mass': [1.5]})
+    np.testing.assert_allclose(dyn.step(light, x0, np.zeros((1, 1)))[0],
+                               dyn.step(heavy, x0, np.zeros((1, 1)))[0], rtol=1e-12)
+    pushed = [dyn.step(m, x0, np.ones((1, 1)))[0] for m in (light, heavy)]
+    assert pushed[1][0, 1] < pushed[0][0, 1], 'the same torque turns the heavier rod slower'
+    two = np.array([[2.0, 0.5, 0.0, 0.0]])
+    free = [dyn.step(robot_from_parameters('pendulum2', {'link_mass': m}), two, np.zeros((1, 2)))[0]
+            for m in ([1.0, 1.0], [1.0, 3.0])]
+    assert np.abs(free[0] - free[1]).max() > 1e-3
+
+
+@pytest.mark.parametrize('name, values, message', [
+    ('pendulum1', {'link_mass': [-1.0]}, 'link_mass must be > 0'),
+    ('pendulum1', {'link_length': [1.0, 1.0]}, r'link_length must have 1 entries \(one per joint: joint1\)'),
+    ('pendulum2', {'link_mass': ['heavy', 1.0]}, 'link_mass must be 2 number'),
+    ('pendulum2', {'link_length': [0.4, 1.0], 'link_com': [0.5, 0.5]}, 'link_com must lie on the link'),
+    ('pendulum1', {'joint_lower': [-1.0], 'joint_upper': [1.0]}, 'continuous joints'),
+    ('balancer2', {'joint_lower': [0.5, 0.0]}, 'joint_lower < joint_upper'),
+])
+def test_bad_robot_parameters_name_what_is_allowed(name, values, message):
+    with pytest.raises(ValueError, match=message):
+        robot_from_parameters(name, values)
 
 
 def test_core_does_not_import_rclpy():

@@ -62,11 +62,27 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
              (['swingup1', '--out', str(old)], 'holds the data of another run'),
              (['swingup1', '--set', 'episodes=0'], 'episodes'),
              (['swingup1', '--set', 'joint_state_env=51'], 'joint_state_env must be'),
-             (['swingup1', '--out', str(bad_npz / 'run')], 'cannot write the run folder')]
+             (['swingup1', '--out', str(bad_npz / 'run')], 'cannot write the run folder'),
+             (['swingup1', '--set', 'link_mass=[-1.5]'],
+              'bad robot parameter: pendulum1: link_mass must be > 0'),
+             (['swingup2', '--set', 'link_length=[1.0]'],
+              'bad robot parameter: pendulum2: link_length must have 2 entries'),
+             (['swingup1', '--set', 'joint_lower=[-1.0]'], 'continuous joints')]
     for argv, text in cases:
         code, line = refused(argv)
         assert code == 2, (argv, code, line)
         assert text in line, (argv, line)
+
+
+def test_the_robot_is_set_from_the_command_line_and_listed_when_a_name_is_unknown(tmp_path):
+    params = run_graph.build_parameters(
+        run_graph.parse_args(['swingup2', '--set', 'link_mass=[1.5,1]', '--set', 'link_com=0.3']),
+        tmp_path)
+    sim = params['mt_sim']['ros__parameters']
+    assert sim['link_mass'] == [1.5, 1.0] and sim['link_com'] == [0.3, 0.3]
+    assert 'link_inertia' not in sim, 'left to the simulator: the rods of the given masses'
+    code, line = refused(['swingup1', '--set', 'mass=2'])
+    assert code == 2 and all(name in line for name in ('link_mass', 'link_inertia', 'link_com'))
 
 
 def test_a_second_launcher_in_a_locked_domain_is_refused_at_once(tmp_path):

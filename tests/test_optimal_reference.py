@@ -34,7 +34,7 @@ from mt_executor.rollout import (BatchRollout, GreedyTrajectory, InitialPolicy, 
 from mt_executor.tasks import make_task  # noqa: E402
 from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
-from mt_sim.robots import ROBOT_NAMES, make_robot  # noqa: E402
+from mt_sim.robots import ROBOT_NAMES, make_robot, robot_from_parameters  # noqa: E402
 
 DT, BETA, C1 = 0.01, 0.2, 1.0
 
@@ -54,6 +54,15 @@ def test_importing_the_reference_needs_no_rclpy():
     code = ('import sys, optimal_reference; '
             'assert "rclpy" not in sys.modules, "importing the reference pulled in rclpy"')
     subprocess.run([sys.executable, '-c', code], check=True, timeout=60, env=env)
+
+
+def test_robot_parameters_build_the_simulators_robot_and_name_its_body():
+    problem = opt.make_problem('swingup1', {'c2': 0.075, 'link_mass': [1.5]}, horizon=0.5)
+    assert problem.model == robot_from_parameters('pendulum1', {'link_mass': [1.5],
+                                                                'torque_limit': [3.0]})
+    assert problem.c2 == 0.075 and problem.overrides['link_mass'] == [1.5]
+    with pytest.raises(ValueError, match='link_length must have 1 entries'):
+        opt.make_problem('swingup1', {'link_length': [1.0, 1.0]})
 
 
 @pytest.mark.parametrize('name', ROBOT_NAMES)

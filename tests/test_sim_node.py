@@ -26,6 +26,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.batch import BatchSim  # noqa: E402
+from mt_sim.robots import robot_from_parameters  # noqa: E402
 from mt_sim.sim_node import SimNode
 from mt_sim.spin import make_ros_executor
 from mt_sim.topics import TICK_QOS as BATCH_QOS  # noqa: E402
@@ -320,6 +321,26 @@ def test_torque_limit_parameter_overrides_the_robot(context):
         assert node.sim.num_envs == 51
     finally:
         node.destroy_node()
+
+
+def test_robot_parameters_change_the_simulated_dynamics(context):
+    """A heavier link (swingup1 --set link_mass=[1.5]) turns slower under the same torques:
+    the node builds its robot with mt_sim.robots.robot_from_parameters (a rod of 1.5 kg)."""
+    ends = []
+    for robot in ({}, {'link_mass': [1.5]}):
+        h = Harness(context, robot='pendulum1', num_envs=1, initial_position=[3.0],
+                    torque_limit=[3.0], **robot)
+        try:  # one simulator at a time: both publish on the same topics
+            for step in range(20):
+                h.send([2.0], step=step)
+                assert h.spin_until(lambda: h.states[-1].step == step + 1), f'no state {step + 1}'
+            ends.append(as_state(h.states[-1]))
+            model = h.sim.model
+        finally:
+            h.close()
+    heavy = robot_from_parameters('pendulum1', {'link_mass': [1.5], 'torque_limit': [3.0]})
+    assert model == heavy and model.link_inertia == (0.125,)
+    assert ends[1][0, 1] < ends[0][0, 1] - 0.01, f'velocity {ends[1]} vs default {ends[0]}'
 
 
 def test_batch_sim_is_usable_without_ros():

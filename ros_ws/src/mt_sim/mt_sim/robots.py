@@ -18,7 +18,9 @@ actuated. Geometry (shared by every module of ``mt_sim``):
 
 ``RobotModel`` is frozen and validated on construction; ``make_robot(name, **overrides)``
 builds the paper's robots and validates overrides, raising ``ValueError`` that says what is
-allowed.
+allowed. ``robot_from_parameters(name, values)`` builds a robot from a task's (possibly
+partial) parameters, ``ROBOT_PARAMETERS``: what the simulator node, the launcher, the
+in-process loop and the optimal reference all use, so they simulate the same robot.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Optional
+from typing import Mapping, Optional
 
 import numpy as np
 
@@ -213,3 +215,64 @@ def make_robot(name: str, **overrides) -> RobotModel:
     if unknown:
         raise ValueError(f'{name}: unknown override(s) {unknown}; allowed: {", ".join(allowed)}')
     return dataclasses.replace(model, **overrides)
+
+
+#: The robot parameters a task file or ``--set`` may give, with their descriptions: one value
+#: per joint (link 1 first); unset = the robot's default. ``torque_limit`` is a task
+#: parameter as well (the executor clips to it); the rest are the simulator's.
+ROBOT_PARAMETERS = {
+    'link_length': '[m] joint-to-joint length of each link',
+    'link_mass': '[kg] mass of each link',
+    'link_com': '[m] distance of each link\'s centre of mass from its proximal joint; '
+                'unset: half the link length (a uniform rod, also when link_length is set)',
+    'link_inertia': '[kg m^2] inertia of each link about its centre of mass; unset: m l^2 / 12 '
+                    'of the link\'s mass and length (a uniform rod, also when link_mass or '
+                    'link_length is set)',
+    'torque_limit': '[N m] symmetric torque limit of each joint',
+    'joint_lower': '[rad] lower joint limits, leaving them is a fall (robots with limits: '
+                   'balancer2)',
+    'joint_upper': '[rad] upper joint limits (robots with limits: balancer2)',
+}
+
+
+def robot_from_parameters(name: str, values: Mapping) -> RobotModel:
+    """Robot ``name`` with the ``ROBOT_PARAMETERS`` found in ``values`` (a task's or a
+    node's parameter dict; other keys are ignored; a missing, None or empty entry keeps the
+    robot's default; a single number is broadcast to every joint).
+
+    The robots are uniform rods, so what follows from the rod follows a changed rod: unless
+    given, ``link_com`` is l/2 and ``link_inertia`` m l^2 / 12 of the (possibly changed)
+    length and mass, not the default robot's stale values; a push acts at the COM of its
+    link, as in ``make_robot``. Raises ``ValueError`` naming the parameter and what is allowed.
+    """
+    default = make_robot(name)
+    n = default.num_joints
+    given = {}
+    for key in ROBOT_PARAMETERS:
+        value = values.get(key)
+        if value is None or (not np.isscalar(value) and len(value) == 0):
+            continue
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = (value,) * n
+        try:
+            value = tuple(float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ValueError(f'{name}: {key} must be {n} number(s), one per joint, got '
+                             f'{value!r}') from None
+        if len(value) != n:
+            raise ValueError(f'{name}: {key} must have {n} entries (one per joint: '
+                             f'{", ".join(default.joint_names)}), got {len(value)}: {list(value)}')
+        given[key] = value
+    if not default.has_limits and given.keys() & {'joint_lower', 'joint_upper'}:
+        raise ValueError(f'{name} has continuous joints (no limits, it cannot fall); '
+                         'joint_lower and joint_upper apply to balancer2')
+    length = given.get('link_length', default.link_length)
+    mass = given.get('link_mass', default.link_mass)
+    com = given.get('link_com', tuple(l / 2.0 for l in length))
+    inertia = given.get('link_inertia', tuple(m * l ** 2 / 12.0 for m, l in zip(mass, length)))
+    return dataclasses.replace(
+        default, link_length=length, link_mass=mass, link_com=com, link_inertia=inertia,
+        torque_limit=given.get('torque_limit', default.torque_limit),
+        joint_lower=given.get('joint_lower', default.joint_lower),
+        joint_upper=given.get('joint_upper', default.joint_upper),
+        push_offset=com[default.push_link])

@@ -35,8 +35,11 @@ advanced (resets take none, so /clock never runs backwards). Angles are not wrap
 
 Parameters (read-only unless noted; from a task's parameter file): ``robot``
 (pendulum1 | pendulum2 | balancer2), ``num_envs``, ``control_period`` [s], ``substeps``,
-``mode``, ``torque_limit`` [N m] (unset/empty = robot default), ``initial_position`` [rad]
-(n or B*n values; unset/empty = upright), ``republish_period`` [s] (0 = never),
+``mode``, the robot's ``torque_limit`` [N m], ``link_length`` [m], ``link_mass`` [kg],
+``link_com`` [m], ``link_inertia`` [kg m^2], ``joint_lower``/``joint_upper`` [rad] (one value
+per joint each, unset/empty = robot default; an unset COM and inertia follow a changed length
+and mass as a uniform rod's: `mt_sim.robots.robot_from_parameters`), ``initial_position``
+[rad] (n or B*n values; unset/empty = upright), ``republish_period`` [s] (0 = never),
 ``joint_state_env`` (may be changed at run time). No seed: the simulator has no randomness.
 
 All physics and bookkeeping are in ``mt_sim.batch`` / ``mt_sim.dynamics`` (no rclpy); this
@@ -67,7 +70,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mt_sim import dynamics as dyn, topics
 from mt_sim.batch import BatchSim
-from mt_sim.robots import ROBOT_NAMES, make_robot
+from mt_sim.robots import ROBOT_NAMES, ROBOT_PARAMETERS, robot_from_parameters
 from mt_sim.diagnostics import Diagnostics
 from mt_sim.spin import run_node
 
@@ -138,9 +141,10 @@ class SimNode(Node):
                                                    self._publish_markers, clock=steady)
         self.publish_state()
         limits = ', '.join(f'{n} +-{t:g} N m' for n, t in zip(self.model.joint_names, self.model.torque_limit))
+        body = ', '.join(f'{l:g} m {m:g} kg' for l, m in zip(self.model.link_length, self.model.link_mass))
         log.info(f'{self.model.name} x {self.sim.num_envs} envs, {self.mode}, control period '
                  f'{self.sim.control_period * 1e3:g} ms, {self.sim.substeps} RK4 substeps, '
-                 f'torque limits {limits}')
+                 f'links {body}, torque limits {limits}')
 
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> None:
@@ -160,8 +164,10 @@ class SimNode(Node):
             integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])).value
         mode = self.declare_parameter('mode', 'lockstep', desc(
             f'stepping: {" | ".join(MODES)}')).value
-        torque_limit = self.declare_parameter('torque_limit', Parameter.Type.DOUBLE_ARRAY, desc(
-            '[N m] per-joint torque limits; unset or empty = the robot default')).value
+        # the robot: one value per joint each (mt_sim.robots.robot_from_parameters)
+        robot_values = {name: self.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, desc(
+            text if 'unset' in text else f'{text}; unset or empty = the robot default')).value
+            for name, text in ROBOT_PARAMETERS.items()}
         initial = self.declare_parameter('initial_position', Parameter.Type.DOUBLE_ARRAY, desc(
             '[rad] start angles: n (every env) or B*n values; unset or empty = upright')).value
         self._republish_period = self.declare_parameter('republish_period', 0.5, desc(
@@ -182,11 +188,10 @@ class SimNode(Node):
             raise ValueError(f"parameter 'robot' is {robot!r}; allowed: {', '.join(ROBOT_NAMES)}")
         if mode not in MODES:
             raise ValueError(f"parameter 'mode' is {mode!r}; allowed: {', '.join(MODES)}")
-        overrides = {'torque_limit': tuple(torque_limit)} if torque_limit else {}
         try:
-            self.model = make_robot(robot, **overrides)
+            self.model = robot_from_parameters(robot, robot_values)
         except ValueError as error:
-            raise ValueError(f"parameter 'torque_limit' refused: {error}") from None
+            raise ValueError(f'robot parameter refused: {error}') from None
         try:
             self.sim = BatchSim(self.model, num_envs, period, substeps, initial_position=initial)
         except ValueError as error:
