@@ -47,7 +47,9 @@ def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:
 
 
 def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: float,
-                  replay: str | None = None) -> dict:
+                  replay: str | None = None, namespace: str | None = None) -> dict:
+    """summary.json of a run folder; ``namespace``: the ROS namespace the graph ran in ('/'
+    for none; None: no graph, the in-process loop)."""
     run_dir = pathlib.Path(run_dir)
     curve = read_curve(run_dir)
     greedy = [float(r['greedy_return']) for r in curve]
@@ -66,6 +68,7 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'kernel': parameters.get('kernel'),
         'flat': bool(parameters.get('flat', False)),
         'replayed_policy': replay,
+        'namespace': namespace,
         'iterations': len(curve),
         'episodes': int(curve[-1]['episodes']) if curve else 0,
         'final_greedy_return': final,

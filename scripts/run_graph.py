@@ -8,6 +8,7 @@ nodes cleanly at the end or on Ctrl-C, and leaves a run folder (default runs/TAS
     greedy_rollout*.csv  the final greedy policy, one row per control tick
     summary.json         task, seed, kernel, flat, all parameters, returns, wall time
     params.yaml          the exact ROS 2 parameter file the nodes were started with
+                         (--namespace NS: logs/params-in-namespace.yaml, its sections /NS/...)
     policy/, data/       every published policy and the transition log (for --resume)
     logs/                one log file per node
     *.png                learning curve, torque trajectory with template segments, angles
@@ -21,6 +22,7 @@ import ctypes
 import json
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -43,6 +45,9 @@ from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
 ROOT = _env.ROOT
 CONFIG = ROOT / 'config'
+#: params.yaml's section of the launcher's own choices (no node has this name): --resume
+#: reads the run's namespace there
+LAUNCHER = 'run_graph'
 NODES = {  # node name -> module with main()
     'mt_sim': 'mt_sim.sim_node',
     'mt_executor': 'mt_executor.executor_node',
@@ -77,6 +82,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='replay a saved policy (greedy, no learning)')
     parser.add_argument('--domain-id', type=int,
                         help='ROS_DOMAIN_ID for the nodes (default: the shell\'s, else 0)')
+    parser.add_argument('--namespace', metavar='NS',
+                        help='ROS namespace of the nodes and their topics (/NS/mt/...), so that '
+                             'graphs in other namespaces can share the ROS domain '
+                             '(default: none; --resume: the run\'s)')
     args = parser.parse_args(argv)
     changes = (args.out, args.policy, args.set, args.flat, args.episodes, args.seed, args.kernel)
     if args.resume and any(changes):
@@ -91,11 +100,37 @@ def parse_args(argv=None) -> argparse.Namespace:
                                            or 215 <= args.domain_id <= 232):
         parser.error(f'--domain-id must be in 0 .. 101 or 215 .. 232 (the ROS 2 domain ids '
                      f'whose DDS ports are valid on Linux), got {args.domain_id}')
+    if args.namespace is not None:
+        try:
+            args.namespace = normal_namespace(args.namespace)
+        except ValueError as error:
+            parser.error(str(error))
     # paths are the user's, relative to where they typed them (the nodes run elsewhere)
     for name in ('out', 'resume', 'policy'):
         if getattr(args, name) is not None:
             setattr(args, name, getattr(args, name).resolve())
     return args
+
+
+def normal_namespace(text: str) -> str:
+    """'a', '/a' or 'a/b' -> '/a', '/a/b'; '' or '/' -> '' (no namespace). Raises ValueError
+    unless every part is a ROS name: letters, digits and underscores, no leading digit."""
+    inner = text.strip().strip('/')
+    parts = inner.split('/') if inner else []
+    for part in parts:
+        if not re.fullmatch(r'[A-Za-z_][A-Za-z0-9_]*', part):
+            raise ValueError(f'--namespace must be a ROS name (letters, digits and underscores, '
+                             f'not starting with a digit; parts separated by /), got {text!r}')
+    return ''.join('/' + part for part in parts)
+
+
+def run_namespace(args: argparse.Namespace) -> str:
+    """The run's namespace ('' = none): --namespace, else a resumed run's own (params.yaml)."""
+    if args.namespace is not None or not args.resume:
+        return args.namespace or ''
+    path = args.resume / 'params.yaml'
+    params = yaml.safe_load(path.read_text()) if path.exists() else {}
+    return str(params.get(LAUNCHER, {}).get('ros__parameters', {}).get('namespace', ''))
 
 
 # --- parameters ---------------------------------------------------------------------------
@@ -211,10 +246,24 @@ def _set(params: dict, name: str, value) -> None:
         raise SystemExit(f'unknown parameter {name!r} for this task; known: {", ".join(known)}')
 
 
+def nodes_parameter_file(run_dir: pathlib.Path, params: dict, namespace: str) -> pathlib.Path:
+    """The parameter file the nodes read: params.yaml itself without a namespace; in one, a
+    copy with the node sections named /NS/NODE (a section 'mt_sim' matches /mt_sim only)."""
+    if not namespace:
+        return run_dir / 'params.yaml'
+    named = {('/**' if key == '/**' else f'{namespace}/{key}'): section
+             for key, section in params.items() if key != LAUNCHER}
+    path = run_dir / 'logs' / 'params-in-namespace.yaml'
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(named, sort_keys=False))
+    return path
+
+
 def _flat_parameters(params: dict) -> dict:
     flat = {}
-    for section in params.values():
-        flat.update(section['ros__parameters'])
+    for key, section in params.items():
+        if key != LAUNCHER:  # the launcher's choices, not the nodes' parameters
+            flat.update(section['ros__parameters'])
     return flat
 
 
@@ -232,8 +281,10 @@ def _die_with_parent() -> None:
 class Graph:
     """The node processes of one run, each logging to run_dir/logs/<node>.log."""
 
-    def __init__(self, run_dir: pathlib.Path, params_file: pathlib.Path, env: dict):
+    def __init__(self, run_dir: pathlib.Path, params_file: pathlib.Path, env: dict,
+                 namespace: str = ''):
         self.run_dir, self.params_file, self.env = run_dir, params_file, env
+        self.namespace = namespace
         self.procs: dict[str, subprocess.Popen] = {}
         (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
 
@@ -241,6 +292,8 @@ class Graph:
         log = open(self.run_dir / 'logs' / f'{name}.log', 'ab')
         cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file',
                str(self.params_file), '-r', f'__node:={name}']
+        if self.namespace:
+            cmd += ['-r', f'__ns:={self.namespace}']
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                             env=self.env, cwd=self.run_dir,
                                             preexec_fn=_die_with_parent)
@@ -284,26 +337,35 @@ class Graph:
             proc.wait()
 
 
-def lock_domain(domain: str):
-    """Hold this machine's lock of ROS domain ``domain`` for the launcher's lifetime (the
-    returned open file), or exit with one line if another launcher holds it. A lock cannot
-    race as two discovery probes started at the same moment can."""
+def _where(domain: str, namespace: str) -> str:
+    return f'ROS_DOMAIN_ID {domain}' + (f' under namespace {namespace}' if namespace else '')
+
+
+def lock_domain(domain: str, namespace: str = ''):
+    """Hold this machine's lock of ROS domain ``domain`` and ``namespace`` for the launcher's
+    lifetime (the returned open file), or exit with one line if another launcher holds it. A
+    lock cannot race as two discovery probes started at the same moment can."""
     import fcntl
     import tempfile
-    path = pathlib.Path(tempfile.gettempdir()) / f'mt-ros-domain-{domain}.lock'
+    # '/' cannot be in a file name, '-' cannot be in a ROS name: one file per namespace
+    path = pathlib.Path(tempfile.gettempdir()) / \
+        f'mt-ros-domain-{domain}{namespace.replace("/", "-")}.lock'
     handle = open(path, 'a')
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         handle.close()
-        raise SystemExit(f'another run_graph.py runs in ROS_DOMAIN_ID {domain} (it holds '
-                         f'{path}); two graphs in one domain would answer each other\'s '
-                         'messages. Wait for it, or give this run its own --domain-id N.')
+        raise SystemExit(f'another run_graph.py runs in {_where(domain, namespace)} (it holds '
+                         f'{path}); two graphs in one namespace would answer each other\'s '
+                         'messages. Wait for it, or give this run its own --namespace NS or '
+                         '--domain-id N.')
     return handle
 
 
-def nodes_already_running(domain: str, listen: float = 1.0) -> list[str]:
-    """Names of this project's nodes already present in the ROS domain (discovery ~1 s)."""
+def nodes_already_running(domain: str, namespace: str = '', listen: float = 1.0) -> list[str]:
+    """Names of this project's nodes already present in the ROS domain under ``namespace``
+    ('' = none; discovery ~1 s). Graphs in other namespaces do not count: they share no
+    topic with this one."""
     import rclpy
     from rclpy.context import Context
     os.environ['ROS_DOMAIN_ID'] = domain
@@ -314,7 +376,8 @@ def nodes_already_running(domain: str, listen: float = 1.0) -> list[str]:
         deadline = time.monotonic() + listen
         found = set()
         while time.monotonic() < deadline:
-            found |= {name for name, _ in node.get_node_names_and_namespaces()} & set(NODES)
+            found |= {name for name, ns in node.get_node_names_and_namespaces()
+                      if ns == (namespace or '/')} & set(NODES)
             time.sleep(0.1)
         node.destroy_node()
         return sorted(found)
@@ -403,12 +466,14 @@ def run(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(args.domain_id)
     domain = env.get('ROS_DOMAIN_ID', '0')
-    lock = lock_domain(domain)  # noqa: F841 -- held until the launcher exits
-    running = nodes_already_running(domain)
+    namespace = run_namespace(args)
+    lock = lock_domain(domain, namespace)  # noqa: F841 -- held until the launcher exits
+    running = nodes_already_running(domain, namespace)
     if running:
-        raise SystemExit(f'another graph is running in ROS_DOMAIN_ID {domain} (nodes: '
-                         f'{", ".join(running)}); two graphs in one domain would answer each '
-                         'other\'s messages. Stop it, or give this run its own --domain-id N.')
+        raise SystemExit(f'another graph is running in {_where(domain, namespace)} (nodes: '
+                         f'{", ".join(running)}); two graphs in one namespace would answer '
+                         'each other\'s messages. Stop it, or give this run its own '
+                         '--namespace NS or --domain-id N.')
     run_dir = prepare_run_dir(args)
     params_file = run_dir / 'params.yaml'
     if args.resume:
@@ -429,8 +494,12 @@ def run(args: argparse.Namespace) -> int:
         print(f'resuming {run_dir}: {done} batches done', file=sys.stderr)
     else:
         params = build_parameters(args, run_dir)
+    params.pop(LAUNCHER, None)
+    if namespace:
+        params[LAUNCHER] = {'ros__parameters': {'namespace': namespace}}
     check_writable(run_dir)
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+    node_params_file = nodes_parameter_file(run_dir, params, namespace)
     flat_params = _flat_parameters(params)
     iterations = int(flat_params.get('max_batches', 0))
 
@@ -438,11 +507,13 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, terminated)
-    graph = Graph(run_dir, params_file, env)
+    graph = Graph(run_dir, node_params_file, env, namespace)
     names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
-    print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in ROS_DOMAIN_ID '
-          f'{domain} (logs in {run_dir / "logs"}; inspect with ROS_DOMAIN_ID={domain} '
-          f'python scripts/topics.py list, or ros2 topic list)', file=sys.stderr)
+    inspect = f' --namespace {namespace[1:]}' if namespace else ''
+    print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in '
+          f'{_where(domain, namespace)} (logs in {run_dir / "logs"}; inspect with '
+          f'ROS_DOMAIN_ID={domain} python scripts/topics.py list{inspect}, or ros2 topic list: '
+          f'{namespace}/mt/state_batch, {namespace}/joint_states, ...)', file=sys.stderr)
     started = time.monotonic()
     progress = Progress(iterations if not args.policy else 1)
     code = 0
@@ -483,7 +554,8 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - started
     summary = _report.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
                                     parameters=flat_params, wall_s=wall,
-                                    replay=str(args.policy) if args.policy else None)
+                                    replay=str(args.policy) if args.policy else None,
+                                    namespace=namespace or '/')
     for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
         print(f'plot: {path}', file=sys.stderr)
     print(json.dumps({k: summary[k] for k in ('task', 'iterations', 'final_greedy_return',

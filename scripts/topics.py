@@ -5,7 +5,10 @@
     python scripts/topics.py echo TOPIC [-n N]   print N messages (default: until Ctrl-C)
     python scripts/topics.py hz TOPIC        message rate, printed every second
 
-With a system ROS 2 the real `ros2 topic list/echo/hz` and `ros2 node list` do the same.
+``--namespace NS`` (a graph started with ``run_graph.py --namespace NS``): list only its topics
+and nodes, and resolve a relative TOPIC under it (``echo joint_states`` is
+``/NS/joint_states``). With a system ROS 2 the real `ros2 topic list/echo/hz` and
+`ros2 node list` do the same.
 """
 from __future__ import annotations
 
@@ -55,11 +58,16 @@ def main() -> int:
     parser.add_argument('command', choices=('list', 'nodes', 'echo', 'hz'))
     parser.add_argument('topic', nargs='?')
     parser.add_argument('-n', type=int, default=0, help='echo: stop after N messages')
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help='the graph\'s namespace (run_graph.py --namespace): only its '
+                             'topics and nodes; a relative TOPIC resolves under it')
     args = parser.parse_args()
     if args.command in ('echo', 'hz') and not args.topic:
         parser.error(f'{args.command} needs a TOPIC, e.g. /joint_states')
     rclpy.init()
-    node = Node('mt_topics_cli')
+    namespace = '/' + args.namespace.strip('/')
+    node = Node('mt_topics_cli', namespace=namespace)
+    mine = namespace.rstrip('/') + '/'  # what names of this namespace start with
     try:
         if args.command in ('list', 'nodes'):
             end = time.monotonic() + 1.0  # let discovery complete
@@ -67,12 +75,16 @@ def main() -> int:
                 rclpy.spin_once(node, timeout_sec=0.1)
             if args.command == 'list':
                 for name, types in sorted(node.get_topic_names_and_types()):
-                    print(f'{name} [{", ".join(types)}]')
+                    if name.startswith(mine):
+                        print(f'{name} [{", ".join(types)}]')
             else:
                 for name, ns in sorted(node.get_node_names_and_namespaces()):
-                    print(f'{ns.rstrip("/")}/{name}')
+                    full = f'{ns.rstrip("/")}/{name}'
+                    if full.startswith(mine):
+                        print(full)
             return 0
-        cls = message_class(wait_for_type(node, args.topic))
+        topic = node.resolve_topic_name(args.topic)  # as the graph's nodes resolve it
+        cls = message_class(wait_for_type(node, topic))
         count, stamps = [0], []
 
         def on_message(msg):
@@ -83,7 +95,7 @@ def main() -> int:
             else:
                 stamps.append(time.monotonic())
 
-        node.create_subscription(cls, args.topic, on_message, qos_profile_sensor_data)
+        node.create_subscription(cls, topic, on_message, qos_profile_sensor_data)
         last = time.monotonic()
         while rclpy.ok() and not (args.n and count[0] >= args.n):
             rclpy.spin_once(node, timeout_sec=0.1)

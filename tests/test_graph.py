@@ -107,6 +107,61 @@ def test_interrupted_run_resumes_without_losing_data(tmp_path):
     assert (out / 'policy' / 'policy_0003.npz').exists()
 
 
+def pure_loop_files(out, pure):
+    """The run folder ``out`` repeated by scripts/_pure_loop.py (the same cores, no ROS) from
+    its own params.yaml into ``pure``; returns {file: (graph text, pure text)} of the data."""
+    import yaml
+    sys.path.insert(0, str(ROOT / 'scripts'))
+    import _pure_loop
+    params = {}
+    for name, section in yaml.safe_load((out / 'params.yaml').read_text()).items():
+        if name != 'run_graph':  # the launcher's own choices
+            params.update(section['ros__parameters'])
+    _pure_loop.run(params, pure)
+    names = ('data/transitions.jsonl', 'data/episodes.jsonl', 'greedy_rollout.csv')
+    return {n: ((out / n).read_text(), (pure / n).read_text()) for n in names}
+
+
+def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
+    """Two graphs at once in one ROS domain, /a and /b (b with a heavier rod), each give
+    exactly their own run: the data of the in-process loop of their own parameters, so not
+    one message of the other graph was taken. A third graph in /a is refused meanwhile."""
+    import time
+    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 19) % 100))
+    runs = {'a': ['--episodes', '2'], 'b': ['--episodes', '3', '--set', 'link_mass=[1.5]']}
+    procs = {ns: subprocess.Popen(
+        [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), 'swingup1', '--iterations',
+         '2', '--seed', '1', '--namespace', ns, '--out', str(tmp_path / ns), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+        for ns, extra in runs.items()}
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / 'a' / 'params.yaml').exists() and time.monotonic() < deadline:
+            time.sleep(0.1)  # /a holds its lock from before it writes params.yaml
+        third = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'),
+                                'swingup1', '--iterations', '1', '--episodes', '1',
+                                '--namespace', 'a', '--out', str(tmp_path / 'c')],
+                               capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
+        a_was_running = procs['a'].poll() is None
+        results = {ns: p.communicate(timeout=240) for ns, p in procs.items()}
+    finally:
+        for p in procs.values():
+            p.kill()
+    assert a_was_running and third.returncode == 2, third.stderr[-2000:]
+    assert 'under namespace /a' in third.stderr and not (tmp_path / 'c').exists()
+    for ns, (_, err) in results.items():
+        assert procs[ns].returncode == 0, f'/{ns}:\n{err[-4000:]}'
+        assert f'under namespace /{ns}' in err and f'/{ns}/mt/state_batch' in err
+        out = tmp_path / ns
+        summary = json.loads((out / 'summary.json').read_text())
+        assert summary['namespace'] == f'/{ns}' and summary['iterations'] == 2
+        episodes = 2 * (int(runs[ns][1]) + 1)
+        assert summary['episodes'] == episodes, f'/{ns}: 2 batches x (L + 1) episodes'
+        for name, (graph, pure) in pure_loop_files(out, tmp_path / f'pure-{ns}').items():
+            assert graph == pure, f'/{ns}: {name} differs from its own in-process run'
+    assert summary['parameters']['link_mass'] == [1.5] and summary['optimal_return'] is None
+
+
 def test_same_seed_same_run(short_run, tmp_path):
     """Lockstep makes the whole graph deterministic: same data, curve and greedy rollout."""
     out, _ = short_run

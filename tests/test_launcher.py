@@ -1,6 +1,9 @@
 """run_graph.py's parameter handling, without starting nodes."""
+import os
 import pathlib
 import sys
+
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'scripts'))
@@ -38,7 +41,6 @@ def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it(t
 
 def refused(argv, cwd=ROOT):
     """run_graph.py's exit code and stderr for ``argv`` (it must stop before any node)."""
-    import os
     import subprocess
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 29) % 100))
     result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), *argv],
@@ -67,7 +69,8 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
               'bad robot parameter: pendulum1: link_mass must be > 0'),
              (['swingup2', '--set', 'link_length=[1.0]'],
               'bad robot parameter: pendulum2: link_length must have 2 entries'),
-             (['swingup1', '--set', 'joint_lower=[-1.0]'], 'continuous joints')]
+             (['swingup1', '--set', 'joint_lower=[-1.0]'], 'continuous joints'),
+             (['swingup1', '--namespace', '2a'], '--namespace must be a ROS name')]
     for argv, text in cases:
         code, line = refused(argv)
         assert code == 2, (argv, code, line)
@@ -93,6 +96,46 @@ def test_a_second_launcher_in_a_locked_domain_is_refused_at_once(tmp_path):
         assert not (tmp_path / 'r').exists(), 'nothing was written'
     finally:
         lock.close()
+
+
+def test_namespaces_are_ros_names_and_a_resumed_run_keeps_its_own(tmp_path):
+    assert [run_graph.normal_namespace(s) for s in ('a', '/a', 'a_1/b', '', '/')] == \
+        ['/a', '/a', '/a_1/b', '', '']
+    for bad in ('1a', 'a-b', 'a b', 'a//b', 'ä'):
+        with pytest.raises(ValueError, match='letters, digits and underscores'):
+            run_graph.normal_namespace(bad)
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / 'params.yaml').write_text('run_graph:\n  ros__parameters:\n    namespace: /a\n')
+    resumed = run_graph.parse_args(['swingup1', '--resume', str(run)])
+    assert run_graph.run_namespace(resumed) == '/a'
+    moved = run_graph.parse_args(['swingup1', '--resume', str(run), '--namespace', 'b'])
+    assert run_graph.run_namespace(moved) == '/b'
+    assert run_graph.run_namespace(run_graph.parse_args(['swingup1'])) == ''
+
+
+def test_the_domain_lock_and_probe_are_per_namespace():
+    import rclpy
+    from rclpy.context import Context
+    domain = os.environ['ROS_DOMAIN_ID']  # the probe sets it: keep this test process's own
+    lock = run_graph.lock_domain('96', '/a')
+    try:
+        other = run_graph.lock_domain('96', '/b')  # another namespace: not refused
+        other.close()
+        with pytest.raises(SystemExit, match='96 under namespace /a .*--namespace NS'):
+            run_graph.lock_domain('96', '/a')
+    finally:
+        lock.close()
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        sim = rclpy.create_node('mt_sim', namespace='/a', context=context)
+        assert run_graph.nodes_already_running(domain, '/a') == ['mt_sim']
+        assert run_graph.nodes_already_running(domain, '/b') == []
+        assert run_graph.nodes_already_running(domain, '') == []
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def test_the_launcher_sums_up_the_nodes_refusals_from_their_exit_lines(tmp_path):

@@ -2,7 +2,8 @@
 
 An adapter: messages <-> the pure modules `rollout.BatchRollout` (the ticks of a batch),
 `schedule.BatchSchedule` (which batch, which policy version it waits for, its seed),
-`policy_check` and `evaluation`. Interfaces (names in `mt_sim.topics`):
+`policy_check` and `evaluation`. Interfaces (names in `mt_sim.topics`, as they resolve
+without a namespace; under ``/NS/`` in namespace NS):
 
 - client ``/mt/reset_envs`` (mt_msgs/ResetEnvs): at each batch start, the batch's initial
   states and pushes (the simulator answers with the step of the state it publishes next);
@@ -233,8 +234,9 @@ class ExecutorNode(Node):
         if msg is None or not self.reset_client.service_is_ready():
             if now - self._startup_log > 10.0:
                 self._startup_log = now
-                self.get_logger().info(f'waiting for the simulator ({topics.STATE_BATCH}, '
-                                       f'{topics.RESET_ENVS})')
+                self.get_logger().info(
+                    f'waiting for the simulator ({self.resolve_topic_name(topics.STATE_BATCH)}, '
+                    f'{self.resolve_topic_name(topics.RESET_ENVS)})')
             return
         mismatch = simulator_mismatch(self.task, msg.num_envs, msg.num_joints, self.replay)
         if mismatch:
@@ -257,7 +259,8 @@ class ExecutorNode(Node):
 
     def _learner_listens(self) -> bool:
         """A learner (a node that publishes /mt/policy) subscribes to the transitions and the
-        episodes; any other subscriber, a monitor for example, does not count."""
+        episodes; any other subscriber, a monitor for example, does not count. rclpy resolves
+        the relative names in this node's namespace: another namespace's learner is not ours."""
         def nodes(infos):
             return {(i.node_namespace, i.node_name) for i in infos}
         learners = nodes(self.get_publishers_info_by_topic(topics.POLICY))

@@ -1,6 +1,7 @@
 """The simulator node ``mt_sim``: a batch of pendulums behind ROS 2 topics (thin layer).
 
-Interfaces (all names absolute):
+Interfaces (names in `mt_sim.topics`, as they resolve without a namespace; under ``/NS/`` in
+namespace NS):
 
 - publishes ``/mt/state_batch`` (mt_msgs/StateBatch, reliable, depth 10): all B envs;
 - subscribes ``/mt/effort_batch`` (mt_msgs/EffortBatch, reliable, depth 10);
@@ -232,7 +233,8 @@ class SimNode(Node):
     def _on_state_matched(self, status) -> None:
         count = self.state_pub.get_subscription_count()
         if count > self._subscribers:
-            self.get_logger().debug(f'{topics.STATE_BATCH}: {count} subscriber(s); publishing step {self.sim.step}')
+            self.get_logger().debug(f'{self.state_pub.topic_name}: {count} subscriber(s); '
+                                    f'publishing step {self.sim.step}')
             self.publish_state()
         self._subscribers = count
 
