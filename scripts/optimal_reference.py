@@ -1109,7 +1109,7 @@ def main(argv=None) -> int:
     try:
         make_problem(args.task, args.overrides, horizon=args.horizon)
     except ValueError as error:
-        raise SystemExit(f'bad task or robot parameter: {error}') from None
+        raise SystemExit(f'bad task parameter: {error}') from None
     rollout = None
     if args.warm_start:
         path = args.warm_start

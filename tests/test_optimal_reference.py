@@ -287,3 +287,6 @@ def test_command_writes_csv_json_and_plot(tmp_path):
     bad = subprocess.run(cmd[:3] + ['--set', 'c2=-1', '--out', str(tmp_path / 'bad')],
                          capture_output=True, text=True, timeout=120, env=env)
     assert bad.returncode != 0 and 'bad task parameter' in bad.stderr
+    heavy = subprocess.run(cmd[:3] + ['--set', 'link_mass=[-1]', '--out', str(tmp_path / 'bad')],
+                           capture_output=True, text=True, timeout=120, env=env)
+    assert heavy.returncode != 0 and 'link_mass must be > 0' in heavy.stderr
