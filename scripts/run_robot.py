@@ -38,6 +38,7 @@ from mt_executor.policy_check import policy_from_file  # noqa: E402
 from mt_executor.robot_node import command_topic  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_sim import topics  # noqa: E402
+from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
 NODES = {'mt_sim': 'mt_sim.sim_node', 'mt_robot': 'mt_executor.robot_node'}
 
@@ -81,9 +82,10 @@ def build_parameters(args: argparse.Namespace) -> dict:
         name, sep, text = item.partition('=')
         if not sep or not name:
             raise SystemExit(f'--set expects NAME=VALUE, got {item!r}')
-        if name.strip() not in params['/**']['ros__parameters']:
-            raise SystemExit(f'unknown task parameter {name.strip()!r}; known: '
-                             f'{", ".join(params["/**"]["ros__parameters"])}')
+        known = [*params['/**']['ros__parameters'], *ROBOT_PARAMETERS]
+        if name.strip() not in known:
+            raise SystemExit(f'unknown task or robot parameter {name.strip()!r}; known: '
+                             f'{", ".join(known)}')
         run_graph._set(params, name.strip(), run_graph._parse_value(text.strip()))
     common = params['/**']['ros__parameters']
     try:
@@ -91,6 +93,11 @@ def build_parameters(args: argparse.Namespace) -> dict:
                                        if k in task_parameters(args.task)})
     except ValueError as error:
         raise SystemExit(f'bad task parameter: {error}') from None
+    try:  # the robot exactly as the simulator will build it
+        model = robot_from_parameters(task.robot, {**common, **params['mt_sim']['ros__parameters'],
+                                                   'torque_limit': task.torque_limit})
+    except ValueError as error:
+        raise SystemExit(f'bad robot parameter: {error}') from None
     if args.condition and args.condition not in task.conditions:
         raise SystemExit(f'--condition {args.condition!r}: {args.task} has '
                          f'{", ".join(task.conditions)}')
@@ -114,6 +121,8 @@ def build_parameters(args: argparse.Namespace) -> dict:
              'reset_service': '' if args.no_sim else topics.RESET_ENVS}
     if args.joint_names:
         robot['joint_names'] = names
+    if model.has_limits:  # a fall is leaving them (no simulator reports it to mt_robot)
+        robot['joint_lower'], robot['joint_upper'] = list(model.joint_lower), list(model.joint_upper)
     return {'/**': params['/**'], 'mt_sim': {'ros__parameters': sim},
             'mt_robot': {'ros__parameters': robot}}
 
@@ -134,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, terminated)
-    graph = run_graph.Graph(run_dir, params_file, env, NODES, finisher='mt_robot')
+    graph = run_graph.Graph(run_dir, params_file, env, nodes=NODES, finisher='mt_robot')
     names = ['mt_robot'] if args.no_sim else ['mt_sim', 'mt_robot']
     controller = command_topic(args.controller)
     print(f'run folder: {run_dir}\nstarting {", ".join(names)} in ROS_DOMAIN_ID {domain}: '

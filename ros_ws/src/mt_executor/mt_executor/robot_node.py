@@ -30,6 +30,7 @@ import time
 import numpy as np
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
@@ -72,7 +73,7 @@ class RobotNode(Node):
         task_name = self.declare_parameter('task', 'swingup1', desc(
             'task name: swingup1, swingup2, balance2')).value
         self.task = declare_task(self, task_name)
-        model = make_robot(self.task.robot)
+        model = make_robot(self.task.robot)  # joint names and limits by default
         policy_file = self.declare_parameter('policy_file', '', desc(
             'saved policy (.npz from the learner); empty: the initial distributions')).value
         controller = self.declare_parameter('controller', 'effort_controller', desc(
@@ -92,6 +93,10 @@ class RobotNode(Node):
             'folder for robot_result.json and greedy_rollout*.csv (empty: not written)')).value
         self.seed = self.declare_parameter('seed', 0, desc('[-] seed (unused by greedy '
                                                            'episodes; kept for the record)')).value
+        lower = self.declare_parameter('joint_lower', Parameter.Type.DOUBLE_ARRAY, desc(
+            '[rad] leaving [joint_lower, joint_upper] is a fall; unset: the robot\'s limits')).value
+        upper = self.declare_parameter('joint_upper', Parameter.Type.DOUBLE_ARRAY, desc(
+            '[rad] see joint_lower')).value
         if len(joint_names) != self.task.num_joints:
             raise ValueError(f"parameter 'joint_names' has {len(joint_names)} names; "
                              f'{self.task.name} drives {self.task.num_joints} joint(s)')
@@ -106,8 +111,13 @@ class RobotNode(Node):
         else:
             policy, version = InitialPolicy(self.task), 0
         self.policy_version = version
+        if bool(lower) != bool(upper) or (lower and not len(lower) == len(upper)
+                                          == self.task.num_joints):
+            raise ValueError(f"parameters 'joint_lower' and 'joint_upper' need "
+                             f'{self.task.num_joints} value(s) each, or neither')
         self.episode = RobotEpisode(self.task, policy, condition or None,
-                                    joint_lower=model.joint_lower, joint_upper=model.joint_upper)
+                                    joint_lower=lower or model.joint_lower,
+                                    joint_upper=upper or model.joint_upper)
         self.joints = JointMap(joint_names)
         self.watchdog = StateWatchdog(self.task.control_period, timeout)
         self.diagnostics = Diagnostics(self, ('malformed_state',), lambda: self.phase)
