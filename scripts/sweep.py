@@ -43,7 +43,7 @@ ROOT = _env.ROOT
 METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}
 #: ROS domains of the runs: 60 .. 99, so that the default domain 0 stays the user's
 DOMAINS = range(60, 100)
-DOMAIN_BUSY = 'its own --domain-id'  #: in run_graph.py's refusals of a domain in use
+DOMAIN_BUSY = 'or --domain-id N.'  #: ends run_graph.py's refusals of a domain in use
 COLUMNS = ['task', 'method', 'seed', 'settings', 'final_return', 'best_return',
            'worst_of_last_10', 'optimal_return', 'fraction_of_optimum', 'success',
            'iterations', 'wall_s', 'run_dir', 'error']

@@ -227,7 +227,10 @@ def test_run_robot_drives_the_free_running_simulator_with_a_learned_policy(short
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 11) % 100))
     result = subprocess.run(
         [sys.executable, str(ROOT / 'scripts' / 'run_robot.py'), 'swingup1', '--policy',
-         str(policy_file), '--set', 'balance_duration=1.0', '--out', str(tmp_path / 'robot')],
+         str(policy_file), '--set', 'balance_duration=1.0', '--out', str(tmp_path / 'robot'),
+         # the contract is under test here, not the watchdog (tests/test_robot.py): a
+         # loaded machine may stall the simulator's timer for more than 50 ms
+         '--state-timeout-ticks', '25'],
         capture_output=True, text=True, timeout=120, env=env)
     assert result.returncode == 0, result.stderr[-4000:]
     robot = json.loads((tmp_path / 'robot' / 'robot_result.json').read_text())

@@ -77,3 +77,15 @@ def test_a_sweep_on_a_local_ray_instance(tmp_path):
     assert sorted(r['seed'] for r in rows) == ['0', '1']
     for r in rows:  # the folders came back from the Ray workers
         assert (out / r['run_dir'] / 'summary.json').exists() and not r['error']
+
+
+def test_the_refusal_a_sweep_retries_on_is_the_launchers():
+    """sweep.py moves to the next domain when run_graph.py says the domain is taken."""
+    import run_graph
+    with pytest.raises(SystemExit) as first:
+        handle = run_graph.lock_domain('97')
+        try:
+            run_graph.lock_domain('97')
+        finally:
+            handle.close()
+    assert sweep.DOMAIN_BUSY in str(first.value)
