@@ -47,9 +47,10 @@ def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:
 
 
 def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: float,
-                  replay: str | None = None, namespace: str | None = None) -> dict:
+                  replay: str | None = None, namespace: str | None = None,
+                  time_split: dict | None = None) -> dict:
     """summary.json of a run folder; ``namespace``: the ROS namespace the graph ran in ('/'
-    for none; None: no graph, the in-process loop)."""
+    for none; None: no graph, the in-process loop); ``time_split``: where the time went."""
     run_dir = pathlib.Path(run_dir)
     curve = read_curve(run_dir)
     greedy = [float(r['greedy_return']) for r in curve]
@@ -81,6 +82,7 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'final_fraction_of_optimum': None if optimum is None or final is None
         else fraction_of_optimum(final, optimum['return']),
         'wall_s': round(wall_s, 2),
+        'time_split': time_split,
         'parameters': parameters,
     }
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))

@@ -40,7 +40,7 @@ from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
                                config_from_parameters)
 from mt_learner.policy import read_policy_file  # noqa: E402
-from mt_sim.diagnostics import read_exit_line  # noqa: E402
+from mt_sim.diagnostics import read_exit_lines  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
 ROOT = _env.ROOT
@@ -48,9 +48,12 @@ CONFIG = ROOT / 'config'
 #: params.yaml's section of the launcher's own choices (no node has this name): --resume
 #: reads the run's namespace there
 LAUNCHER = 'run_graph'
-NODES = {  # node name -> module with main()
+NODE_NAMES = ('mt_sim', 'mt_executor', 'mt_learner')
+COMPOSED = 'mt_sim+mt_executor'
+NODES = {  # process name -> module with main() (a node, or the composed pair)
     'mt_sim': 'mt_sim.sim_node',
     'mt_executor': 'mt_executor.executor_node',
+    COMPOSED: 'mt_executor.composed',  # the two above in one process (the default)
     'mt_learner': 'mt_learner.learner_node',
 }
 
@@ -80,6 +83,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='continue the run in DIR (stopped or crashed)')
     parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
                         help='replay a saved policy (greedy, no learning)')
+    parser.add_argument('--separate', action='store_true',
+                        help='run the simulator and the executor in a process each (by '
+                             'default they share one: the same nodes and topics, faster)')
     parser.add_argument('--domain-id', type=int,
                         help='ROS_DOMAIN_ID for the nodes (default: the shell\'s, else 0)')
     parser.add_argument('--namespace', metavar='NS',
@@ -147,7 +153,7 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
     """The task's parameter file with the command-line choices applied."""
     params = yaml.safe_load((CONFIG / f'{args.task}.yaml').read_text())
     common = params['/**']['ros__parameters']
-    nodes = {name: params[name]['ros__parameters'] for name in NODES}
+    nodes = {name: params[name]['ros__parameters'] for name in NODE_NAMES}
     if args.flat:  # the task file's learner section is for templates; flat LAWER has its own
         flat = LearnerConfig.flat()
         for name in PARAMETER_FIELDS:
@@ -294,7 +300,9 @@ class Graph:
     def start(self, name: str) -> None:
         log = open(self.run_dir / 'logs' / f'{name}.log', 'ab')
         cmd = [sys.executable, '-m', self.nodes[name], '--ros-args', '--params-file',
-               str(self.params_file), '-r', f'__node:={name}']
+               str(self.params_file)]
+        if '+' not in name:  # a remap of __node would rename every node of a composed process
+            cmd += ['-r', f'__node:={name}']
         if self.namespace:
             cmd += ['-r', f'__ns:={self.namespace}']
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
@@ -311,13 +319,32 @@ class Graph:
     def refusals(self) -> str:
         """'mt_learner: rejected_episode 2; ...' from the nodes' exit lines ('' if none)."""
         parts = []
-        for name in self.procs:
-            path = self.run_dir / 'logs' / f'{name}.log'
-            counts = read_exit_line(path.read_text(errors='replace')) if path.exists() else None
-            if counts and counts.get('rejected'):
-                parts.append(f'{name}: ' + ', '.join(f'{k} {v}'
-                                                     for k, v in counts['rejected'].items()))
+        for process in self.procs:
+            path = self.run_dir / 'logs' / f'{process}.log'
+            lines = read_exit_lines(path.read_text(errors='replace')) if path.exists() else {}
+            for name, counts in lines.items():
+                if counts.get('rejected'):
+                    parts.append(f'{name}: ' + ', '.join(
+                        f'{k} {v}' for k, v in counts['rejected'].items()))
         return '; '.join(parts)
+
+    def time_split(self, wall: float) -> dict:
+        """[s] where the wall time went, from the nodes' exit lines: learning (the learner's
+        updates), simulation (the physics), templates (the executor's pure core: templates,
+        policy, SMDP bookkeeping) and the rest (messages, process start-up, waiting)."""
+        seconds = {}
+        for process in self.procs:
+            path = self.run_dir / 'logs' / f'{process}.log'
+            lines = read_exit_lines(path.read_text(errors='replace')) if path.exists() else {}
+            for counts in lines.values():
+                seconds.update(counts.get('seconds', {}))
+        split = {'wall_s': round(wall, 2)}
+        for key, kind in (('learning_s', 'learning'), ('simulation_s', 'physics'),
+                          ('templates_s', 'templates')):
+            split[key] = round(seconds.get(kind, 0.0), 2)
+        split['messaging_and_waiting_s'] = round(wall - sum(
+            v for k, v in split.items() if k != 'wall_s'), 2)
+        return split
 
     def log_tail(self, name: str, lines: int = 25) -> str:
         text = (self.run_dir / 'logs' / f'{name}.log').read_text(errors='replace')
@@ -380,7 +407,7 @@ def nodes_already_running(domain: str, namespace: str = '', listen: float = 1.0)
         found = set()
         while time.monotonic() < deadline:
             found |= {name for name, ns in node.get_node_names_and_namespaces()
-                      if ns == (namespace or '/')} & set(NODES)
+                      if ns == (namespace or '/')} & set(NODE_NAMES)
             time.sleep(0.1)
         node.destroy_node()
         return sorted(found)
@@ -510,8 +537,9 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, terminated)
-    graph = Graph(run_dir, node_params_file, env, namespace)
-    names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
+    pair = ['mt_sim', 'mt_executor'] if args.separate else [COMPOSED]
+    graph = Graph(run_dir, node_params_file, env, namespace, finisher=pair[-1])
+    names = pair + ([] if args.policy else ['mt_learner'])
     inspect = f' --namespace {namespace[1:]}' if namespace else ''
     print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in '
           f'{_where(domain, namespace)} (logs in {run_dir / "logs"}; inspect with '
@@ -536,7 +564,7 @@ def run(args: argparse.Namespace) -> int:
             rows = _report.read_curve(run_dir)
             phase = 'evaluating' if len(rows) >= iterations else 'learning'
             progress.update(rows, 'replaying' if args.policy else phase)
-            if graph.procs['mt_executor'].poll() == 0:
+            if graph.procs[graph.finisher].poll() == 0:
                 break
             time.sleep(0.5)
     except KeyboardInterrupt:
@@ -558,7 +586,12 @@ def run(args: argparse.Namespace) -> int:
     summary = _report.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
                                     parameters=flat_params, wall_s=wall,
                                     replay=str(args.policy) if args.policy else None,
+                                    time_split=graph.time_split(wall),
                                     namespace=namespace or '/')
+    split = summary['time_split']
+    print(f'time: {split["wall_s"]:.0f} s = learning {split["learning_s"]:.0f} + simulation '
+          f'{split["simulation_s"]:.0f} + templates {split["templates_s"]:.0f} + messaging and '
+          f'waiting {split["messaging_and_waiting_s"]:.0f} s', file=sys.stderr)
     for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
         print(f'plot: {path}', file=sys.stderr)
     print(json.dumps({k: summary[k] for k in ('task', 'iterations', 'final_greedy_return',

@@ -9,6 +9,7 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+NODE_NAMES = ('mt_sim', 'mt_executor', 'mt_learner')
 
 
 def launch(*args, timeout=240, cwd=ROOT):
@@ -48,6 +49,10 @@ def test_run_folder_has_curve_rollout_summary_policy_and_plots(short_run):
     assert summary['iterations'] == 2 and summary['flat'] is False
     assert summary['parameters']['episodes'] == 3
     assert isinstance(summary['final_greedy_return'], float)
+    split = summary['time_split']  # where the time went, from the nodes' own clocks
+    assert split['learning_s'] > 0 and split['simulation_s'] > 0 and split['templates_s'] > 0
+    assert split['messaging_and_waiting_s'] > 0
+    assert sum(v for k, v in split.items() if k != 'wall_s') == pytest.approx(split['wall_s'])
 
     policies = sorted(p.name for p in (out / 'policy').glob('policy_*.npz'))
     assert policies == ['policy_0001.npz', 'policy_0002.npz'], 'the policy version advanced'
@@ -125,10 +130,13 @@ def pure_loop_files(out, pure):
 def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
     """Two graphs at once in one ROS domain, /a and /b (b with a heavier rod), each give
     exactly their own run: the data of the in-process loop of their own parameters, so not
-    one message of the other graph was taken. A third graph in /a is refused meanwhile."""
+    one message of the other graph was taken. A third graph in /a is refused meanwhile.
+    /a runs the simulator and the executor in a process each, /b (the default) in one: the
+    ROS graph shows the same nodes either way, and the data are the same cores' data."""
     import time
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 19) % 100))
-    runs = {'a': ['--episodes', '2'], 'b': ['--episodes', '3', '--set', 'link_mass=[1.5]']}
+    runs = {'a': ['--episodes', '2', '--separate'],
+            'b': ['--episodes', '3', '--set', 'link_mass=[1.5]']}
     procs = {ns: subprocess.Popen(
         [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), 'swingup1', '--iterations',
          '2', '--seed', '1', '--namespace', ns, '--out', str(tmp_path / ns), *extra],
@@ -143,12 +151,25 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
                                 '--namespace', 'a', '--out', str(tmp_path / 'c')],
                                capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
         a_was_running = procs['a'].poll() is None
+        nodes = {}
+        for ns in runs:  # until the three nodes of the graph are up (or it has finished)
+            while procs[ns].poll() is None and not all(
+                    f'/{ns}/{n}' in nodes.get(ns, '') for n in NODE_NAMES):
+                nodes[ns] = subprocess.run(
+                    [sys.executable, str(ROOT / 'scripts' / 'topics.py'), 'nodes',
+                     '--namespace', ns], capture_output=True, text=True, timeout=60,
+                    env=env).stdout
         results = {ns: p.communicate(timeout=240) for ns, p in procs.items()}
     finally:
         for p in procs.values():
             p.kill()
     assert a_was_running and third.returncode == 2, third.stderr[-2000:]
     assert 'under namespace /a' in third.stderr and not (tmp_path / 'c').exists()
+    for ns in runs:  # composed or not, the ros2 CLI sees the three nodes
+        for node in NODE_NAMES:
+            assert f'/{ns}/{node}' in nodes[ns], f'/{ns}: {nodes[ns]}'
+    assert (tmp_path / 'a' / 'logs' / 'mt_sim.log').exists()
+    assert (tmp_path / 'b' / 'logs' / 'mt_sim+mt_executor.log').exists()
     for ns, (_, err) in results.items():
         assert procs[ns].returncode == 0, f'/{ns}:\n{err[-4000:]}'
         assert f'under namespace /{ns}' in err and f'/{ns}/mt/state_batch' in err

@@ -147,3 +147,17 @@ def test_the_launcher_sums_up_the_nodes_refusals_from_their_exit_lines(tmp_path)
         'noise\n[mt_learner] counts {"counts": {"episode": 3, "rejected_episode": 2}, '
         '"rejected": {"rejected_episode": 2}}\n')
     assert graph.refusals() == 'mt_learner: rejected_episode 2'
+
+
+def test_a_composed_process_reports_both_nodes_and_the_time_split_adds_up(tmp_path):
+    graph = run_graph.Graph(tmp_path, tmp_path / 'params.yaml', {})
+    graph.procs = {run_graph.COMPOSED: None, 'mt_learner': None}
+    (tmp_path / 'logs' / f'{run_graph.COMPOSED}.log').write_text(
+        '[mt_executor] counts {"counts": {}, "rejected": {"malformed_state": 1}, '
+        '"seconds": {"templates": 2.5}}\n'
+        '[mt_sim] counts {"counts": {}, "rejected": {"stale": 4}, "seconds": {"physics": 1.5}}\n')
+    (tmp_path / 'logs' / 'mt_learner.log').write_text(
+        '[mt_learner] counts {"counts": {}, "rejected": {}, "seconds": {"learning": 4.0}}\n')
+    assert graph.refusals() == 'mt_executor: malformed_state 1; mt_sim: stale 4'
+    assert graph.time_split(10.0) == {'wall_s': 10.0, 'learning_s': 4.0, 'simulation_s': 1.5,
+                                      'templates_s': 2.5, 'messaging_and_waiting_s': 2.0}

@@ -344,8 +344,10 @@ class ExecutorNode(Node):
             return
         self._expected_step = None  # answered; a repeat of this step is ignored
         self.diagnostics.counts['state'] += 1
+        started = time.perf_counter()
         u = rollout.act(pos.reshape(E, n)[:B], vel.reshape(E, n)[:B],
                         np.asarray(msg.fallen, dtype=bool)[:B], eff.reshape(E, n)[:B])
+        self.diagnostics.seconds['templates'] += time.perf_counter() - started
         self._publish_records()
         if rollout.done:
             self._finish_batch()

@@ -247,6 +247,7 @@ class LearnerNode(Node):
                                     f'policy version {self.version}')
             return
         seconds = time.monotonic() - started
+        self.diagnostics.seconds['learning'] += seconds
         greedy, mean = self.store.batch_returns(batch_id)
         # the batch's greedy episode evaluated the policy it ran with: the best so far?
         self.policies.record(self.store.batch_policy_version(batch_id), greedy)

@@ -5,7 +5,8 @@ A node counts its messages in ``Diagnostics.counts`` (a Counter, by kind); the k
 with one status: level WARN when something was refused, the node's state as the message and
 every count as a key/value pair (``ros2 topic echo /diagnostics``, rqt_runtime_monitor and
 Foxglove show it). At exit it prints one line ``[NODE] counts {json}`` to stderr (its log),
-which run_graph.py reads to report refusals at the end of a run.
+which run_graph.py reads to report refusals at the end of a run and, from ``seconds`` (the
+time each node spent in its pure core), where the run's time went.
 """
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ class Diagnostics:
         """``state()``: a few words on what the node is doing (default 'running')."""
         self.node = node
         self.counts: Counter = Counter()
+        #: [s] time spent in the node's pure core, by kind (where a run's time went)
+        self.seconds: Counter = Counter()
         self.rejected_kinds = tuple(rejected_kinds)
         self.state = state or (lambda: 'running')
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
@@ -40,7 +43,8 @@ class Diagnostics:
             level=DiagnosticStatus.WARN if refused else DiagnosticStatus.OK,
             name=self.node.get_fully_qualified_name(), hardware_id='mt',
             message=self.state() + (f'; refused {sum(refused.values())}' if refused else ''),
-            values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())])
+            values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())]
+            + [KeyValue(key=f'{k}_s', value=f'{v:.3f}') for k, v in sorted(self.seconds.items())])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self._pub.publish(msg)
@@ -48,8 +52,22 @@ class Diagnostics:
     def print_exit_line(self) -> None:
         """The counts as one line on stderr (works after the context is gone)."""
         print(f'[{self.node.get_name()}] {EXIT_MARK}'
-              f'{json.dumps({"counts": dict(self.counts), "rejected": self.rejected()})}',
+              f'{json.dumps({"counts": dict(self.counts), "rejected": self.rejected(), "seconds": {k: round(v, 3) for k, v in self.seconds.items()}})}',
               file=sys.stderr, flush=True)
+
+
+def read_exit_lines(log_text: str) -> dict[str, dict]:
+    """{node: {'counts', 'rejected'}} of every node's last exit line in a log (a process
+    that runs several nodes writes one line per node)."""
+    found = {}
+    for line in log_text.splitlines():
+        head, _, rest = line.partition('] ' + EXIT_MARK)
+        if rest and head.startswith('['):
+            try:
+                found[head[1:]] = json.loads(rest)
+            except json.JSONDecodeError:
+                pass
+    return found
 
 
 def read_exit_line(log_text: str) -> dict | None:

@@ -276,7 +276,7 @@ class SimNode(Node):
             return
         self.counts['applied'] += 1
         if lockstep:
-            self.sim.advance(torque)
+            self._advance(torque)
             self.publish_state()
         else:
             self._held = torque.copy()
@@ -294,8 +294,13 @@ class SimNode(Node):
         self.counts['applied'] += 1
         self._held = torque.copy()
 
+    def _advance(self, torque) -> None:
+        started = time.perf_counter()
+        self.sim.advance(torque)
+        self.diagnostics.seconds['physics'] += time.perf_counter() - started
+
     def _on_tick(self) -> None:
-        self.sim.advance(self._held)
+        self._advance(self._held)
         self.publish_state()
 
     def _on_reset(self, request: ResetEnvs.Request, response: ResetEnvs.Response):

@@ -44,19 +44,27 @@ def run_node(make_node, name: str, args=None) -> int:
     """Create the node, spin it until Ctrl-C, shutdown or its ``finished`` future (if it has
     one) is done, and clean up. Exit status: 0; 2 when the node refuses its parameters (a
     one-line error, no traceback) or its ``finished`` result is an error message."""
+    return run_nodes([(name, make_node)], args)
+
+
+def run_nodes(makers, args=None) -> int:
+    """`run_node` for several nodes in one process, on one rclpy executor: ``makers`` is a
+    list of (name, make_node); the last node with a ``finished`` future ends the spin."""
     rclpy.init(args=args)
-    node = None
+    nodes = []
     code = 0
     try:
-        try:
-            node = make_node()
-        except (ValueError, InvalidParameterValueException, InvalidParameterTypeException,
-                SystemExit) as error:
-            print(f'[{name}] error: {error}', file=sys.stderr)
-            return 2
+        for name, make_node in makers:
+            try:
+                nodes.append(make_node())
+            except (ValueError, InvalidParameterValueException, InvalidParameterTypeException,
+                    SystemExit) as error:
+                print(f'[{name}] error: {error}', file=sys.stderr)
+                return 2
         executor = make_ros_executor()
-        executor.add_node(node)
-        finished = getattr(node, 'finished', None)
+        for node in nodes:
+            executor.add_node(node)
+        finished = next((n.finished for n in reversed(nodes) if hasattr(n, 'finished')), None)
         try:
             spin(executor, finished=finished)
         finally:
@@ -66,7 +74,7 @@ def run_node(make_node, name: str, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         try:
             rclpy.try_shutdown()

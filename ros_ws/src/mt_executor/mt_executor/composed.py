@@ -1,0 +1,26 @@
+"""The simulator and the executor nodes in one process: ``python -m mt_executor.composed``.
+
+The same two nodes with the same names, topics and parameters as when each runs in a
+process of its own (the ros2 CLI sees both), on one rclpy executor. What it saves is the
+trip between two processes on every control tick: both nodes share one DDS participant,
+which delivers a message within the process without the loopback network, and no tick
+waits for the other process to be scheduled (on two cores, three busy processes take
+turns). ``run_graph.py`` starts them this way by default (``--processes separate`` for one
+process each). Exit status as `mt_sim.spin.run_node`: 0 when the executor finished.
+"""
+from __future__ import annotations
+
+import sys
+
+from mt_sim.sim_node import SimNode
+from mt_sim.spin import run_nodes
+
+from mt_executor.executor_node import ExecutorNode
+
+
+def main(args=None) -> int:
+    return run_nodes([('mt_sim', SimNode), ('mt_executor', ExecutorNode)], args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
