@@ -398,9 +398,11 @@ def nodes_already_running(domain: str, namespace: str = '', listen: float = 1.0)
     topic with this one."""
     import rclpy
     from rclpy.context import Context
-    os.environ['ROS_DOMAIN_ID'] = domain
+    from rclpy.signals import SignalHandlerOptions
     context = Context()
-    rclpy.init(context=context)
+    # no rclpy signal handlers in the launcher: Ctrl-C and SIGTERM stay the launcher's own
+    rclpy.init(context=context, domain_id=int(domain),
+               signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = rclpy.create_node('mt_launcher_probe', context=context)
         deadline = time.monotonic() + listen

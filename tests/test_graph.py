@@ -135,6 +135,9 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
     ROS graph shows the same nodes either way, and the data are the same cores' data."""
     import time
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 19) % 100))
+    def expected(ns):
+        return {f'/{ns}/{node}' for node in NODE_NAMES}
+
     runs = {'a': ['--episodes', '2', '--separate'],
             'b': ['--episodes', '3', '--set', 'link_mass=[1.5]']}
     procs = {ns: subprocess.Popen(
@@ -151,14 +154,13 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
                                 '--namespace', 'a', '--out', str(tmp_path / 'c')],
                                capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
         a_was_running = procs['a'].poll() is None
-        nodes = {}
-        for ns in runs:  # until the three nodes of the graph are up (or it has finished)
-            while procs[ns].poll() is None and not all(
-                    f'/{ns}/{n}' in nodes.get(ns, '') for n in NODE_NAMES):
-                nodes[ns] = subprocess.run(
+        nodes = {ns: set() for ns in runs}  # what the ROS graph showed of each, while it ran
+        while any(procs[ns].poll() is None and not nodes[ns] >= expected(ns) for ns in runs):
+            for ns in runs:
+                nodes[ns] |= set(subprocess.run(
                     [sys.executable, str(ROOT / 'scripts' / 'topics.py'), 'nodes',
                      '--namespace', ns], capture_output=True, text=True, timeout=60,
-                    env=env).stdout
+                    env=env).stdout.split())
         results = {ns: p.communicate(timeout=240) for ns, p in procs.items()}
     finally:
         for p in procs.values():
@@ -166,8 +168,7 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
     assert a_was_running and third.returncode == 2, third.stderr[-2000:]
     assert 'under namespace /a' in third.stderr and not (tmp_path / 'c').exists()
     for ns in runs:  # composed or not, the ros2 CLI sees the three nodes
-        for node in NODE_NAMES:
-            assert f'/{ns}/{node}' in nodes[ns], f'/{ns}: {nodes[ns]}'
+        assert nodes[ns] >= expected(ns), f'/{ns}: {sorted(nodes[ns])}'
     assert (tmp_path / 'a' / 'logs' / 'mt_sim.log').exists()
     assert (tmp_path / 'b' / 'logs' / 'mt_sim+mt_executor.log').exists()
     for ns, (_, err) in results.items():

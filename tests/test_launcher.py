@@ -117,7 +117,7 @@ def test_namespaces_are_ros_names_and_a_resumed_run_keeps_its_own(tmp_path):
 def test_the_domain_lock_and_probe_are_per_namespace():
     import rclpy
     from rclpy.context import Context
-    domain = os.environ['ROS_DOMAIN_ID']  # the probe sets it: keep this test process's own
+    domain = os.environ['ROS_DOMAIN_ID']  # this test process's own (conftest.py)
     lock = run_graph.lock_domain('96', '/a')
     try:
         other = run_graph.lock_domain('96', '/b')  # another namespace: not refused

@@ -128,7 +128,7 @@ def test_malformed_transition_is_rejected_and_counted_and_resume_republishes(con
             for r in reports for st in r.status), timeout=10.0)
         status = next(st for r in reversed(reports) for st in r.status
                       if st.name.endswith('mt_learner'))
-        values = {kv.key: int(kv.value) for kv in status.values}
+        values = {kv.key: int(kv.value) for kv in status.values if not kv.key.endswith('_s')}
         assert values['rejected_transition'] == 3 and values['rejected_episode'] == 3
         stored = len(node.store.transitions)
     finally:

@@ -184,7 +184,7 @@ class ExecutorNode(Node):
             self.policy, self.policy_version = policy_from_file(self.task, path)
         except ValueError as error:
             raise ValueError(f"parameter 'policy_file': {error}") from None
-        self.get_logger().info(f'replaying policy {path} (version {version})')
+        self.get_logger().info(f'replaying policy {path} (version {self.policy_version})')
 
     def _on_policy(self, msg: PolicyMsg) -> None:
         if msg.version <= self.policy_version:
