@@ -183,12 +183,77 @@ def bench_ros_two_processes(robot: str, batch: int, seconds: float, substeps: in
             print(f'  simulator child exited with {child.returncode}:\n{err[-2000:]}', file=sys.stderr)
 
 
+def bench_template_core(task_name: str, seconds: float) -> list[float]:
+    """The launcher's loop without ROS: `BatchSim` and `BatchRollout` of the task's batches
+    (the initial policy), called directly. env-steps/s."""
+    from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
+    from mt_executor.tasks import make_task
+    from mt_sim.batch import BatchSim
+    task = make_task(task_name)
+    sim = BatchSim(dyn.make_robot(task.robot, torque_limit=tuple(task.torque_limit)),
+                   task.batch_size(), task.control_period, dyn.DEFAULT_SUBSTEPS)
+    box = {'rollout': None, 'ticks': 0, 'batch': 0}
+    n = task.num_joints
+
+    def advance():
+        rollout = box['rollout']
+        if rollout is None or rollout.done:
+            rollout = box['rollout'] = BatchRollout(task, InitialPolicy(task),
+                                                    task.episode_specs(),
+                                                    batch_rng(0, box['batch']))
+            box['batch'] += 1
+            req = rollout.reset_request()
+            sim.reset((), req.position.ravel(), req.velocity.ravel(), ())
+        u = rollout.act(sim.state[:, :n], sim.state[:, n:], sim.fallen, sim.applied)
+        if not rollout.done:
+            sim.advance(u)
+        box['ticks'] += 1
+    return _rates(lambda: box['ticks'], advance, task.batch_size(), seconds)
+
+
+def bench_template_graph(task_name: str, seconds: float, events: bool) -> list[float]:
+    """The same batches through the launcher's default layout: the simulator node and the
+    executor node on one executor in one process (`mt_executor.composed`). env-steps/s."""
+    from mt_executor.executor_node import ExecutorNode
+    from mt_executor.tasks import make_task
+    task = make_task(task_name)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        sim = SimNode(context=context, parameter_overrides=[
+            Parameter('robot', value=task.robot), Parameter('num_envs', value=task.batch_size()),
+            Parameter('torque_limit', value=[float(v) for v in task.torque_limit])])
+        node = ExecutorNode(context=context, parameter_overrides=[
+            Parameter('task', value=task_name), Parameter('max_batches', value=-1),
+            Parameter('wait_for_policy', value=False)])
+        executor = make_ros_executor(context=context, events=events)
+        executor.add_node(sim)
+        executor.add_node(node)
+        states = lambda: node.diagnostics.counts['state']  # noqa: E731
+        try:
+            deadline = time.monotonic() + 20.0
+            while states() < 20:
+                if time.monotonic() > deadline:
+                    raise SystemExit('graph loop: the first batch did not start within 20 s')
+                executor.spin_once(timeout_sec=0.05)
+            return _rates(states, lambda: executor.spin_once(timeout_sec=0.05),
+                          task.batch_size(), seconds)
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--robot', default='pendulum2', choices=dyn.ROBOT_NAMES)
     parser.add_argument('--batch', type=int, nargs='+', default=[1, 51], help='batch sizes B')
     parser.add_argument('--seconds', type=float, default=3.0, help='[s] per measurement')
     parser.add_argument('--substeps', type=int, default=dyn.DEFAULT_SUBSTEPS)
+    parser.add_argument('--task', default='swingup2',
+                        help='task whose template batches the launcher\'s loop runs ('' : skip)')
     parser.add_argument('--executor', choices=('events', 'single'), default='events',
                         help='rclpy executor of the ROS loops (events falls back to single)')
     args = parser.parse_args(argv)
@@ -211,6 +276,16 @@ def main(argv=None) -> int:
         print(f'{batch:>4} {cells} {best[1] / best[0]:>5.2f} [{med[1] / med[0]:.2f}] '
               f'{best[2] / best[0]:>5.2f} [{med[2] / med[0]:.2f}]   core {1e6 * batch / best[0]:.0f} us/step',
               flush=True)
+    if args.task:
+        print(f'\nthe launcher\'s default loop on {args.task} (B = batch of the task, initial '
+              'policy): simulator + executor nodes in one process against the same cores '
+              'called directly')
+        core = bench_template_core(args.task, args.seconds)
+        graph = bench_template_graph(args.task, args.seconds, events)
+        best, med = (max(core), max(graph)), (float(np.median(core)), float(np.median(graph)))
+        print(f'{"":>4} {"cores":>18} {"graph":>18} {"graph/cores":>12}')
+        print(f'{"":>4} {best[0]:>9,.0f} [{med[0]:>6,.0f}] {best[1]:>9,.0f} [{med[1]:>6,.0f}] '
+              f'{best[1] / best[0]:>5.2f} [{med[1] / med[0]:.2f}]', flush=True)
     return 0
 
 

@@ -7,7 +7,8 @@ namespace NS):
 - subscribes ``/mt/effort_batch`` (mt_msgs/EffortBatch, reliable, depth 10);
 - service ``/mt/reset_envs`` (mt_msgs/ResetEnvs): set states, then push (N s);
 - publishes ``/joint_states`` (sensor_msgs/JointState, env ``joint_state_env``, names from
-  the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state;
+  the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state, each
+  while someone subscribes;
 - publishes ``/mt/markers`` (visualization_msgs/MarkerArray: the links of env
   ``joint_state_env`` in frame ``world``) at ``marker_rate`` Hz, only while subscribed;
 - publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) once a second.
@@ -235,15 +236,18 @@ class SimNode(Node):
         msg.fallen = sim.fallen.tolist()
         self.state_pub.publish(msg)
 
-        e = self._joint_state_env
-        joint = self._joint_msg
-        joint.header.stamp = stamp
-        joint.position = sim.state[e, :n].tolist()
-        joint.velocity = sim.state[e, n:].tolist()
-        joint.effort = sim.applied[e].tolist()
-        self.joint_pub.publish(joint)
-        self._clock_msg.clock = stamp
-        self.clock_pub.publish(self._clock_msg)
+        # the views for people and tools cost a conversion each: only when someone listens
+        if self.joint_pub.get_subscription_count():
+            e = self._joint_state_env
+            joint = self._joint_msg
+            joint.header.stamp = stamp
+            joint.position = sim.state[e, :n].tolist()
+            joint.velocity = sim.state[e, n:].tolist()
+            joint.effort = sim.applied[e].tolist()
+            self.joint_pub.publish(joint)
+        if self.clock_pub.get_subscription_count():
+            self._clock_msg.clock = stamp
+            self.clock_pub.publish(self._clock_msg)
         self._last_publish = time.monotonic()
 
     def _on_state_matched(self, status) -> None:
