@@ -146,7 +146,12 @@ def test_same_seed_same_trees():
     a = ExtraTreesKernel(n_trees=5, random_state=11).fit(Z, y).ensemble_.to_arrays()
     b = ExtraTreesKernel(n_trees=5, random_state=11).fit(Z, y).ensemble_.to_arrays()
     c = ExtraTreesKernel(n_trees=5, random_state=12).fit(Z, y).ensemble_.to_arrays()
+    threaded = ExtraTreesKernel(n_trees=5, random_state=11, threads=3).fit(Z, y)
     assert all(np.array_equal(a[k], b[k]) for k in a)
+    # threads change the time only: the same trees and the same leaves of every sample
+    assert all(np.array_equal(a[k], v) for k, v in threaded.ensemble_.to_arrays().items())
+    single = ExtraTreesKernel(n_trees=5, random_state=11).fit(Z, y)
+    assert (threaded.kernel_.gram() != single.kernel_.gram()).nnz == 0
     assert not all(np.array_equal(a[k], c[k]) for k in a if a[k].shape == c[k].shape) \
         or any(a[k].shape != c[k].shape for k in a)
 

@@ -271,7 +271,7 @@ class TemplateLAWER:
                                   self.config.max_neighbors).fit(self.support_)
         c = self.config
         est = ExtraTreesKernel(c.n_trees, c.k_splits, c.n_min, c.exact_k,
-                               random_state=self.rng_).fit(self.support_, y)
+                               random_state=self.rng_, threads=c.tree_threads).fit(self.support_, y)
         return est.kernel_
 
     def _set_kernel(self, kernel):

@@ -428,6 +428,8 @@ class ExtraTreesKernel:
         n_min: minimum sample size for splitting a node.
         exact_k: tile the input so that exactly K candidate splits are drawn per node.
         random_state: int, numpy Generator or None.
+        threads: threads growing and applying the trees (sklearn seeds every tree before it
+            hands them out, so the trees do not depend on it).
 
     Attributes (after ``fit``):
         ensemble_: :class:`TreeEnsemble`.
@@ -438,7 +440,8 @@ class ExtraTreesKernel:
     symmetric = True
 
     def __init__(self, n_trees: int = 80, k_splits: int = 20, n_min: int = 7,
-                 exact_k: bool = False, random_state=None):
+                 exact_k: bool = False, random_state=None, threads: int = 1):
+        self.threads = threads
         self.n_trees = n_trees
         self.k_splits = k_splits
         self.n_min = n_min
@@ -474,7 +477,8 @@ class ExtraTreesKernel:
         forest = ExtraTreesRegressor(
             n_estimators=int(self.n_trees), max_features=max_features,
             min_samples_split=int(self.n_min), min_samples_leaf=1, bootstrap=False,
-            random_state=int(rng.integers(2 ** 31 - 1)), n_jobs=None)
+            random_state=int(rng.integers(2 ** 31 - 1)),
+            n_jobs=None if int(self.threads) <= 1 else int(self.threads))
         forest.fit(X, y_fit)
         self.ensemble_ = TreeEnsemble.from_sklearn(forest, d, feature_map)
         leaves = forest.apply(X).astype(np.int64) + self.ensemble_.offsets[None, :]
