@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import zipfile
 
 import numpy as np
 
@@ -437,9 +438,13 @@ def write_policy_file(path, meta: dict, arrays: dict[str, np.ndarray], **info) -
     """Write a policy file (atomic: a crash never leaves half a file)."""
     path = pathlib.Path(path)
     tmp = path.with_name(path.name + '.tmp')
-    with open(tmp, 'wb') as f:
-        np.savez_compressed(f, __meta__=np.array(json.dumps({**meta, **{'_info': info}})),
-                            **arrays)
+    entries = {'__meta__': np.array(json.dumps({**meta, **{'_info': info}})), **arrays}
+    # an .npz as np.savez_compressed writes it, at the fastest deflate level: half the time
+    # of the default level for 10 % more bytes (the learner writes one every update)
+    with zipfile.ZipFile(tmp, 'w', compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        for name, value in entries.items():
+            with z.open(f'{name}.npy', 'w', force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
     tmp.replace(path)
 
 
