@@ -16,10 +16,11 @@ the wall time went:
 - balance2 succeeds when no push makes the greedy policy fall; its strategy per push is
   read off the greedy rollout: the largest hip angle |q2| and the hip's share of the summed
   |torque / torque limit| ("ankle" below 0.1 rad of hip motion, else "ankle-hip");
-- time: learning = the learner's update times (timing.jsonl); rollouts = the same batches
-  simulated by the pure cores in this process (mt_sim + mt_executor, no ROS), scaled to the
-  run's batches; messaging = the rest of the wall time (DDS, process start, waiting).
-  With ``--jobs`` above 1 the runs share the cores, so the times grow.
+- time, from the run's ``summary.json`` (``time_split``, measured by the nodes): learning =
+  the learner's updates; rollouts = the physics and the executor's pure core; messaging =
+  the rest of the launcher's wall time (DDS, process start, waiting). The runs use the
+  launcher's default layout (the simulator and the executor in one process). With
+  ``--jobs`` above 1 the runs share the cores, so the times grow.
 Run folders go to runs/bench-<time>/ with bench_tasks.json.
 """
 from __future__ import annotations
@@ -37,36 +38,11 @@ import _env
 
 _env.ensure()
 
-import numpy as np  # noqa: E402
-
 import _report  # noqa: E402
-from mt_executor.rollout import BatchRollout, InitialPolicy  # noqa: E402
-from mt_executor.tasks import make_task, task_parameters  # noqa: E402
-from mt_sim import dynamics  # noqa: E402
-from mt_sim.robots import robot_from_parameters  # noqa: E402
 
 ROOT = _env.ROOT
 DEFAULT = [('swingup1', s) for s in (0, 1, 2)] + [('swingup2', s) for s in (0, 1, 2)] + \
     [('balance2', 0)]
-
-
-def pure_batch_seconds(task_name: str, parameters: dict) -> float:
-    """Wall time of one batch of the initial policy, simulated without ROS."""
-    names = task_parameters(task_name)
-    task = make_task(task_name, **{k: v for k, v in parameters.items() if k in names})
-    model = robot_from_parameters(task.robot, {**parameters, 'torque_limit': task.torque_limit})
-    started = time.perf_counter()
-    rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
-                           np.random.default_rng(0))
-    request = rollout.reset_request()
-    x = dynamics.apply_push(model, np.hstack([request.position, request.velocity]),
-                            request.push)
-    applied = np.zeros((rollout.num_envs, task.num_joints))
-    n = task.num_joints
-    while not rollout.done:
-        u = rollout.act(x[:, :n], x[:, n:], dynamics.fallen(model, x), applied)
-        x, applied = dynamics.step(model, x, u, task.control_period)
-    return time.perf_counter() - started
 
 
 def strategy(data: dict, torque_limit) -> dict:
@@ -93,10 +69,7 @@ def run_one(spec: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str
     summary = json.loads((out / 'summary.json').read_text())
     evaluation = summary['final_evaluation']['conditions']
     rollouts = _report.read_rollouts(out)
-    learning = sum(json.loads(line)['update_s']
-                   for line in (out / 'timing.jsonl').read_text().splitlines())
-    batches = summary['iterations'] + 1  # + the final evaluation batch (greedy only: less)
-    rollout_s = pure_batch_seconds(task, summary['parameters']) * batches
+    split = summary['time_split']  # measured by the nodes themselves
     row = {'task': spec, 'seed': seed, 'flat': flat, 'iterations': summary['iterations'],
            'c2': summary['parameters'].get('c2'),
            'final_return': summary['final_greedy_return'],
@@ -104,8 +77,9 @@ def run_one(spec: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str
            'worst_last': summary[f'worst_of_last_{_report.LAST}'],
            'optimal_return': summary['optimal_return'],
            'fraction': summary['final_fraction_of_optimum'], 'wall_s': round(wall, 1),
-           'learning_s': round(learning, 1), 'rollouts_s': round(rollout_s, 1),
-           'messaging_s': round(wall - learning - rollout_s, 1), 'conditions': {}}
+           'learning_s': split['learning_s'],
+           'rollouts_s': round(split['simulation_s'] + split['templates_s'], 1),
+           'messaging_s': split['messaging_and_waiting_s'], 'conditions': {}}
     limits = summary['parameters']['torque_limit']
     for condition, info in evaluation.items():
         data = rollouts['' if len(evaluation) == 1 else condition]
