@@ -601,14 +601,20 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
-def main() -> int:
+def refusing_main(script: str, run, parse_args) -> int:
+    """``run(parse_args())``; a refused input (SystemExit with a message) becomes one line
+    ``SCRIPT: error: ...`` and exit status 2, as argparse does."""
     try:
         return run(parse_args())
     except SystemExit as stop:
-        if isinstance(stop.code, str):  # a refused input: one line, exit 2 (as argparse does)
-            print(f'run_graph.py: error: {stop.code}', file=sys.stderr)
+        if isinstance(stop.code, str):
+            print(f'{script}: error: {stop.code}', file=sys.stderr)
             return 2
         raise
+
+
+def main() -> int:
+    return refusing_main('run_graph.py', run, parse_args)
 
 
 if __name__ == '__main__':

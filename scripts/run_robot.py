@@ -181,13 +181,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main() -> int:
-    try:
-        return run(parse_args())
-    except SystemExit as stop:
-        if isinstance(stop.code, str):
-            print(f'run_robot.py: error: {stop.code}', file=sys.stderr)
-            return 2
-        raise
+    return run_graph.refusing_main('run_robot.py', run, parse_args)
 
 
 if __name__ == '__main__':
