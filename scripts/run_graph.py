@@ -10,6 +10,7 @@ nodes cleanly at the end or on Ctrl-C, and leaves a run folder (default runs/TAS
     params.yaml          the exact ROS 2 parameter file the nodes were started with
     policy/, data/       every published policy and the transition log (for --resume)
     logs/                one log file per node
+    bag/                 with --record: a rosbag2 bag (MCAP) of every topic of the graph
     *.png                learning curve, torque trajectory with template segments, angles
 
 First use sets everything up (see scripts/_env.py). `--help` lists the options.
@@ -47,6 +48,9 @@ NODES = {  # node name -> module with main()
     'mt_executor': 'mt_executor.executor_node',
     'mt_learner': 'mt_learner.learner_node',
 }
+RECORDER = 'mt_recorder'  #: the node of scripts/_record.py (--record)
+RECORDER_READY_TIMEOUT = 60.0  #: [s] for its subscriptions to exist before the others start
+RECORDER_MATCH_TIMEOUT = 30.0  #: [s] for it to be matched with a started node's publishers
 
 
 def tasks() -> list[str]:
@@ -76,6 +80,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='replay a saved policy (greedy, no learning)')
     parser.add_argument('--domain-id', type=int,
                         help='ROS_DOMAIN_ID for the nodes (default: the shell\'s, else 0)')
+    parser.add_argument('--record', action='store_true',
+                        help='record every topic of the graph into a rosbag2 bag (MCAP) in '
+                             'the run folder, RUN/bag (a resumed run: bag-2, ...)')
     args = parser.parse_args(argv)
     changes = (args.out, args.policy, args.set, args.flat, args.episodes, args.seed, args.kernel)
     if args.resume and any(changes):
@@ -219,10 +226,16 @@ class Graph:
         self.procs: dict[str, subprocess.Popen] = {}
         (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str) -> None:
+    def start(self, name: str, program: list[str] | None = None) -> None:
+        """Start node ``name``: its module of NODES with the run's parameter file, or
+        ``program`` (a command line that takes --ros-args, without parameters)."""
         log = open(self.run_dir / 'logs' / f'{name}.log', 'ab')
-        cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file',
-               str(self.params_file), '-r', f'__node:={name}']
+        if program is None:
+            program = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file',
+                       str(self.params_file)]
+        else:
+            program = [*program, '--ros-args']
+        cmd = [*program, '-r', f'__node:={name}']
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                             env=self.env, cwd=self.run_dir,
                                             preexec_fn=_die_with_parent)
@@ -245,25 +258,43 @@ class Graph:
                                                      for k, v in counts['rejected'].items()))
         return '; '.join(parts)
 
+    def wait_for_line(self, name: str, text: str, timeout: float) -> bool:
+        """Wait until node ``name`` logged ``text``; False if a node exited or the time ran
+        out first (at start-up any exit is a failure)."""
+        path = self.run_dir / 'logs' / f'{name}.log'
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and \
+                all(proc.poll() is None for proc in self.procs.values()):
+            if text in path.read_text(errors='replace'):
+                return True
+            time.sleep(0.1)
+        return False
+
     def log_tail(self, name: str, lines: int = 25) -> str:
         text = (self.run_dir / 'logs' / f'{name}.log').read_text(errors='replace')
         return '\n'.join(text.splitlines()[-lines:])
 
-    def stop(self, timeout: float = 10.0) -> None:
-        """SIGINT every node (rclpy shuts down cleanly), then escalate if one hangs."""
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            for proc in self.procs.values():
-                try:
-                    proc.wait(max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    proc.send_signal(sig)
-            deadline = time.monotonic() + 3.0
-        for proc in self.procs.values():
-            proc.wait()
+    def stop(self, timeout: float = 10.0, recorder_timeout: float = 30.0) -> None:
+        """SIGINT every node (rclpy shuts down cleanly), then escalate if one hangs. The
+        recorder stops last, once nothing else can publish (closing a large bag takes time)."""
+        _stop([p for name, p in self.procs.items() if name != RECORDER], timeout)
+        _stop([p for name, p in self.procs.items() if name == RECORDER], recorder_timeout)
+
+
+def _stop(procs: list[subprocess.Popen], timeout: float) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for proc in procs:
+            try:
+                proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.send_signal(sig)
+        deadline = time.monotonic() + 3.0
+    for proc in procs:
+        proc.wait()
 
 
 def lock_domain(domain: str):
@@ -380,6 +411,23 @@ def check_writable(run_dir: pathlib.Path) -> None:
                          'writable --out') from None
 
 
+def report_bag(bag: pathlib.Path, graph: Graph, reported: bool) -> int:
+    """One line on the recorded bag; 1 if the recorder did not close it (``reported``: its
+    failure was printed already)."""
+    metadata = bag / 'metadata.yaml'
+    if not metadata.exists():
+        if not reported:
+            print(f'error: the bag {bag} is incomplete (no metadata.yaml); last lines of the '
+                  f'recorder\'s log:\n{graph.log_tail(RECORDER, 5)}', file=sys.stderr)
+        return 1
+    info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
+    size = sum(p.stat().st_size for p in bag.rglob('*') if p.is_file())
+    print(f'bag: {bag} ({info["message_count"]} messages on '
+          f'{len(info["topics_with_message_count"])} topics, {size / 1e6:.1f} MB)',
+          file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     env = dict(os.environ)
     if args.domain_id is not None:
@@ -422,15 +470,34 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, terminated)
     graph = Graph(run_dir, params_file, env)
     names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
+    bag = None
+    if args.record:  # first, so that it misses nothing
+        import _bag
+        bag = _bag.bag_dir(run_dir)
+        names.insert(0, RECORDER)
     print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in ROS_DOMAIN_ID '
           f'{domain} (logs in {run_dir / "logs"}; inspect with ROS_DOMAIN_ID={domain} '
           f'python scripts/topics.py list, or ros2 topic list)', file=sys.stderr)
     started = time.monotonic()
     progress = Progress(iterations if not args.policy else 1)
     code = 0
+    failure = None
     try:
         for name in names:
+            if name == RECORDER:
+                graph.start(name, [sys.executable, str(ROOT / 'scripts' / '_record.py'),
+                                   str(bag), '--expect', *names[1:]])
+                graph.wait_for_line(name, _bag.READY_MARK, RECORDER_READY_TIMEOUT)
+                continue
             graph.start(name)
+            # the executor steps once the learner listens (or at once when replaying): by
+            # then the recorder is to be matched with the nodes started before
+            if bag is not None and not graph.wait_for_line(
+                    RECORDER, _bag.MATCHED_MARK + name, RECORDER_MATCH_TIMEOUT) \
+                    and not graph.failed():
+                print(f'warning: the recorder did not see {name}\'s publishers within '
+                      f'{RECORDER_MATCH_TIMEOUT:g} s; its first messages may be missing',
+                      file=sys.stderr)
         while True:
             failure = graph.failed()
             if failure:
@@ -459,6 +526,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         graph.stop()
     progress.close()
+    if bag is not None:
+        code = report_bag(bag, graph, reported=bool(failure) and failure[0] == RECORDER) or code
     refused = graph.refusals()
     if refused:
         print(f'refused messages: {refused} (details in {run_dir / "logs"})', file=sys.stderr)

@@ -35,3 +35,34 @@ DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
 #: one summary per episode
 EPISODE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
+
+#: every topic of the graph -> its message type, for tools that subscribe to all of them
+#: without discovery (the recorder of run_graph.py --record)
+TOPIC_TYPES = {
+    STATE_BATCH: 'mt_msgs/msg/StateBatch',
+    EFFORT_BATCH: 'mt_msgs/msg/EffortBatch',
+    JOINT_STATES: 'sensor_msgs/msg/JointState',
+    CLOCK: 'rosgraph_msgs/msg/Clock',
+    MARKERS: 'visualization_msgs/msg/MarkerArray',
+    TEMPLATES: 'mt_msgs/msg/TaskTemplates',
+    TRANSITIONS: 'mt_msgs/msg/Transition',
+    EPISODES: 'mt_msgs/msg/EpisodeSummary',
+    POLICY: 'mt_msgs/msg/Policy',
+    LEARNER_PROGRESS: 'mt_msgs/msg/LearnerProgress',
+    DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+}
+#: every topic -> the QoS its publishers offer (a subscriber needs a compatible one: reliable,
+#: and transient local on the latched topics to get their last message)
+TOPIC_QOS = {
+    STATE_BATCH: TICK_QOS,
+    EFFORT_BATCH: TICK_QOS,
+    JOINT_STATES: QoSProfile(depth=10),
+    CLOCK: QoSProfile(depth=1),
+    MARKERS: QoSProfile(depth=10),
+    TEMPLATES: LATCHED_QOS,
+    TRANSITIONS: DATA_QOS,
+    EPISODES: EPISODE_QOS,
+    POLICY: LATCHED_QOS,
+    LEARNER_PROGRESS: QoSProfile(depth=10),
+    DIAGNOSTICS: QoSProfile(depth=10),
+}
