@@ -34,6 +34,7 @@ _env.ensure()
 import yaml  # noqa: E402  (importable once the environment is set up)
 
 import _animate  # noqa: E402
+import _bag  # noqa: E402
 import _report  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
@@ -411,6 +412,19 @@ def check_writable(run_dir: pathlib.Path) -> None:
                          'writable --out') from None
 
 
+def wait_for_recorder(graph: Graph, nodes: list[str]) -> None:
+    """Wait until the recorder is matched with the publishers of ``nodes``. Called before the
+    last node starts: the graph steps once that one is up (the executor waits for the
+    learner; a replay, without learner, steps once the executor sees the simulator), and a
+    volatile message sent before the recorder is matched is not in the bag."""
+    for name in nodes:
+        if not graph.wait_for_line(RECORDER, _bag.MATCHED_MARK + name,
+                                   RECORDER_MATCH_TIMEOUT) and not graph.failed():
+            print(f'warning: the recorder did not see {name}\'s publishers within '
+                  f'{RECORDER_MATCH_TIMEOUT:g} s; its first messages may be missing',
+                  file=sys.stderr)
+
+
 def report_bag(bag: pathlib.Path, graph: Graph, reported: bool) -> int:
     """One line on the recorded bag; 1 if the recorder did not close it (``reported``: its
     failure was printed already)."""
@@ -472,7 +486,6 @@ def run(args: argparse.Namespace) -> int:
     names = ['mt_sim', 'mt_executor'] + ([] if args.policy else ['mt_learner'])
     bag = None
     if args.record:  # first, so that it misses nothing
-        import _bag
         bag = _bag.bag_dir(run_dir)
         names.insert(0, RECORDER)
     print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in ROS_DOMAIN_ID '
@@ -484,20 +497,16 @@ def run(args: argparse.Namespace) -> int:
     failure = None
     try:
         for name in names:
+            if graph.failed():
+                break  # reported below
             if name == RECORDER:
                 graph.start(name, [sys.executable, str(ROOT / 'scripts' / '_record.py'),
-                                   str(bag), '--expect', *names[1:]])
+                                   str(bag), '--expect', *names[1:-1]])
                 graph.wait_for_line(name, _bag.READY_MARK, RECORDER_READY_TIMEOUT)
                 continue
+            if bag is not None and name == names[-1]:
+                wait_for_recorder(graph, names[1:-1])
             graph.start(name)
-            # the executor steps once the learner listens (or at once when replaying): by
-            # then the recorder is to be matched with the nodes started before
-            if bag is not None and not graph.wait_for_line(
-                    RECORDER, _bag.MATCHED_MARK + name, RECORDER_MATCH_TIMEOUT) \
-                    and not graph.failed():
-                print(f'warning: the recorder did not see {name}\'s publishers within '
-                      f'{RECORDER_MATCH_TIMEOUT:g} s; its first messages may be missing',
-                      file=sys.stderr)
         while True:
             failure = graph.failed()
             if failure:
