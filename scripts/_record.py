@@ -44,8 +44,8 @@ from mt_sim.spin import make_ros_executor  # noqa: E402
 NODE_NAME = 'mt_recorder'
 #: the definitions of mt_msgs that the bag embeds (the ones colcon built the nodes' types from)
 MSG_DIR = _env.ROOT / 'ros_ws' / 'src' / 'mt_msgs' / 'msg'
-#: [-] queue of every subscription: a recorder that falls behind for a moment (2 cores shared
-#: by four processes) must not lose ticks; the publishers' own depth is as small as 1
+#: [-] queue of every subscription: when the recorder's callbacks lag behind for a moment (a
+#: chunk compressed, the cores shared), it holds what arrived meanwhile (publishers keep 1-10)
 RECORD_DEPTH = 1000
 #: [s] at most this long to take in the messages still queued after a stop request
 DRAIN_TIMEOUT = 5.0
@@ -85,8 +85,8 @@ class RecorderNode(Node):
             for topic, msgtype in topics.TOPIC_TYPES.items()}
 
     def matched_nodes(self) -> set[str]:
-        """Names of the nodes every publisher of which (on the recorded topics) is matched
-        with this recorder's subscription."""
+        """Names of the nodes whose publishers on the recorded topics are all matched with
+        this recorder's subscriptions."""
         known, unmatched = set(), set()
         for topic, subscription in self.subscriptions_by_topic.items():
             names = {info.node_name for info in self.get_publishers_info_by_topic(topic)}

@@ -155,6 +155,24 @@ def test_the_recorder_refuses_an_unwritable_bag_with_one_line(tmp_path):
         '[mt_recorder] error: cannot create the bag'), result.stderr[-2000:]
 
 
+def test_a_recorder_with_nothing_to_record_still_closes_a_valid_bag_on_ctrl_c(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(40 + (os.getpid() + 5) % 10))
+    proc = subprocess.Popen([sys.executable, str(ROOT / 'scripts' / '_record.py'),
+                             str(tmp_path / 'bag')], stderr=subprocess.PIPE, text=True,
+                            env=env)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / 'bag').exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err[-2000:]
+    info = bag_metadata(tmp_path / 'bag')
+    assert len(info['topics_with_message_count']) == len(topics.TOPIC_TYPES)
+    assert info['message_count'] <= 1, 'at most its own /diagnostics'
+    assert 'closed' in err.strip().splitlines()[-1]
+
+
 # --- the node in process ----------------------------------------------------------------
 
 def spin_until(executor, condition, timeout=10.0):
