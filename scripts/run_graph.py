@@ -11,6 +11,7 @@ nodes cleanly at the end or on Ctrl-C, and leaves a run folder (default runs/TAS
                          (--namespace NS: logs/params-in-namespace.yaml, its sections /NS/...)
     policy/, data/       every published policy and the transition log (for --resume)
     logs/                one log file per node
+    bag/                 with --record: a rosbag2 bag (MCAP) of every topic of the graph
     *.png                learning curve, torque trajectory with template segments, angles
 
 First use sets everything up (see scripts/_env.py). `--help` lists the options.
@@ -35,6 +36,7 @@ _env.ensure()
 import yaml  # noqa: E402  (importable once the environment is set up)
 
 import _animate  # noqa: E402
+import _bag  # noqa: E402
 import _report  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
@@ -56,6 +58,9 @@ NODES = {  # process name -> module with main() (a node, or the composed pair)
     COMPOSED: 'mt_executor.composed',  # the two above in one process (the default)
     'mt_learner': 'mt_learner.learner_node',
 }
+RECORDER = 'mt_recorder'  #: the node of scripts/_record.py (--record)
+RECORDER_READY_TIMEOUT = 60.0  #: [s] for its subscriptions to exist before the others start
+RECORDER_MATCH_TIMEOUT = 30.0  #: [s] for it to be matched with a started node's publishers
 
 
 def tasks() -> list[str]:
@@ -92,6 +97,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='ROS namespace of the nodes and their topics (/NS/mt/...), so that '
                              'graphs in other namespaces can share the ROS domain '
                              '(default: none; --resume: the run\'s)')
+    parser.add_argument('--record', action='store_true',
+                        help='record every topic of the graph into a rosbag2 bag (MCAP) in '
+                             'the run folder, RUN/bag (a resumed run: bag-2, ...)')
     args = parser.parse_args(argv)
     changes = (args.out, args.policy, args.set, args.flat, args.episodes, args.seed, args.kernel)
     if args.resume and any(changes):
@@ -297,10 +305,16 @@ class Graph:
         self.procs: dict[str, subprocess.Popen] = {}
         (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str) -> None:
+    def start(self, name: str, program: list[str] | None = None) -> None:
+        """Start node ``name``: its module of NODES with the run's parameter file, or
+        ``program`` (a command line that takes --ros-args, without parameters)."""
         log = open(self.run_dir / 'logs' / f'{name}.log', 'ab')
-        cmd = [sys.executable, '-m', self.nodes[name], '--ros-args', '--params-file',
-               str(self.params_file)]
+        if program is None:
+            program = [sys.executable, '-m', self.nodes[name], '--ros-args', '--params-file',
+                       str(self.params_file)]
+        else:
+            program = [*program, '--ros-args']
+        cmd = list(program)
         if '+' not in name:  # a remap of __node would rename every node of a composed process
             cmd += ['-r', f'__node:={name}']
         if self.namespace:
@@ -346,25 +360,43 @@ class Graph:
             v for k, v in split.items() if k != 'wall_s'), 2)
         return split
 
+    def wait_for_line(self, name: str, text: str, timeout: float) -> bool:
+        """Wait until node ``name`` logged ``text``; False if a node exited or the time ran
+        out first (at start-up any exit is a failure)."""
+        path = self.run_dir / 'logs' / f'{name}.log'
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and \
+                all(proc.poll() is None for proc in self.procs.values()):
+            if text in path.read_text(errors='replace'):
+                return True
+            time.sleep(0.1)
+        return False
+
     def log_tail(self, name: str, lines: int = 25) -> str:
         text = (self.run_dir / 'logs' / f'{name}.log').read_text(errors='replace')
         return '\n'.join(text.splitlines()[-lines:])
 
-    def stop(self, timeout: float = 10.0) -> None:
-        """SIGINT every node (rclpy shuts down cleanly), then escalate if one hangs."""
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            for proc in self.procs.values():
-                try:
-                    proc.wait(max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    proc.send_signal(sig)
-            deadline = time.monotonic() + 3.0
-        for proc in self.procs.values():
-            proc.wait()
+    def stop(self, timeout: float = 10.0, recorder_timeout: float = 30.0) -> None:
+        """SIGINT every node (rclpy shuts down cleanly), then escalate if one hangs. The
+        recorder stops last, once nothing else can publish (closing a large bag takes time)."""
+        _stop([p for name, p in self.procs.items() if name != RECORDER], timeout)
+        _stop([p for name, p in self.procs.items() if name == RECORDER], recorder_timeout)
+
+
+def _stop(procs: list[subprocess.Popen], timeout: float) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for proc in procs:
+            try:
+                proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.send_signal(sig)
+        deadline = time.monotonic() + 3.0
+    for proc in procs:
+        proc.wait()
 
 
 def _where(domain: str, namespace: str) -> str:
@@ -493,6 +525,36 @@ def check_writable(run_dir: pathlib.Path) -> None:
                          'writable --out') from None
 
 
+def wait_for_recorder(graph: Graph, nodes: list[str]) -> None:
+    """Wait until the recorder is matched with the publishers of ``nodes``. Called before the
+    last node starts: the graph steps once that one is up (the executor waits for the
+    learner; a replay, without learner, steps once the executor sees the simulator), and a
+    volatile message sent before the recorder is matched is not in the bag."""
+    for name in nodes:
+        if not graph.wait_for_line(RECORDER, _bag.MATCHED_MARK + name,
+                                   RECORDER_MATCH_TIMEOUT) and not graph.failed():
+            print(f'warning: the recorder did not see {name}\'s publishers within '
+                  f'{RECORDER_MATCH_TIMEOUT:g} s; its first messages may be missing',
+                  file=sys.stderr)
+
+
+def report_bag(bag: pathlib.Path, graph: Graph, reported: bool) -> int:
+    """One line on the recorded bag; 1 if the recorder did not close it (``reported``: its
+    failure was printed already)."""
+    metadata = bag / 'metadata.yaml'
+    if not metadata.exists():
+        if not reported:
+            print(f'error: the bag {bag} is incomplete (no metadata.yaml); last lines of the '
+                  f'recorder\'s log:\n{graph.log_tail(RECORDER, 5)}', file=sys.stderr)
+        return 1
+    info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
+    size = sum(p.stat().st_size for p in bag.rglob('*') if p.is_file())
+    print(f'bag: {bag} ({info["message_count"]} messages on '
+          f'{len(info["topics_with_message_count"])} topics, {size / 1e6:.1f} MB)',
+          file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     env = dict(os.environ)
     if args.domain_id is not None:
@@ -542,6 +604,10 @@ def run(args: argparse.Namespace) -> int:
     pair = ['mt_sim', 'mt_executor'] if args.separate else [COMPOSED]
     graph = Graph(run_dir, node_params_file, env, namespace, finisher=pair[-1])
     names = pair + ([] if args.policy else ['mt_learner'])
+    bag = None
+    if args.record:  # first, so that it misses nothing
+        bag = _bag.bag_dir(run_dir)
+        names.insert(0, RECORDER)
     inspect = f' --namespace {namespace[1:]}' if namespace else ''
     print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in '
           f'{_where(domain, namespace)} (logs in {run_dir / "logs"}; inspect with '
@@ -550,8 +616,20 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     progress = Progress(iterations if not args.policy else 1)
     code = 0
+    failure = None
     try:
         for name in names:
+            if graph.failed():
+                break  # reported below
+            # the nodes in the processes before the last (a composed one holds two)
+            before_last = [node for process in names[1:-1] for node in process.split('+')]
+            if name == RECORDER:
+                graph.start(name, [sys.executable, str(ROOT / 'scripts' / '_record.py'),
+                                   str(bag), '--expect', *before_last])
+                graph.wait_for_line(name, _bag.READY_MARK, RECORDER_READY_TIMEOUT)
+                continue
+            if bag is not None and name == names[-1]:
+                wait_for_recorder(graph, before_last)
             graph.start(name)
         while True:
             failure = graph.failed()
@@ -581,6 +659,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         graph.stop()
     progress.close()
+    if bag is not None:
+        code = report_bag(bag, graph, reported=bool(failure) and failure[0] == RECORDER) or code
     refused = graph.refusals()
     if refused:
         print(f'refused messages: {refused} (details in {run_dir / "logs"})', file=sys.stderr)
