@@ -63,9 +63,23 @@ def subscription_qos(offered: QoSProfile) -> QoSProfile:
                       reliability=offered.reliability, durability=offered.durability)
 
 
-def bag_topics() -> dict:
-    """{topic: (message type, offered QoS as the bag records it)} of every topic of the graph."""
-    return {topic: (msgtype, _bag.offered_qos(topics.TOPIC_QOS[topic]))
+def resolved(topic: str, namespace: str = '/') -> str:
+    """The name a relative topic has in ``namespace``: what the bag records (/a/mt/...)."""
+    return f'{namespace.rstrip("/")}/{topic}'
+
+
+def namespace_of(argv: list[str]) -> str:
+    """The node namespace a command line gives (``-r __ns:=/a``), '/' if none."""
+    for arg in argv:
+        if arg.startswith('__ns:='):
+            return '/' + arg.split(':=', 1)[1].strip('/')
+    return '/'
+
+
+def bag_topics(namespace: str = '/') -> dict:
+    """{resolved topic: (message type, offered QoS as the bag records it)} of every topic of
+    the graph in ``namespace``."""
+    return {resolved(topic, namespace): (msgtype, _bag.offered_qos(topics.TOPIC_QOS[topic]))
             for topic, msgtype in topics.TOPIC_TYPES.items()}
 
 
@@ -96,13 +110,15 @@ class RecorderNode(Node):
         return known - unmatched
 
     def _writer_of(self, topic: str):
+        name = self.resolve_topic_name(topic)  # as bag_topics named it: /NS/mt/...
+
         def on_message(data: bytes) -> None:
             if self.error is not None:
                 return
             # the receive time, as rosbag2 stamps; taken here because the EventsExecutor of
             # the Jazzy wheels fails on callbacks that ask for the message info
             try:
-                self.bag.write(topic, time.time_ns(), data)
+                self.bag.write(name, time.time_ns(), data)
             except _bag.BagError as error:
                 self.error = str(error)
                 return
@@ -142,7 +158,7 @@ def main() -> int:
     try:
         try:
             typestore = _bag.make_typestore(MSG_DIR)
-            bag = _bag.Bag(args.bag.resolve(), typestore, bag_topics())
+            bag = _bag.Bag(args.bag.resolve(), typestore, bag_topics(namespace_of(sys.argv)))
         except _bag.BagError as error:
             print(f'[{NODE_NAME}] error: {error}', file=sys.stderr, flush=True)
             return 1

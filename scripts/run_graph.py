@@ -601,7 +601,10 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, terminated)
-    pair = ['mt_sim', 'mt_executor'] if args.separate else [COMPOSED]
+    # a recorded replay starts the simulator first: the executor steps as soon as it sees the
+    # simulator, and the recorder must see both before (a learning run waits for the learner)
+    separate = args.separate or (args.record and args.policy is not None)
+    pair = ['mt_sim', 'mt_executor'] if separate else [COMPOSED]
     graph = Graph(run_dir, node_params_file, env, namespace, finisher=pair[-1])
     names = pair + ([] if args.policy else ['mt_learner'])
     bag = None

@@ -211,12 +211,12 @@ def test_the_recorder_node_writes_raw_messages_and_gets_the_latched_one(context,
         recorder.destroy_node()
         source.destroy_node()
     messages, summary = read_bag(tmp_path / 'bag')
-    assert [m.decision_index for m in messages[topics.TRANSITIONS]] == [0, 1, 2]
-    assert messages[topics.TRANSITIONS][2].reward == -1.0
-    assert messages[topics.TEMPLATES][0].templates[0].name == 'm0'
-    assert channel_counts(summary)[topics.STATE_BATCH] == 0, 'every topic is in the bag'
+    assert [m.decision_index for m in messages['/' + topics.TRANSITIONS]] == [0, 1, 2]
+    assert messages['/' + topics.TRANSITIONS][2].reward == -1.0
+    assert messages['/' + topics.TEMPLATES][0].templates[0].name == 'm0'
+    assert channel_counts(summary)['/' + topics.STATE_BATCH] == 0, 'every topic is in the bag'
     assert {t['topic_metadata']['name'] for t in bag_metadata(tmp_path / 'bag')[
-        'topics_with_message_count']} == set(topics.TOPIC_TYPES)
+        'topics_with_message_count']} == {'/' + t for t in topics.TOPIC_TYPES}
 
 
 def test_a_write_failure_stops_the_recording_and_is_kept(context, tmp_path):
@@ -279,14 +279,15 @@ def test_the_bag_holds_every_topic_with_metadata_counts_and_qos(recorded_run):
     info = bag_metadata(out / 'bag')
     assert info['version'] == _bag.BAG_VERSION and info['storage_identifier'] == 'mcap'
     listed = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
-    assert set(listed) == set(topics.TOPIC_TYPES)
+    # the names as they resolve: /mt/state_batch, ... (this graph has no namespace)
+    assert set(listed) == {'/' + t for t in topics.TOPIC_TYPES}
     counts = channel_counts(summary)
     for topic, entry in listed.items():
-        assert entry['topic_metadata']['type'] == topics.TOPIC_TYPES[topic]
+        assert entry['topic_metadata']['type'] == topics.TOPIC_TYPES[topic[1:]]
         assert entry['message_count'] == counts[topic] == len(messages.get(topic, [])), topic
         assert entry['topic_metadata']['type_description_hash'].startswith('RIHS01_')
     assert info['message_count'] == sum(counts.values())
-    policy_qos = listed[topics.POLICY]['topic_metadata']['offered_qos_profiles'][0]
+    policy_qos = listed['/' + topics.POLICY]['topic_metadata']['offered_qos_profiles'][0]
     assert policy_qos['durability'] == 'transient_local' and policy_qos['reliability'] == 'reliable'
     # every schema is a ros2msg definition a reader without this project can parse
     assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
@@ -297,7 +298,7 @@ def test_the_learning_data_in_the_bag_is_what_the_learner_logged(recorded_run):
     out, _, messages, _ = recorded_run
     logged = jsonl(out / 'data' / 'transitions.jsonl')
     episodes = jsonl(out / 'data' / 'episodes.jsonl')
-    recorded = messages[topics.TRANSITIONS]
+    recorded = messages['/' + topics.TRANSITIONS]
     assert len(recorded) == len(logged) > 0
     key = lambda t: (t['episode_id'], t['decision_index'])  # noqa: E731
     by_key = {key(t): t for t in logged}
@@ -305,32 +306,32 @@ def test_the_learning_data_in_the_bag_is_what_the_learner_logged(recorded_run):
         row = by_key[(msg.episode_id, msg.decision_index)]
         assert (msg.template_id, msg.reward, list(msg.params)) == \
             (row['template_id'], row['reward'], row['params'])
-    assert len(messages[topics.EPISODES]) == len(episodes) == 2 * (3 + 1)
-    assert sorted(m.episode_id for m in messages[topics.EPISODES]) == \
+    assert len(messages['/' + topics.EPISODES]) == len(episodes) == 2 * (3 + 1)
+    assert sorted(m.episode_id for m in messages['/' + topics.EPISODES]) == \
         sorted(e['episode_id'] for e in episodes)
-    assert [m.version for m in messages[topics.POLICY]] == [1, 2]
-    assert {m.task for m in messages[topics.POLICY]} == {'swingup1'}
-    assert [m.iteration for m in messages[topics.LEARNER_PROGRESS]] == [1, 2]
-    (templates,) = messages[topics.TEMPLATES]
+    assert [m.version for m in messages['/' + topics.POLICY]] == [1, 2]
+    assert {m.task for m in messages['/' + topics.POLICY]} == {'swingup1'}
+    assert [m.iteration for m in messages['/' + topics.LEARNER_PROGRESS]] == [1, 2]
+    (templates,) = messages['/' + topics.TEMPLATES]
     assert templates.task == 'swingup1' and len(templates.templates) == 6
 
 
 def test_the_tick_topics_decode_with_the_run_s_sizes_from_the_first_step(recorded_run):
     _, _, messages, _ = recorded_run
-    states = messages[topics.STATE_BATCH]
+    states = messages['/' + topics.STATE_BATCH]
     assert all(s.num_envs == 4 and len(s.position) == 4 for s in states)
     # the launcher waited for the recorder to be matched before the graph began stepping
     assert min(s.step for s in states) == 0
-    assert all(e.num_envs == 4 and len(e.effort) == 4 for e in messages[topics.EFFORT_BATCH])
-    joints = messages[topics.JOINT_STATES]
+    assert all(e.num_envs == 4 and len(e.effort) == 4 for e in messages['/' + topics.EFFORT_BATCH])
+    joints = messages['/' + topics.JOINT_STATES]
     assert all(list(j.name) == ['joint1'] and len(j.position) == 1 for j in joints)
-    clock = [c.clock.sec * 10 ** 9 + c.clock.nanosec for c in messages[topics.CLOCK]]
+    clock = [c.clock.sec * 10 ** 9 + c.clock.nanosec for c in messages['/' + topics.CLOCK]]
     assert clock == sorted(clock) and clock[-1] > 0, 'simulated time never runs backwards'
     last = states[-1].header.stamp
     assert clock[-1] == last.sec * 10 ** 9 + last.nanosec
-    assert messages[topics.MARKERS][0].markers[0].header.frame_id == 'world'
+    assert messages['/' + topics.MARKERS][0].markers[0].header.frame_id == 'world'
     # the recorder is a node of the graph: its own counts are on /diagnostics
-    names = {status.name for d in messages[topics.DIAGNOSTICS] for status in d.status}
+    names = {status.name for d in messages['/' + topics.DIAGNOSTICS] for status in d.status}
     assert {'/mt_recorder', '/mt_sim', '/mt_executor', '/mt_learner'} <= names
 
 
@@ -339,7 +340,7 @@ def test_rosbags_opens_the_bag_too(recorded_run):
     out, _, messages, _ = recorded_run
     with Reader(out / 'bag') as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    assert counts[topics.TRANSITIONS] == len(messages[topics.TRANSITIONS])
+    assert counts['/' + topics.TRANSITIONS] == len(messages['/' + topics.TRANSITIONS])
 
 
 def test_a_replay_is_recorded_without_a_learner(recorded_run, tmp_path):
@@ -351,11 +352,11 @@ def test_a_replay_is_recorded_without_a_learner(recorded_run, tmp_path):
     counts = channel_counts(summary)
     # a replay is an evaluation: no learner, and no learning data is published
     for topic in (topics.POLICY, topics.LEARNER_PROGRESS, topics.TRANSITIONS, topics.EPISODES):
-        assert counts[topic] == 0, topic
+        assert counts['/' + topic] == 0, topic
     rollout = (tmp_path / 'replay' / 'greedy_rollout.csv').read_text().splitlines()[1:]
-    steps = {s.step for s in messages[topics.STATE_BATCH]}
+    steps = {s.step for s in messages['/' + topics.STATE_BATCH]}
     assert len(steps) >= len(rollout) > 100, 'every tick of the replayed episode'
-    assert counts[topics.JOINT_STATES] >= len(rollout)
+    assert counts['/' + topics.JOINT_STATES] >= len(rollout)
 
 
 def test_ctrl_c_closes_the_bag(tmp_path):
@@ -375,4 +376,13 @@ def test_ctrl_c_closes_the_bag(tmp_path):
     info = bag_metadata(out / 'bag')
     messages, summary = read_bag(out / 'bag')
     assert info['message_count'] == sum(channel_counts(summary).values()) > 0
-    assert len(messages[topics.POLICY]) >= 1
+    assert len(messages['/' + topics.POLICY]) >= 1
+
+
+def test_a_namespaced_graph_is_recorded_under_its_resolved_names():
+    import _record
+    assert _record.namespace_of(['x', '--ros-args', '-r', '__ns:=/a', '-r', '__node:=r']) == '/a'
+    assert _record.namespace_of(['x', '--ros-args']) == '/'
+    names = set(_record.bag_topics('/a'))
+    assert '/a/mt/state_batch' in names and '/a/joint_states' in names
+    assert len(names) == len(topics.TOPIC_TYPES)
