@@ -601,6 +601,9 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, terminated)
+    # SIGINT too, explicitly: a shell starts background jobs with SIGINT ignored, and Python
+    # then installs no KeyboardInterrupt handler (a job scheduler's or a test's SIGINT counts)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     # a recorded replay starts the simulator first: the executor steps as soon as it sees the
     # simulator, and the recorder must see both before (a learning run waits for the learner)
     separate = args.separate or (args.record and args.policy is not None)
