@@ -140,6 +140,21 @@ def test_known_rows_reuse_leaves(small_tree):
     np.testing.assert_array_equal(warm.support_leaves, est.ensemble_.apply(mixed))
 
 
+def test_the_lean_forest_grows_exactly_sklearns_trees():
+    from sklearn.ensemble import ExtraTreesRegressor
+    from mt_learner.kernels.tree import _lean_forest_class
+    rng = np.random.default_rng(4)
+    X, y = rng.normal(size=(500, 3)), rng.normal(size=500)
+    settings = dict(n_estimators=12, max_features=3, min_samples_split=7, bootstrap=False,
+                    random_state=123)
+    stock = ExtraTreesRegressor(**settings).fit(X, y)
+    lean = _lean_forest_class()(**settings).fit(X, y)
+    np.testing.assert_array_equal(stock.apply(X), lean.apply(X))
+    for a, b in zip(stock.estimators_, lean.estimators_):
+        assert a.random_state == b.random_state
+        np.testing.assert_array_equal(a.tree_.threshold, b.tree_.threshold)
+
+
 def test_same_seed_same_trees():
     rng = np.random.default_rng(6)
     Z, y = rng.normal(size=(200, 2)), rng.normal(size=200)

@@ -419,6 +419,31 @@ class TreeKernel:
         return self._gram
 
 
+def _lean_forest_class():
+    """sklearn's ExtraTreesRegressor, with every tree copied from one prototype instead of
+    cloned: a clone re-reads and re-validates every parameter (about 0.7 ms a tree, 80 trees a
+    fit, a tenth of an update). The copy is the same unfitted tree, seeded with the same draw
+    from the forest's random state, so the trees are identical (tests/test_kernels.py)."""
+    import copy
+
+    from sklearn.ensemble import ExtraTreesRegressor
+    from sklearn.utils import check_random_state
+
+    class LeanExtraTreesRegressor(ExtraTreesRegressor):
+        def _make_estimator(self, append=True, random_state=None):
+            if getattr(self, '_prototype', None) is None:
+                self._prototype = super()._make_estimator(append=False)
+            tree = copy.copy(self._prototype)
+            if random_state is not None:  # the one draw sklearn's _set_random_states makes
+                tree.random_state = check_random_state(random_state).randint(
+                    np.iinfo(np.int32).max)
+            if append:
+                self.estimators_.append(tree)
+            return tree
+
+    return LeanExtraTreesRegressor
+
+
 class ExtraTreesKernel:
     """Estimator: fit Extra-Trees from scaled states to V and expose the Eq. 5 kernel.
 
@@ -450,7 +475,7 @@ class ExtraTreesKernel:
 
     def fit(self, Z, y) -> 'ExtraTreesKernel':
         """Grow the trees on scaled states ``Z`` (N, d) with targets ``y`` (N,) (= V(s_i))."""
-        from sklearn.ensemble import ExtraTreesRegressor  # learner-only dependency
+        ExtraTreesRegressor = _lean_forest_class()  # learner-only dependency
 
         Z = np.asarray(Z, dtype=float)
         y = np.asarray(y, dtype=float)
