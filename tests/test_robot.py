@@ -134,7 +134,10 @@ def test_robot_node_swings_the_free_running_simulator_through_the_ros2_control_c
         Parameter('mode', value='free_running'),
         Parameter('torque_limit', value=[float(v) for v in task.torque_limit]),
         Parameter('command_topic', value='effort_controller/commands')])
-    robot = robot_node(context, tmp_path, reset_service='/mt/reset_envs')
+    # the contract is under test, not the watchdog (below): a busy machine can stall this
+    # process, simulator timer and all, for longer than 5 control periods
+    robot = robot_node(context, tmp_path, reset_service='/mt/reset_envs',
+                       state_timeout_ticks=50)
     executor = SingleThreadedExecutor(context=context)
     for node in (sim, robot):
         executor.add_node(node)
