@@ -555,11 +555,16 @@ def report_bag(bag: pathlib.Path, graph: Graph, reported: bool) -> int:
     return 0
 
 
-def run(args: argparse.Namespace) -> int:
+def ros_environment(domain_id: int | None) -> tuple[dict, str]:
+    """(the nodes' environment, their ROS domain): ``--domain-id`` or the shell's, else 0."""
     env = dict(os.environ)
-    if args.domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(args.domain_id)
-    domain = env.get('ROS_DOMAIN_ID', '0')
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return env, env.get('ROS_DOMAIN_ID', '0')
+
+
+def run(args: argparse.Namespace) -> int:
+    env, domain = ros_environment(args.domain_id)
     namespace = run_namespace(args)
     lock = lock_domain(domain, namespace)  # noqa: F841 -- held until the launcher exits
     running = nodes_already_running(domain, namespace)
@@ -624,11 +629,11 @@ def run(args: argparse.Namespace) -> int:
     code = 0
     failure = None
     try:
+        # the nodes in the processes between the recorder and the last (a composed one holds two)
+        before_last = [node for process in names[1:-1] for node in process.split('+')]
         for name in names:
             if graph.failed():
                 break  # reported below
-            # the nodes in the processes before the last (a composed one holds two)
-            before_last = [node for process in names[1:-1] for node in process.split('+')]
             if name == RECORDER:
                 graph.start(name, [sys.executable, str(ROOT / 'scripts' / '_record.py'),
                                    str(bag), '--expect', *before_last])

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import signal
 import sys
@@ -128,10 +127,7 @@ def build_parameters(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    env = dict(os.environ)
-    if args.domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(args.domain_id)
-    domain = env.get('ROS_DOMAIN_ID', '0')
+    env, domain = run_graph.ros_environment(args.domain_id)
     params = build_parameters(args)
     lock = None if args.no_sim else run_graph.lock_domain(domain)  # noqa: F841 -- held
     run_dir = args.out or run_graph.ROOT / 'runs' / f'robot-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'

@@ -1,7 +1,9 @@
 """The ros2_control robot mode: the pure core (`mt_executor.robot_loop`) and the robot node
 against the free-running simulator, in process (one Context, one executor, bounded waits)."""
 import json
+import pathlib
 import re
+import sys
 import time
 
 import numpy as np
@@ -23,25 +25,21 @@ from mt_sim.batch import BatchSim
 from mt_sim.robots import make_robot
 from mt_sim.sim_node import SimNode
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'scripts'))
 TIMEOUT = 20.0  #: [s] cap of every wait
 SHORT = dict(balance_duration=0.5)  #: swingup1 episodes of about 2 s of real time
 
 
 def lockstep_return(task, policy, condition=None):
-    """The same greedy episode in lockstep: the answer the real-time loop should give."""
+    """The same greedy episode in lockstep (`_pure_loop.collect`, the graph's cores called
+    directly): the answer the real-time loop should give."""
+    from _pure_loop import collect
     condition = condition or next(iter(task.conditions))
     rollout = BatchRollout(task, policy, [EpisodeSpec(condition, True)],
                            batch_rng(0, 0, evaluation=True))
     sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)), 1,
                    task.control_period, 4)
-    req = rollout.reset_request()
-    sim.reset((), req.position.ravel(), req.velocity.ravel(), req.push if req.push.any() else ())
-    while True:
-        u = rollout.act(sim.state[:, :1 * task.num_joints], sim.state[:, task.num_joints:],
-                        sim.fallen, sim.applied)
-        if rollout.done:
-            return rollout.pop_episodes()[0]
-        sim.advance(u)
+    return collect(sim, rollout).pop_episodes()[0]
 
 
 # --- the pure core ------------------------------------------------------------------------

@@ -107,7 +107,6 @@ class RobotEpisode:
         self.lower = None if joint_lower is None else np.asarray(joint_lower, dtype=float)
         self.upper = None if joint_upper is None else np.asarray(joint_upper, dtype=float)
         self.fault_reason: str | None = None
-        self.transitions: list = []
         self.episode = None
         self.trajectory: GreedyTrajectory | None = None
         self.last_state: tuple | None = None
@@ -133,7 +132,7 @@ class RobotEpisode:
         self.last_state = (q.tolist(), dq.tolist())
         u = self.rollout.act(q[None], dq[None], np.array([fallen]),
                              None if applied is None else np.asarray(applied, float)[None])
-        self.transitions += self.rollout.pop_transitions()
+        self.rollout.pop_transitions()  # nothing is learned on the robot
         episodes = self.rollout.pop_episodes()
         if episodes:
             self.episode = episodes[0]

@@ -68,15 +68,3 @@ def read_exit_lines(log_text: str) -> dict[str, dict]:
             except json.JSONDecodeError:
                 pass
     return found
-
-
-def read_exit_line(log_text: str) -> dict | None:
-    """The last exit line's {'counts', 'rejected'} in a node's log, or None."""
-    for line in reversed(log_text.splitlines()):
-        head, _, rest = line.partition('] ' + EXIT_MARK)
-        if rest and head.startswith('['):
-            try:
-                return json.loads(rest)
-            except json.JSONDecodeError:
-                return None
-    return None
