@@ -133,6 +133,7 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
     one message of the other graph was taken. A third graph in /a is refused meanwhile.
     /a runs the simulator and the executor in a process each, /b (the default) in one: the
     ROS graph shows the same nodes either way, and the data are the same cores' data."""
+    import threading
     import time
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 19) % 100))
     def expected(ns):
@@ -145,6 +146,16 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
          '2', '--seed', '1', '--namespace', ns, '--out', str(tmp_path / ns), *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
         for ns, extra in runs.items()}
+    nodes = {ns: set() for ns in runs}  # what the ROS graph showed of each, while it ran
+
+    def watch_graph():  # from the start, so that a short run cannot end unseen
+        while any(procs[ns].poll() is None and not nodes[ns] >= expected(ns) for ns in runs):
+            seen = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'topics.py'), 'nodes'],
+                                  capture_output=True, text=True, timeout=60, env=env).stdout
+            for ns in runs:
+                nodes[ns] |= {name for name in seen.split() if name.startswith(f'/{ns}/')}
+    watcher = threading.Thread(target=watch_graph)
+    watcher.start()
     try:
         deadline = time.monotonic() + 60
         while not (tmp_path / 'a' / 'params.yaml').exists() and time.monotonic() < deadline:
@@ -154,17 +165,11 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
                                 '--namespace', 'a', '--out', str(tmp_path / 'c')],
                                capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
         a_was_running = procs['a'].poll() is None
-        nodes = {ns: set() for ns in runs}  # what the ROS graph showed of each, while it ran
-        while any(procs[ns].poll() is None and not nodes[ns] >= expected(ns) for ns in runs):
-            for ns in runs:
-                nodes[ns] |= set(subprocess.run(
-                    [sys.executable, str(ROOT / 'scripts' / 'topics.py'), 'nodes',
-                     '--namespace', ns], capture_output=True, text=True, timeout=60,
-                    env=env).stdout.split())
         results = {ns: p.communicate(timeout=240) for ns, p in procs.items()}
     finally:
         for p in procs.values():
             p.kill()
+        watcher.join()
     assert a_was_running and third.returncode == 2, third.stderr[-2000:]
     assert 'under namespace /a' in third.stderr and not (tmp_path / 'c').exists()
     for ns in runs:  # composed or not, the ros2 CLI sees the three nodes
