@@ -98,6 +98,51 @@ def test_swingup2_parameter_counts_follow_the_paper():
                                1 / np.sqrt([6.36, 2.38, 3.18, 1.06]))
 
 
+def _slow_period_hanging(task):
+    """[s] period of the slow mode of the robot linearised hanging at rest."""
+    from mt_sim import dynamics
+    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
+    q0 = np.array([[np.pi, 0.0]])
+    M = np.asarray(dynamics.mass_matrix(model, q0)).reshape(2, 2)
+    eps, zero = 1e-6, np.zeros((1, 2))
+    K = np.column_stack([
+        (np.asarray(dynamics.bias_forces(model, q0 + eps * e, zero)).ravel()
+         - np.asarray(dynamics.bias_forces(model, q0 - eps * e, zero)).ravel()) / (2 * eps)
+        for e in np.eye(2)])
+    omega2 = np.linalg.eigvals(np.linalg.solve(M, K)).real
+    assert np.all(omega2 > 0), 'hanging down must be a stable equilibrium'
+    return 2 * np.pi / np.sqrt(omega2.min())
+
+
+@pytest.mark.parametrize('limit', [(6.0, 3.0), (10.0, 5.0)])
+def test_swingup2_initial_peaks_last_half_the_slow_period_elbow_against_shoulder(limit):
+    task = make_task('swingup2', torque_limit=list(limit))
+    period = _slow_period_hanging(task)
+    assert 2.2 < period < 2.5  # 2.34 s for two 1 m, 1 kg rods (module docstring)
+    m0, m3, m4 = task.templates[M0], task.templates[M3], task.templates[M4]
+    zero = np.zeros((1, 2))
+    # a negative peak of the initial means: m3 rises for d, m4 falls for its d
+    peak = m3.init_mean[-1] + m4.init_mean[-1]
+    assert abs(peak - period / 2) < 0.1 * period / 2
+    mid = m3.torque(zero, zero, np.array([m3.init_mean[-1] / 2]), m3.init_mean[None], zero)[0]
+    assert mid[0] < -0.8 * limit[0] and mid[1] > 0.3 * limit[1], 'elbow against shoulder'
+    # m0 is a kick at nearly full torque, much shorter than a peak, elbow against it
+    kick = m0.torque(zero, zero, np.array([0.0]), m0.init_mean[None], zero)[0]
+    assert m0.init_mean[-1] < 0.1 * period
+    assert kick[0] > 0.9 * limit[0] and kick[1] < -0.3 * limit[1]
+    # the 1-link task keeps its means (its own half period, 0.82 s)
+    np.testing.assert_allclose(make_task('swingup1').templates[M0].init_mean, [2.7, 0.9, 0.45])
+    np.testing.assert_allclose(make_task('swingup1').templates[M3].init_mean, [2.4, 0.5, 0.4])
+
+
+def test_swingup2_allows_two_peaks_after_m0_by_default():
+    task = make_task('swingup2')
+    assert task.max_peaks == 2 and make_task('swingup1').max_peaks == 5
+    assert allowed(task, M4, 3) == {'m1', 'm5'}
+    assert allowed(task, M2, 5) == {'m5'}
+    assert allowed(make_task('swingup2', max_peaks=5), M2, 5) == {'m3', 'm5'}
+
+
 def test_balance2_templates_rules_and_conditions():
     task = make_task('balance2')
     assert [t.num_params for t in task.templates] == [8, 11]

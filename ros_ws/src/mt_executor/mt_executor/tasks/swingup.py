@@ -33,7 +33,12 @@ templates", so the balancer only ever takes over from a finished peak, and an un
 (uniform) template choice meets half as many coin flips per peak, which keeps long
 swing-ups reachable for the initial exploration. m5 is terminal: it runs
 ``balance_duration`` = 20 s (paper), then the episode ends. To bound episodes, after m0 and
-``max_peaks`` further peaks (default 5: at most 11 peak templates) only m5 is allowed.
+``max_peaks`` further peaks only m5 is allowed: swingup1 5 (at most 11 peak templates),
+swingup2 2 (at most 5). For swingup2 `scripts/optimal_reference.py` finds at most one
+shoulder reversal from (10, 5) down to (5, 2) N m (two at (4, 2)), which m0 and two peaks
+cover; with 5 peaks the greedy policies of (6, 3) N m chained up to 5 peaks, each a
+precise step whose small changes from one update to the next made the greedy return jump
+between -21 and -50 (README, "A learner that keeps its policy").
 
 Values the paper leaves open, chosen here (all are task parameters or documented below):
 
@@ -62,17 +67,37 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   torque ends at the zero crossing (`SigmoidFall` ``one_sided``) instead of overshooting
   into a push of the other sign, which is the next template's job; earlier versions let
   m0 reach 3 U and overshoot, so m0 alone did the work of a peak.
-- Initial Gaussians: the pendulum's natural half period at the bottom is
-  pi / sqrt(4.9 / (1/3)) = 0.82 s (1-link), so peaks of about that length, pushing at
+- Initial Gaussians, 1 link: the pendulum's natural half period at the bottom is
+  pi / sqrt(4.9 / (1/3)) = 0.82 s, so peaks of about that length, pushing at
   most of the limit: m0 a = 0.9 U, o = 0.9 s, d = 0.45 s (torque 0.69 U at the start,
   0.41 U at the end); m1/m3 a = 0.8 U, o = 0.5, d = 0.4 s; m2/m4 o = d = 0.3 s. Standard
   deviations: heights 0.15 U (m0) and 0.25 U (m1/m3; the elbow's a_2 0.4 U_2 resp.
-  0.3 U_2 around 0), offsets and durations 0.1-0.2 s. Measured with `mt_sim` (800
+  0.3 U_2), offsets and durations 0.1-0.2 s. Measured with `mt_sim` (800
   episodes): 15 % of the initial swingup1 episodes end balanced (|q| < 0.1 rad,
-  |dq| < 0.5 rad/s), most after two or more peaks, best -8.81 against the optimum -7.88;
-  of the swingup2 ones at (6, 3) N m only 0.2 % (best -27.7 against -12.84; at
-  (10, 5) N m 6 %, best -15.3 against -9.26): there is something to learn, and for
-  swingup2 little to learn from at first.
+  |dq| < 0.5 rad/s), most after two or more peaks, best -8.81 against the optimum -7.88.
+- Initial Gaussians, 2 links (the same standard deviations), from this robot's own
+  physics instead of the 1-link half period used before: linearised at the bottom, the
+  double pendulum has a slow mode (both links swinging together, q2/q1 = 0.43) of period
+  2.34 s and a fast one (the elbow against the shoulder) of 0.87 s. So each peak lasts
+  about half the slow period, as the 1-link peaks last half the 1-link period: m1/m3
+  a_1 = 0.95 U_1, o_1 = 1.0 (the rise is done after a third of d), d = 0.8 s, then m2/m4
+  (o = d = 0.3 s): 1.1 s of torque against the half period 1.17 s. m0 only starts the
+  swing: a kick at full torque, a_1 = 0.95 U_1, o_1 = 0.7 s, d = 0.1 s (m0 runs d seconds;
+  0.95 U_1 tanh((0.7 - t) / 0.2) stays above 0.94 U_1), after which the first negative
+  peak goes with the slow swing it started. The elbow pushes against the shoulder in every
+  template (a_2 = -0.5 U_2, o_2 = 0.3 s in m0 and 0.5 in m1/m3; the sign of m1/m3 applies
+  to both channels), as the optimum of `scripts/optimal_reference.py` does at (6, 3) N m
+  (+6/-3 N m for 0.5 s, then -6/+3). Table 1's forms and bounds are unchanged; only where
+  the exploration starts moves. Measured with `scripts/initial_success.py` (1,200 initial
+  episodes each, (6, 3) N m, 5 peaks allowed unless said): the 1-link means balanced
+  0.17 % (best -35.0); these peaks with the elbow at 0 on average 0.5 %, with the elbow
+  against the shoulder 0.8-1.7 % (two seeds of the episodes; best -16.5), with
+  ``max_peaks`` 2 0.6 % (the episodes that balanced only after three or more peaks are
+  gone). Alternatives measured: m0 as a push of a quarter slow period (o_1 = 1.5 s,
+  d = 0.55 s; 0.7 %, ``max_peaks`` 2); m1/m3 of the whole half period (d = 1.2 s,
+  o_1 = 1.5, m2/m4 o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse, README).
+  At the default (10, 5) N m: 16.5 % against 7.7 % with the 1-link means (600 episodes,
+  best -11.7 against -14.0, optimum -9.26).
   m5: the rounded LQR gain of the linearised
   upright pendulum (Q = diag(1, 0.1), R = 0.025: k = (12.9, 3.5)), mean (13, 3.5) with
   std (3, 1). 2-link m5: rounded LQR gains of the linearised double pendulum
@@ -101,6 +126,9 @@ TORQUE_LIMIT = {1: (3.0,), 2: (10.0, 5.0)}  #: [N m] per joint (see the module d
 ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
+#: [-] peaks allowed after m0 (module docstring, "Ordering"): swingup2's optimum reverses
+#: the shoulder torque at most once, swingup1's twice
+MAX_PEAKS = {1: 5, 2: 2}
 BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
 ANGLE_FEATURES_DEFAULT = 'wrap'  #: see the module docstring
 #: [s] returns count the first 20 s (every template episode lasts longer: m5 alone is 20 s;
@@ -113,6 +141,16 @@ STATE_SCALE_2 = 1.0 / np.sqrt([6.36, 2.38, 3.18, 1.06])  #: (q1, q2, dq1, dq2)
 LQR_1 = (13.0, 3.5)
 LQR_2_K1 = ((40.0, 9.0), (8.0, 13.0))
 LQR_2_K2 = ((15.0, 4.0), (4.0, 3.5))
+#: Initial means of the peak templates (module docstring, "Initial Gaussians"): heights as
+#: fractions of the joint limits, offsets o per joint and the duration d. 1-link: peaks of
+#: the pendulum's half period at the bottom (0.82 s).
+INITIAL_1 = {'m0_a': np.array([0.9]), 'm0_o': 0.9, 'm0_d': 0.45,
+             'rise_a': np.array([0.8]), 'rise_o': 0.5, 'rise_d': 0.4}
+#: 2-link: from the slow mode of the hanging double pendulum (period 2.34 s): m0 pushes
+#: for about a quarter of it, the next peak for about half of it, the elbow against the
+#: shoulder.
+INITIAL_2 = {'m0_a': np.array([0.95, -0.5]), 'm0_o': np.array([0.7, 0.3]), 'm0_d': 0.1,
+             'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([1.0, 0.5]), 'rise_d': 0.8}
 
 
 def parameter_table(name: str, num_joints: int) -> list[TaskParameter]:
@@ -123,7 +161,8 @@ def parameter_table(name: str, num_joints: int) -> list[TaskParameter]:
         eval_horizon=EVAL_HORIZON, divergence_velocity=100.0) + [
         TaskParameter('balance_duration', BALANCE_DURATION,
                       '[s] how long the balancer m5 runs before the episode ends', 0.01, 1e4),
-        TaskParameter('max_peaks', 5, '[-] torque peaks allowed after m0; then only m5',
+        TaskParameter('max_peaks', MAX_PEAKS[num_joints],
+                      '[-] torque peaks allowed after m0; then only m5',
                       0, 1000),
         TaskParameter('angle_features', ANGLE_FEATURES_DEFAULT, 'how joint angles enter the '
                       'learner\'s state: wrap (to [-pi, pi), the paper\'s bandwidths) or '
@@ -173,13 +212,14 @@ def build(name: str, config: dict, table) -> SwingupTask:
         scale = np.r_[scale[:n], scale[:n], scale[n:]]
     scale_ext = np.concatenate([scale, U / 3.0])
     a2_low = np.zeros(n) if n == 1 else np.array([0.0, -1.0])  # channel 2 either sign
+    init = INITIAL_1 if n == 1 else INITIAL_2
 
     # m0: a_j, o_j per joint, then d
     m0 = SigmoidFall(
         'm0', n, amplitude_from_start=False, one_sided=True,
         lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
         upper=np.r_[per_channel(U, 3.0), 2.0],
-        init_mean=np.r_[per_channel(np.r_[0.9, np.zeros(n - 1)] * U, 0.9), 0.45],
+        init_mean=np.r_[per_channel(init['m0_a'] * U, init['m0_o']), init['m0_d']],
         init_std=np.r_[per_channel(np.r_[0.15, np.full(n - 1, 0.4)] * U, 0.2), 0.12],
         angle_features=features, state_scale=scale,
         description='start: descending half of a positive peak')
@@ -189,7 +229,7 @@ def build(name: str, config: dict, table) -> SwingupTask:
             name, n, sign,
             lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
             upper=np.r_[per_channel(U, 3.0), 2.0],
-            init_mean=np.r_[per_channel(np.r_[0.8, np.zeros(n - 1)] * U, 0.5), 0.4],
+            init_mean=np.r_[per_channel(init['rise_a'] * U, init['rise_o']), init['rise_d']],
             init_std=np.r_[per_channel(np.r_[0.25, np.full(n - 1, 0.3)] * U, 0.15), 0.12],
             angle_features=features, state_scale=scale,
             description=f'ascending half of a {"positive" if sign > 0 else "negative"} peak')
