@@ -12,7 +12,7 @@
     beta: 0.2                      # [1/s] continuous-time discount rate
     c1: 1.0                        # [1/rad^2/s] weight of |q - q_G|^2 in the reward rate
     c2: 0.025                      # [1/(N m)^2/s] weight of |u|^2 in the reward rate
-    torque_limit: [10.0, 5.0]      # [N m] symmetric torque limit per joint (executor and simulator); the pumping variant: --set torque_limit=[6.0,3.0] (README)
+    torque_limit: [6.0, 3.0]       # [N m] symmetric torque limit per joint (executor and simulator); below what one push needs, so the optimum pumps (README); the earlier default: --set torque_limit=[10.0,5.0]
     episodes: 50                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
     flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
     flat_horizon: 10.0             # [s] length of the flat baseline's exploration episodes (a time limit: the learner bootstraps)
@@ -47,4 +47,6 @@ mt_learner:
     n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
     k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
     n_min: 8                     # [-] fewest samples a tree node needs to be split (paper, 2-link tasks)
+    eta: 3.0                     # [-] target summed activation of Eq. 8 for u (paper: 1): V and mu average the best few neighbours, no flipping greedy policy (README, "A learner that keeps its policy")
+    tree_target: target          # fit the Extra-Trees to the FQI targets, not to V (README, "A learner that keeps its policy")
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

@@ -350,8 +350,12 @@ class BatchRollout:
         params: list = [None] * envs.size
         if finite.any():
             rows = np.flatnonzero(finite)
+            # an open-loop plan (`mt_executor.open_loop`) needs to know whose decision it is
+            which = ({'envs': envs[rows]} if getattr(self.policy, 'per_environment', False)
+                     else {})
             chosen, chosen_params = self.policy.select(
-                {p: s[rows] for p, s in states.items()}, allowed[rows], greedy[rows], self.rng)
+                {p: s[rows] for p, s in states.items()}, allowed[rows], greedy[rows], self.rng,
+                **which)
             chosen = np.asarray(chosen, dtype=np.int64).reshape(-1)
             if chosen.shape != (rows.size,) or len(chosen_params) != rows.size:
                 chosen, chosen_params = np.full(rows.size, -1), [None] * rows.size

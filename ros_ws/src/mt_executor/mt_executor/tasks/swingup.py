@@ -122,7 +122,7 @@ M0, M1, M2, M3, M4, M5 = range(6)
 NEXT_PEAK = {M0: M3, M3: M4, M4: M1, M1: M2, M2: M3}
 DESCENDING = (M0, M2, M4)
 
-TORQUE_LIMIT = {1: (3.0,), 2: (10.0, 5.0)}  #: [N m] per joint (see the module docstring)
+TORQUE_LIMIT = {1: (3.0,), 2: (6.0, 3.0)}  #: [N m] per joint (see the module docstring)
 ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant

@@ -1,0 +1,208 @@
+"""CMA-ES over one fixed template sequence: the peer method of the comparisons.
+
+    python scripts/cma_peer.py swingup2 --sequence m0,m3,m4,m5 --seed 0
+    python scripts/cma_peer.py swingup1 --set c2=0.075 --sequence m0,m3,m4,m5 --episodes 1530
+
+Episodic black-box search, what a user might pick instead of a value-based learner: CMA-ES
+(the ``cma`` package) on the concatenated parameters of a fixed sequence of the task's own
+templates (`mt_executor.open_loop`), with the same bounds and the same simulator and rollout
+cores as a learning run. One generation is one batch of a learning run's size: L candidate
+plans plus one episode of the distribution's mean (the "greedy" episode, as in a run), per
+start condition; a candidate's fitness is its return averaged over the conditions. So a
+budget of N episodes is N episodes of either method (default: a default run's,
+``max_batches`` x B).
+
+The search runs in the unit cube of the bounds, starting at the templates' initial means
+with the initial standard deviations as CMA's per-coordinate step sizes: where the learner's
+exploration starts. The output folder is a run folder (learning_curve.csv, the mean plan's
+greedy_rollout.csv, evaluation.json, summary.json with the optimum's fraction, the plots),
+plus plan.json: the final mean plan and the best plan seen, per template.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import _env
+
+_env.ensure()
+
+import numpy as np  # noqa: E402
+
+import _pure_loop  # noqa: E402
+import _report  # noqa: E402
+import run_graph  # noqa: E402
+from mt_executor.evaluation import evaluation_record, write_evaluation  # noqa: E402
+from mt_executor.open_loop import PlanSpace, SequencePolicy  # noqa: E402
+from mt_executor.rollout import BatchRollout, write_rollout_csv  # noqa: E402
+from mt_executor.tasks import make_task, task_parameters  # noqa: E402
+from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
+from mt_learner.curve import append_row, start_curve  # noqa: E402
+from mt_sim.batch import BatchSim  # noqa: E402
+from mt_sim.robots import robot_from_parameters  # noqa: E402
+
+
+class PlanEvaluator:
+    """Returns of plans, one batch of ``popsize + 1`` episodes per start condition."""
+
+    def __init__(self, params: dict, sequence, popsize: int):
+        self.task = make_task(params['task'], **{k: v for k, v in params.items()
+                                                 if k in task_parameters(params['task'])})
+        self.space = PlanSpace(self.task, sequence)
+        self.conditions = list(self.task.conditions)
+        self.popsize = int(popsize)
+        model = robot_from_parameters(self.task.robot,
+                                      {**params, 'torque_limit': self.task.torque_limit})
+        self.batch = (self.popsize + 1) * len(self.conditions)
+        self.sim = BatchSim(model, self.batch, self.task.control_period,
+                            int(params.get('substeps', 4)))
+
+    def run(self, plans: np.ndarray, mean: np.ndarray, batch_id: int):
+        """(candidate returns (popsize,), the mean's return, the greedy episodes, the
+        finished rollout: its transitions and greedy trajectories not popped)."""
+        per_condition = np.vstack([plans, mean[None]])
+        specs = [EpisodeSpec(c, greedy=(i == self.popsize)) for c in self.conditions
+                 for i in range(self.popsize + 1)]
+        policy = SequencePolicy(self.space, np.tile(per_condition, (len(self.conditions), 1)))
+        rollout = BatchRollout(self.task, policy, specs, np.random.default_rng(batch_id),
+                               batch_id=batch_id, first_episode_id=batch_id * self.batch)
+        _pure_loop.collect(self.sim, rollout)
+        if rollout.policy_errors:
+            raise RuntimeError(f'{rollout.policy_errors} decisions broke the sequence '
+                               f'{" ".join(self.space.names)}')
+        episodes = sorted(rollout.pop_episodes(), key=lambda e: e.episode_id)
+        returns = np.array([e.episode_return for e in episodes]).reshape(
+            len(self.conditions), self.popsize + 1).mean(axis=0)
+        return returns[:-1], float(returns[-1]), [e for e in episodes if e.greedy], rollout
+
+
+def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
+           popsize: int | None = None, progress=None, start=None, step: float = 1.0) -> dict:
+    """CMA-ES on the plan of ``sequence``; writes the run folder ``out``; returns its summary.
+
+    ``start``: the plan to start from (default: the templates' initial means); ``step``: the
+    initial step sizes as a multiple of the templates' initial standard deviations."""
+    import cma
+    seed = int(params['seed'])
+    popsize = int(popsize or params['episodes'])
+    ev = PlanEvaluator(params, sequence, popsize)
+    space = ev.space
+    budget = int(episodes or int(params['max_batches']) * ev.batch)
+    generations = max(1, budget // ev.batch)
+    width = space.upper - space.lower
+    x0 = (np.concatenate(space.split(start)) if start is not None else space.init_mean)
+    options = {'popsize': popsize, 'seed': seed + 1,  # cma: seed 0 means "from the clock"
+               'bounds': [0.0, 1.0], 'CMA_stds': space.init_std / width, 'verbose': -9}
+    es = cma.CMAEvolutionStrategy((x0 - space.lower) / width, float(step), options)
+    out.mkdir(parents=True, exist_ok=True)
+    start_curve(out)
+    best = (-np.inf, None)
+    started = time.monotonic()
+    for g in range(generations):
+        xs = np.array(es.ask())
+        theta = space.lower + np.clip(xs, 0.0, 1.0) * width
+        mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
+        returns, mean_return, _, _ = ev.run(theta, mean, g)
+        es.tell(list(xs), list(-returns))  # cma minimises
+        i = int(np.argmax(returns))
+        if returns[i] > best[0]:
+            best = (float(returns[i]), theta[i])
+        row = {'iteration': g + 1, 'episodes': (g + 1) * ev.batch,
+               'greedy_return': mean_return, 'mean_return': float(returns.mean()),
+               'best_return': best[0]}
+        append_row(out, g + 1, row['episodes'], mean_return, row['mean_return'],
+                   time.monotonic() - started)
+        if progress is not None:
+            progress(row, generations)
+    mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
+    _, final, greedy, rollout = ev.run(mean[None].repeat(popsize, 0), mean, generations)
+    trajectories = rollout.pop_trajectories()
+    for traj in trajectories:
+        write_rollout_csv(out / ev.task.rollout_file_name(traj.condition), traj)
+    write_evaluation(out, evaluation_record(ev.task, 0, greedy, rollout.pop_transitions(),
+                                            trajectories))
+
+    def per_template(plan):
+        return [{'template': name, **dict(zip(
+            [n.split('.', 1)[1] for n in space.param_names if n.startswith(name + '.')],
+            np.round(theta, 6).tolist()))} for name, theta in zip(space.names, space.split(plan))]
+    (out / 'plan.json').write_text(json.dumps({
+        'sequence': space.names, 'generations': generations, 'popsize': popsize,
+        'episodes': (generations + 1) * ev.batch, 'final_return': final, 'mean_plan':
+        per_template(mean), 'best_return': best[0], 'best_plan': per_template(best[1])},
+        indent=2))
+    summary = _report.write_summary(out, ev.task.name, {**params, 'method': 'cma-es',
+                                                        'sequence': space.names},
+                                    time.monotonic() - started)
+    _report.write_plots(out)
+    return summary
+
+
+def start_plan(run_dir: pathlib.Path, task: str):
+    """(template ids, concatenated parameters) of a run folder's final greedy episode."""
+    from mt_executor.evaluation import read_evaluation
+    evaluation = read_evaluation(run_dir)
+    if evaluation.get('task') != task or len(evaluation.get('conditions', {})) != 1:
+        raise SystemExit(f'--start: {run_dir} has no final evaluation of {task} with one '
+                         f'start condition (evaluation.json)')
+    episode = next(iter(evaluation['conditions'].values()))
+    return episode['template_sequence'], np.concatenate(episode['params'])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('task', choices=run_graph.tasks())
+    ap.add_argument('--sequence', metavar='m0,m3,m4,m5',
+                    help='the fixed template sequence (names or ids), ending the episode')
+    ap.add_argument('--start', type=pathlib.Path, metavar='RUN_DIR',
+                    help='start from the final greedy plan of a run folder (its '
+                         'evaluation.json; its sequence unless --sequence is given)')
+    ap.add_argument('--step', type=float, default=1.0,
+                    help='initial step sizes, in initial standard deviations (default 1)')
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--episodes', type=int, help='budget (default: a default run\'s, '
+                                                 'max_batches x (L + 1) per condition)')
+    ap.add_argument('--popsize', type=int, help='candidates per generation (default: L)')
+    ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
+    ap.add_argument('--out', type=pathlib.Path)
+    args = ap.parse_args(argv)
+    out = args.out or run_graph.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
+    graph_argv = [args.task, '--seed', str(args.seed), '--out', str(out),
+                  *[x for s in args.set for x in ('--set', s)]]
+    params = run_graph._flat_parameters(run_graph.build_parameters(
+        run_graph.parse_args(graph_argv), out))
+    start = None
+    if args.start is not None:
+        sequence, start = start_plan(args.start, params['task'])
+    if args.sequence:
+        sequence = [s.strip() for s in args.sequence.split(',')]
+    elif args.start is None:
+        raise SystemExit('give the template sequence (--sequence m0,m3,m4,m5) or a run '
+                         'folder to start from (--start RUN_DIR)')
+    try:
+        space = PlanSpace(make_task(params['task'], **{k: v for k, v in params.items()
+                                                       if k in task_parameters(params['task'])}),
+                          sequence)
+        if start is not None:
+            space.split(start)
+    except ValueError as error:
+        raise SystemExit(f'--sequence: {error}') from None
+
+    def progress(row, total):
+        print(f'\r[cma] generation {row["iteration"]}/{total}: mean plan {row["greedy_return"]:.3f}'
+              f', best {row["best_return"]:.3f}', end='', file=sys.stderr, flush=True)
+    summary = search(params, sequence, out, args.episodes, args.popsize, progress, start,
+                     args.step)
+    print(file=sys.stderr)
+    fraction = summary['final_fraction_of_optimum']
+    print(f'final {summary["final_greedy_return"]:.4f}, best {summary["best_greedy_return"]:.4f}'
+          + (f', {fraction:.3f} of the optimum {summary["optimal_return"]:.4f}'
+             if fraction is not None else '') + f' ({summary["episodes"]} episodes); {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
