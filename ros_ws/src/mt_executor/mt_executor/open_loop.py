@@ -64,11 +64,11 @@ class PlanSpace:
 
     def split(self, plan) -> list[np.ndarray]:
         """The per-template parameter vectors of one plan (clipped to the bounds)."""
-        plan = np.clip(np.asarray(plan, dtype=float).reshape(-1), self.lower, self.upper)
+        plan = np.asarray(plan, dtype=float).reshape(-1)
         if plan.size != self.dimension:
             raise ValueError(f'a plan of {" ".join(self.names)} has {self.dimension} '
                              f'parameters, got {plan.size}')
-        return np.split(plan, np.cumsum(self.sizes)[:-1])
+        return np.split(np.clip(plan, self.lower, self.upper), np.cumsum(self.sizes)[:-1])
 
 
 class SequencePolicy:

@@ -1,0 +1,99 @@
+"""Open-loop template plans (`mt_executor.open_loop`) and the CMA-ES peer (scripts/cma_peer.py)."""
+import csv
+import json
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+from mt_executor.open_loop import PlanSpace, SequencePolicy
+from mt_executor.rollout import BatchRollout, InitialPolicy
+from mt_executor.tasks import make_task
+from mt_executor.tasks.task import EpisodeSpec
+from mt_sim.batch import BatchSim
+from mt_sim.robots import make_robot
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'scripts'))
+
+
+def play(task, policy, num_envs):
+    from _pure_loop import collect
+    sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)), num_envs,
+                   task.control_period, 4)
+    rollout = BatchRollout(task, policy, [EpisodeSpec('start', False)] * num_envs,
+                           np.random.default_rng(3))
+    collect(sim, rollout)
+    return sorted(rollout.pop_episodes(), key=lambda e: e.env_index), rollout
+
+
+def test_a_plan_replays_the_episode_it_was_taken_from():
+    """The template sequence and parameters of episodes of the initial policy, played as
+    open-loop plans, give the same returns to the last bit: the plan is the whole policy."""
+    task = make_task('swingup1', balance_duration=1.0)
+    episodes, _ = play(task, InitialPolicy(task), 6)
+    for e in episodes:
+        space = PlanSpace(task, e.template_sequence)
+        again, rollout = play(task, SequencePolicy(space, [np.concatenate(e.params)]), 1)
+        assert rollout.policy_errors == 0
+        assert again[0].template_sequence == e.template_sequence
+        assert again[0].episode_return == e.episode_return
+
+
+def test_a_population_is_one_batch_each_environment_its_own_plan():
+    task = make_task('swingup1', balance_duration=1.0)
+    space = PlanSpace(task, ['m0', 'm3', 'm4', 'm5'])
+    plans = space.init_mean + np.outer([0.0, -0.5, 0.5], space.init_std)
+    together, _ = play(task, SequencePolicy(space, plans), 3)
+    for plan, e in zip(plans, together):
+        alone, _ = play(task, SequencePolicy(space, [plan]), 1)
+        assert e.episode_return == alone[0].episode_return
+        assert np.allclose(np.concatenate(e.params), np.concatenate(space.split(plan)))
+    assert len({e.episode_return for e in together}) == 3
+
+
+def test_plan_space_refuses_what_the_task_does_not_allow():
+    task = make_task('swingup2')
+    space = PlanSpace(task, ['m0', 'm3', 'm4', 'm5'])
+    assert space.dimension == 5 + 5 + 3 + 8 and space.names == ['m0', 'm3', 'm4', 'm5']
+    assert space.param_names[0] == 'm0.a_1' and space.param_names[-1] == 'm5.k2_22'
+    with pytest.raises(ValueError, match='m1 may not be template 2.*allowed there: m3, m5'):
+        PlanSpace(task, ['m0', 'm1', 'm2', 'm5'])
+    with pytest.raises(ValueError, match='does not end an episode.*go on with m4'):
+        PlanSpace(task, ['m0', 'm3'])
+    with pytest.raises(ValueError, match="unknown template 'm9'"):
+        PlanSpace(task, ['m0', 'm9'])
+    with pytest.raises(ValueError, match='has 21 parameters, got 3'):
+        space.split([1.0, 2.0, 3.0])
+    capped = PlanSpace(make_task('swingup2', max_peaks=1), [0, 3, 4, 5])  # ids work too
+    with pytest.raises(ValueError, match='m1 may not be template 4.*allowed there: m5'):
+        PlanSpace(capped.task, [0, 3, 4, 1, 2, 5])
+
+
+def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
+    """A tiny CMA-ES search: one batch of a run's size per generation (candidates plus the
+    mean), the curve, the mean plan's rollout, plan.json and the summary, the same twice."""
+    import cma_peer
+    argv = ['swingup1', '--sequence', 'm0,m3,m4,m5', '--set', 'balance_duration=1.0',
+            '--set', 'episodes=6', '--episodes', '21']
+    for name in ('a', 'b'):
+        assert cma_peer.main(argv + ['--out', str(tmp_path / name)]) == 0
+    a, b = tmp_path / 'a', tmp_path / 'b'
+    with open(a / 'learning_curve.csv', newline='') as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r['episodes']) for r in rows] == [7, 14, 21], '3 generations of 6 + 1'
+    strip = lambda p: [line.rsplit(',', 1)[0] for line in p.read_text().splitlines()]  # noqa: E731
+    assert strip(a / 'learning_curve.csv') == strip(b / 'learning_curve.csv')
+    plan = json.loads((a / 'plan.json').read_text())
+    assert plan == json.loads((b / 'plan.json').read_text())
+    assert plan['sequence'] == ['m0', 'm3', 'm4', 'm5'] and plan['episodes'] == 28
+    assert plan['best_return'] >= max(float(r['mean_return']) for r in rows)
+    assert [p['template'] for p in plan['mean_plan']] == plan['sequence']
+    summary = json.loads((a / 'summary.json').read_text())
+    assert summary['final_greedy_return'] == pytest.approx(plan['final_return'])
+    assert summary['parameters']['method'] == 'cma-es'
+    for name in ('greedy_rollout.csv', 'evaluation.json', 'learning_curve.png', 'torques.png'):
+        assert (a / name).exists(), name
+    with pytest.raises(SystemExit, match='m1 may not be template 2'):
+        cma_peer.main(['swingup1', '--sequence', 'm0,m1,m2,m5', '--out', str(tmp_path / 'c')])
