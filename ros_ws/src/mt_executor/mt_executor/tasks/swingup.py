@@ -46,13 +46,12 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   the pendulum cannot be lifted directly and must be swung up (the paper's "number of
   swing-up motions" to learn); with 3 N m, m0 and one more peak can bring it up (found
   by search; random initial episodes mostly need two or more peaks), and the
-  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (10, 5) N m
-  by default, where the learner succeeds; there, `scripts/optimal_reference.py` finds, the
-  best swing-up is a single shoulder push (-9.26). The task as the paper's Figure 4 shows
-  it, several torque peaks, is ``torque_limit=[6.0, 3.0]``: the optimum (-12.84) pushes
-  +6 N m for 0.5 s, then -6 N m for 1.6 s, and the best swing-up without a reversal costs
-  24 % more (-15.94), so pumping clearly pays ((6, 3) keeps the (10, 5) ratio of shoulder
-  to elbow). It becomes the default once the learner learns it reliably (README).
+  balancer can still hold it within |q| < asin(3 / 4.9) = 0.66 rad. swingup2 (6, 3) N m,
+  the task as the paper's Figure 4 shows it, several torque peaks: there
+  `scripts/optimal_reference.py` finds the optimum (-12.84) to push +6 N m for 0.5 s, then
+  -6 N m for 1.6 s, and the best swing-up without a reversal costs 24 % more (-15.94), so
+  pumping clearly pays ((6, 3) keeps the ratio of shoulder to elbow of the earlier default
+  (10, 5) N m, where the best swing-up is a single shoulder push, -9.26; README).
 - c1 = 1 [1/(rad^2 s)] (the paper does not give c1; x is the vector of wrapped joint
   angles), c2 = 0.025 default with the paper's variants 0.005, 0.025, 0.075
   (``make_task('swingup1', c2=0.075)``).
@@ -96,7 +95,7 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   gone). Alternatives measured: m0 as a push of a quarter slow period (o_1 = 1.5 s,
   d = 0.55 s; 0.7 %, ``max_peaks`` 2); m1/m3 of the whole half period (d = 1.2 s,
   o_1 = 1.5, m2/m4 o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse, README).
-  At the default (10, 5) N m: 16.5 % against 7.7 % with the 1-link means (600 episodes,
+  At (10, 5) N m (the earlier default): 16.5 % against 7.7 % with the 1-link means (600 episodes,
   best -11.7 against -14.0, optimum -9.26).
   m5: the rounded LQR gain of the linearised
   upright pendulum (Q = diag(1, 0.1), R = 0.025: k = (12.9, 3.5)), mean (13, 3.5) with
