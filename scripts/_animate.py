@@ -28,6 +28,17 @@ def link_lengths(run_dir: pathlib.Path, joints: int) -> tuple:
     return lengths if len(lengths) == joints else (1.0,) * joints
 
 
+def link_points(q, lengths) -> tuple[list[float], list[float]]:
+    """(xs, ys) [m] of the base, each joint and the tip for joint angles ``q`` (0 = upright,
+    positive towards +x, each angle relative to the link below)."""
+    xs, ys, angle = [0.0], [0.0], 0.0
+    for qi, length in zip(q, lengths):
+        angle += qi
+        xs.append(xs[-1] + length * math.sin(angle))
+        ys.append(ys[-1] + length * math.cos(angle))
+    return xs, ys
+
+
 def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
     import matplotlib
     matplotlib.use('Agg')
@@ -60,13 +71,8 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
         ax.set_title(f'{run_dir.name} {condition}'.strip(), fontsize=8)
 
         def draw(i):
-            q1 = data['q1'][i]
-            xs, ys = [0.0, lengths[0] * math.sin(q1)], [0.0, lengths[0] * math.cos(q1)]
-            if two_links:
-                q12 = q1 + data['q2'][i]
-                xs.append(xs[1] + lengths[1] * math.sin(q12))
-                ys.append(ys[1] + lengths[1] * math.cos(q12))
-            links.set_data(xs, ys)
+            q = [data['q1'][i]] + ([data['q2'][i]] if two_links else [])
+            links.set_data(*link_points(q, lengths))
             p = int(template[i])
             label.set_text(f't = {t[i]:4.1f} s   {names[p] if p < len(names) else f"m{p}"}')
             return links, label

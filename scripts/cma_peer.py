@@ -125,10 +125,12 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
     write_evaluation(out, evaluation_record(ev.task, 0, greedy, rollout.pop_transitions(),
                                             trajectories))
 
+    names = np.split(np.array([n.split('.', 1)[1] for n in space.param_names]),
+                     np.cumsum(space.sizes)[:-1])
+
     def per_template(plan):
-        return [{'template': name, **dict(zip(
-            [n.split('.', 1)[1] for n in space.param_names if n.startswith(name + '.')],
-            np.round(theta, 6).tolist()))} for name, theta in zip(space.names, space.split(plan))]
+        return [{'template': template, **dict(zip(keys, np.round(theta, 6).tolist()))}
+                for template, keys, theta in zip(space.names, names, space.split(plan))]
     (out / 'plan.json').write_text(json.dumps({
         'sequence': space.names, 'generations': generations, 'popsize': popsize,
         'episodes': (generations + 1) * ev.batch, 'final_return': final, 'mean_plan':
@@ -139,6 +141,14 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
                                     time.monotonic() - started)
     _report.write_plots(out)
     return summary
+
+
+def peer_parameters(task: str, seed: int, sets, out: pathlib.Path) -> dict:
+    """A run's merged parameters, as run_graph.py would give the nodes (``sets``: NAME=VALUE
+    items, validated the same way)."""
+    argv = [task, '--seed', str(seed), '--out', str(out), *[x for s in sets for x in ('--set', s)]]
+    return run_graph._flat_parameters(run_graph.build_parameters(run_graph.parse_args(argv),
+                                                                 pathlib.Path(out)))
 
 
 def start_plan(run_dir: pathlib.Path, task: str):
@@ -170,10 +180,7 @@ def main(argv=None) -> int:
     ap.add_argument('--out', type=pathlib.Path)
     args = ap.parse_args(argv)
     out = args.out or run_graph.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
-    graph_argv = [args.task, '--seed', str(args.seed), '--out', str(out),
-                  *[x for s in args.set for x in ('--set', s)]]
-    params = run_graph._flat_parameters(run_graph.build_parameters(
-        run_graph.parse_args(graph_argv), out))
+    params = peer_parameters(args.task, args.seed, args.set, out)
     start = None
     if args.start is not None:
         sequence, start = start_plan(args.start, params['task'])

@@ -1,0 +1,44 @@
+"""scripts/reproduce.py end to end at its tiny scale: every figure and every claim row."""
+import json
+import pathlib
+import re
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FIGURES = ('fig1_swingup1_torques.png', 'fig2_swingup1_curves.png', 'fig3_sensitivity.png',
+           'fig4_swingup2.png', 'fig5_curves_2link.png', 'fig6_balance2.png',
+           'fig6b_boundary.png', 'fig7_peer.png')
+CLAIMS = ('number of torque peaks depends on c2', 'Tree needs fewer episodes than Gauss (c2 = 0.025)',
+          'Tree needs fewer episodes than Gauss (c2 = 0.075)',
+          'ratio of best greedy returns, swingup1:c2=0.025',
+          'ratio of best greedy returns, swingup1:c2=0.075', 'ratio of best greedy returns, swingup2',
+          'Robust over a wide range of lambda and n_min', 'Ankle strategy for small pushes',
+          'ankle-hip strategy starts at about 17.5 N s', 'against CMA-ES, swingup1:c2=0.025',
+          'against CMA-ES, swingup2', 'fraction of the optimum, swingup1:c2=0.005',
+          'fraction of the optimum, swingup1:c2=0.025', 'fraction of the optimum, swingup1:c2=0.075',
+          'fraction of the optimum, swingup2')
+
+
+def test_tiny_report_has_every_figure_and_claim_and_resumes(tmp_path):
+    cmd = [sys.executable, str(ROOT / 'scripts' / 'reproduce.py'), '--tiny', '--jobs', '2',
+           '--out', str(tmp_path)]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert result.returncode == 0, result.stderr[-4000:]
+    report = (tmp_path / 'REPORT.md').read_text()
+    for name in FIGURES:
+        assert (tmp_path / name).stat().st_size > 10_000, name
+        assert f']({name})' in report, name
+    claims = json.loads((tmp_path / 'claims.json').read_text())
+    assert len(claims) == len(CLAIMS)
+    for text in CLAIMS:
+        rows = [c for c in claims if text in c['claim']]
+        assert len(rows) == 1, text
+        assert rows[0]['measured'] and rows[0]['reproduced'], rows[0]
+        assert f'| {rows[0]["claim"]} |' in report
+    assert re.search(r'Made by `python scripts/reproduce.py --tiny` .* at commit \w+', report)
+    # the runs are kept: a second call reuses every one of them and writes the same claims
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert again.returncode == 0, again.stderr[-4000:]
+    assert ' ran ' not in again.stderr and again.stderr.count(' reused ') == 20
+    assert json.loads((tmp_path / 'claims.json').read_text()) == claims
