@@ -108,7 +108,8 @@ def plan(scale: Scale) -> dict[str, list[Run]]:
     groups['lambda'] = [Run('swingup1', ('c2=0.025', f'lam={lam}') + (('n_min=5',) if
                             m == 'mt-tree' else ()), m, s)
                         for lam in scale.lams for m in ('mt-tree', 'mt-gauss') for s in seeds]
-    groups['n_min'] = [Run('swingup1', ('c2=0.025', f'n_min={n}'), 'mt-tree', s)
+    # lambda = 0.025 spelled out, so that n_min = 5 is the lambda sweep's run (run once)
+    groups['n_min'] = [Run('swingup1', ('c2=0.025', 'lam=0.025', f'n_min={n}'), 'mt-tree', s)
                        for n in scale.n_mins for s in seeds]
     groups['swingup2'] = [Run('swingup2', (), m, s) for m in ('mt-tree', 'flat') for s in seeds]
     groups['balance2'] = [Run('balance2', (), 'mt-tree', s) for s in seeds]
