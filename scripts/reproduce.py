@@ -27,7 +27,7 @@ import argparse
 import concurrent.futures as cf
 import dataclasses
 import json
-import math
+import os
 import pathlib
 import platform
 import subprocess
@@ -548,7 +548,6 @@ def header(scale: Scale, command: str, seconds: float) -> str:
                                 capture_output=True).stdout.strip() or 'unknown'
     except OSError:
         commit = 'unknown'
-    import os
     return (f'# Reproducing "Learning Complex Motions by Sequencing Simpler Motion Templates"'
             f'\n\nMade by `{command}` ({scale.name} scale: seeds {list(scale.seeds)}) at commit '
             f'{commit}, on {platform.machine()} Linux with {os.cpu_count()} cores, Python '

@@ -9,14 +9,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 FIGURES = ('fig1_swingup1_torques.png', 'fig2_swingup1_curves.png', 'fig3_sensitivity.png',
            'fig4_swingup2.png', 'fig5_curves_2link.png', 'fig6_balance2.png',
            'fig6b_boundary.png', 'fig7_peer.png')
-CLAIMS = ('number of torque peaks depends on c2', 'Tree needs fewer episodes than Gauss (c2 = 0.025)',
+CLAIMS = ('number of torque peaks depends on c2',
+          'Tree needs fewer episodes than Gauss (c2 = 0.025)',
           'Tree needs fewer episodes than Gauss (c2 = 0.075)',
           'ratio of best greedy returns, swingup1:c2=0.025',
-          'ratio of best greedy returns, swingup1:c2=0.075', 'ratio of best greedy returns, swingup2',
+          'ratio of best greedy returns, swingup1:c2=0.075',
+          'ratio of best greedy returns, swingup2',
           'Robust over a wide range of lambda and n_min', 'Ankle strategy for small pushes',
           'ankle-hip strategy starts at about 17.5 N s', 'against CMA-ES, swingup1:c2=0.025',
           'against CMA-ES, swingup2', 'fraction of the optimum, swingup1:c2=0.005',
-          'fraction of the optimum, swingup1:c2=0.025', 'fraction of the optimum, swingup1:c2=0.075',
+          'fraction of the optimum, swingup1:c2=0.025',
+          'fraction of the optimum, swingup1:c2=0.075',
           'fraction of the optimum, swingup2')
 
 
