@@ -267,6 +267,15 @@ def _curve_axes(ax, runs: list[dict], title: str) -> None:
     ax.legend(fontsize=7)
 
 
+def _min_max_bars(ax, xs, values, colour: str, label: str) -> list[float]:
+    """The mean of each group of ``values`` at ``xs``, with bars from its min to its max."""
+    means = [float(np.mean(v)) for v in values]
+    ax.errorbar(xs, means, yerr=[[m - min(v) for m, v in zip(means, values)],
+                                 [max(v) - m for m, v in zip(means, values)]],
+                marker='o', capsize=3, color=colour, label=label)
+    return means
+
+
 class Report:
     def __init__(self, out: pathlib.Path, scale: Scale, results: dict, command: str):
         self.out, self.scale, self.results, self.command = out, scale, results, command
@@ -369,20 +378,14 @@ class Report:
                                                                            lam=lam)]
                     for lam in self.scale.lams]
             finals[method] = vals
-            m = [np.mean(v) for v in vals]
-            axes[0].errorbar(self.scale.lams, m, yerr=[[a - min(v) for a, v in zip(m, vals)],
-                                                        [max(v) - a for a, v in zip(m, vals)]],
-                             marker='o', capsize=3, color=METHOD_STYLE[method],
-                             label=method + (' (n_min = 5)' if method == 'mt-tree' else ''))
+            _min_max_bars(axes[0], self.scale.lams, vals, METHOD_STYLE[method],
+                          method + (' (n_min = 5)' if method == 'mt-tree' else ''))
         axes[0].set_xscale('log')
         axes[0].set_xlabel('lambda of Eq. 8 [-]')
         vals = [[r['summary']['final_greedy_return'] for r in self.runs('n_min', n_min=n)]
                 for n in self.scale.n_mins]
-        m = [np.mean(v) for v in vals]
-        axes[1].errorbar(self.scale.n_mins, m, yerr=[[a - min(v) for a, v in zip(m, vals)],
-                                                      [max(v) - a for a, v in zip(m, vals)]],
-                         marker='o', capsize=3, color=METHOD_STYLE['mt-tree'],
-                         label='mt-tree (lambda = 0.025)')
+        m = _min_max_bars(axes[1], self.scale.n_mins, vals, METHOD_STYLE['mt-tree'],
+                          'mt-tree (lambda = 0.025)')
         axes[1].set_xlabel('n_min of the Extra-Trees [samples]')
         optimum = self.runs('n_min')[0]['summary'].get('optimal_return')
         for ax in axes:
@@ -395,8 +398,7 @@ class Report:
         axes[1].set_title('(b) n_min, swingup1, c2 = 0.025', fontsize=9)
         self.save(fig, 'fig3_sensitivity.png', 'Figure 3: sensitivity to lambda and n_min',
                   'Final greedy return against the parameter.')
-        spread = max(np.ptp([np.mean(v) for v in finals['mt-tree']]),
-                     np.ptp(m))
+        spread = max(np.ptp([np.mean(v) for v in finals['mt-tree']]), np.ptp(m))
         self.claim('Robust over a wide range of lambda and n_min (Fig. 3)',
                    'works robustly for a wide range of parameters',
                    f'Tree final over lambda {list(self.scale.lams)}: '
