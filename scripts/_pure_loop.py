@@ -24,6 +24,7 @@ import numpy as np
 from _report import write_summary
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import episode_to_msg, transition_to_msg
+from mt_executor.policy_check import policy_from_file
 from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
 from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, task_parameters
@@ -65,6 +66,45 @@ def collect(sim: BatchSim, rollout: BatchRollout) -> BatchRollout:
         sim.advance(torque)
 
 
+def _task_and_sim(params: dict):
+    """The task and the simulator that the nodes build from the merged parameters."""
+    name = params['task']
+    task = make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
+    model = robot_from_parameters(task.robot, {**params, 'torque_limit': task.torque_limit})
+    sim = BatchSim(model, task.batch_size(), task.control_period, int(params.get('substeps', 4)))
+    return task, sim
+
+
+def _write_evaluation(task, rollout: BatchRollout, version: int, run_dir) -> dict:
+    """greedy_rollout*.csv and evaluation.json of a finished evaluation batch."""
+    trajectories = rollout.pop_trajectories()
+    for traj in trajectories:
+        write_rollout_csv(run_dir / task.rollout_file_name(traj.condition), traj)
+    evaluation = evaluation_record(task, version, rollout.pop_episodes(),
+                                   rollout.pop_transitions(), trajectories)
+    write_evaluation(run_dir, evaluation)
+    return evaluation
+
+
+def replay(params: dict, run_dir) -> dict:
+    """The greedy evaluation of the saved policy ``params['policy_file']`` (what
+    `run_graph.py TASK --policy FILE` runs through the graph), written into ``run_dir``:
+    greedy_rollout*.csv, evaluation.json, summary.json. Returns the evaluation."""
+    run_dir = pathlib.Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    task, sim = _task_and_sim(params)
+    policy, version = policy_from_file(task, params['policy_file'])
+    schedule = BatchSchedule(0, 0, replay=True)
+    schedule.next()
+    rollout = collect(sim, schedule.rollout(task, policy, version, int(params['seed']),
+                                            sim.control_period))
+    evaluation = _write_evaluation(task, rollout, version, run_dir)
+    write_summary(run_dir, task.name, params, time.monotonic() - started,
+                  replay=str(params['policy_file']))
+    return evaluation
+
+
 def run(params: dict, run_dir, progress=None) -> dict:
     """Learn with the merged parameters ``params`` (every node's section in one dict, as
     ``run_graph.py`` writes params.yaml: task, seed, max_batches, task and learner
@@ -72,11 +112,9 @@ def run(params: dict, run_dir, progress=None) -> dict:
     (curve rows, evaluation, seconds spent learning and rolling out)."""
     run_dir = pathlib.Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    name, seed, iterations = params['task'], int(params['seed']), int(params['max_batches'])
-    task = make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
+    seed, iterations = int(params['seed']), int(params['max_batches'])
+    task, sim = _task_and_sim(params)
     config = config_from_parameters(params, task.flat, task.beta)
-    model = robot_from_parameters(task.robot, {**params, 'torque_limit': task.torque_limit})
-    sim = BatchSim(model, task.batch_size(), task.control_period, int(params.get('substeps', 4)))
     store = RunStore(run_dir)
     policies = PolicyFolder(run_dir, task.name, int(params.get('keep_policy_every', 10)))
     specs = task.template_specs()
@@ -119,12 +157,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
         rollout_s += time.monotonic() - t0
     finally:
         store.close()
-    trajectories = rollout.pop_trajectories()
-    for traj in trajectories:
-        write_rollout_csv(run_dir / task.rollout_file_name(traj.condition), traj)
-    evaluation = evaluation_record(task, version, rollout.pop_episodes(),
-                                   rollout.pop_transitions(), trajectories)
-    write_evaluation(run_dir, evaluation)
+    evaluation = _write_evaluation(task, rollout, version, run_dir)
     summary = write_summary(run_dir, task.name, params, time.monotonic() - started)
     return {'task': task.name, 'seed': seed, 'flat': task.flat, 'kernel': config.kernel,
             'params': dict(params), 'curve': rows, 'evaluation': evaluation,

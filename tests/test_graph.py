@@ -328,3 +328,26 @@ def test_resume_refuses_a_folder_whose_transitions_were_cut_short(short_run, tmp
         result.stderr
     assert len((copy / 'learning_curve.csv').read_text().splitlines()) == 3, 'unchanged'
 
+
+
+def test_plot_run_replays_and_animates_a_saved_policy(short_run, tmp_path):
+    """`plot_run.py FILE.npz --animate`: the policy's greedy episode, played in one process
+    with the run's params.yaml, is the graph's final greedy episode of that policy."""
+    import shutil
+    out, _ = short_run
+    run = tmp_path / 'run'
+    shutil.copytree(out, run)
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'plot_run.py'),
+                             str(run / 'policy' / 'policy_0002.npz'), '--animate'],
+                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert result.returncode == 0, result.stderr[-4000:]
+    replay = run / 'policy' / 'policy_0002-replay'
+    assert (replay / 'greedy_rollout.csv').read_text() == (out / 'greedy_rollout.csv').read_text()
+    summary = json.loads((replay / 'summary.json').read_text())
+    assert summary['replayed_policy'].endswith('policy_0002.npz')
+    assert (replay / 'animation.gif').stat().st_size > 5000
+    bad = tmp_path / 'not_a_policy.npz'
+    bad.write_text('hello')
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'plot_run.py'), str(bad)],
+                            capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert result.returncode != 0 and 'is not a policy file' in result.stderr
