@@ -32,21 +32,42 @@ def _close(a, b) -> bool:
                                     for x, y in zip(a, b))
 
 
-def known_optimum(task: str, parameters: dict, folder=FOLDER) -> dict | None:
-    """The stored optimum (its optimal.json as a dict, plus 'folder') of the problem a run
-    with these task parameters solves, or None if none is stored."""
-    base = task[:-5] if task.endswith('_flat') else task
-    for path in sorted(pathlib.Path(folder).glob('*/optimal.json')):
+def base_task(task: str) -> str:
+    """The problem a task's start state poses: swingup1 for swingup1, swingup1_flat and
+    swingup1_random (whose greedy episodes start hanging at rest, as swingup1's)."""
+    return task.removesuffix('_flat').removesuffix('_random')
+
+
+def _stored(pattern: str, task: str, parameters: dict, folder):
+    """(path, entry) of each stored file of ``pattern`` for this task's problem."""
+    for path in sorted(pathlib.Path(folder).glob(pattern)):
         try:
             entry = json.loads(path.read_text())
         except ValueError:
             continue
         settings = entry.get('settings', {})
-        if entry.get('task') == base and all(
+        if entry.get('task') == base_task(task) and all(
                 name in parameters and key in settings and _close(parameters[name], settings[key])
                 for name, key in PROBLEM.items()) and _same_body(entry, parameters):
-            return {**entry, 'folder': str(path.parent.relative_to(ROOT))
-                    if path.is_relative_to(ROOT) else str(path.parent)}
+            yield path, entry
+
+
+def known_optimum(task: str, parameters: dict, folder=FOLDER) -> dict | None:
+    """The stored optimum (its optimal.json as a dict, plus 'folder') of the problem a run
+    with these task parameters solves, or None if none is stored."""
+    for path, entry in _stored('*/optimal.json', task, parameters, folder):
+        return {**entry, 'folder': str(path.parent.relative_to(ROOT))
+                if path.is_relative_to(ROOT) else str(path.parent)}
+    return None
+
+
+def held_out_optimum(task: str, parameters: dict, x0, folder=FOLDER) -> float | None:
+    """The stored optimal return from start state ``x0`` ([q, dq]) of this task's problem
+    (``optimal_reference.py TASK_random --held-out`` writes them), or None."""
+    for _, entry in _stored('*/held_out.json', task, parameters, folder):
+        for stored in entry.get('conditions', {}).values():
+            if _close(stored.get('x0', []), x0):
+                return float(stored['return'])
     return None
 
 

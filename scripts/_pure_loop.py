@@ -25,7 +25,7 @@ from _report import write_summary
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import episode_to_msg, transition_to_msg
 from mt_executor.policy_check import policy_from_file
-from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
+from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollouts
 from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import config_from_parameters
@@ -71,15 +71,14 @@ def _task_and_sim(params: dict):
     name = params['task']
     task = make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
     model = robot_from_parameters(task.robot, {**params, 'torque_limit': task.torque_limit})
-    sim = BatchSim(model, task.batch_size(), task.control_period, int(params.get('substeps', 4)))
+    sim = BatchSim(model, task.num_envs(), task.control_period, int(params.get('substeps', 4)))
     return task, sim
 
 
 def _write_evaluation(task, rollout: BatchRollout, version: int, run_dir) -> dict:
     """greedy_rollout*.csv and evaluation.json of a finished evaluation batch."""
     trajectories = rollout.pop_trajectories()
-    for traj in trajectories:
-        write_rollout_csv(run_dir / task.rollout_file_name(traj.condition), traj)
+    write_rollouts(run_dir, task, trajectories)
     evaluation = evaluation_record(task, version, rollout.pop_episodes(),
                                    rollout.pop_transitions(), trajectories)
     write_evaluation(run_dir, evaluation)

@@ -11,7 +11,7 @@ import math
 import pathlib
 import re
 
-from mt_executor.evaluation import read_evaluation
+from mt_executor.evaluation import read_evaluation, write_evaluation
 from mt_learner.curve import read_curve  # noqa: F401 -- the reports' reader, re-exported
 from mt_learner.policy_folder import PolicyFolder
 
@@ -19,6 +19,26 @@ import _optima
 from _optima import fraction_of_optimum, known_optimum
 
 LAST = 10  #: summaries report the worst greedy return of the last LAST policies
+#: [rad] balance2: a greedy episode whose hip stays within this uses the ankle strategy,
+#: else the ankle-hip strategy
+ANKLE_HIP_RAD = 0.1
+
+
+def strategy_of(max_hip: float) -> str:
+    """balance2's strategy of an episode from its largest |hip angle| [rad]."""
+    return 'ankle' if max_hip < ANKLE_HIP_RAD else 'ankle-hip'
+
+
+def strategy_switch(pushes, kinds) -> float | None:
+    """[N s] The push where the strategy switches from ankle to ankle-hip: the midpoint of
+    the last ankle push and the first ankle-hip one, if every push below is ankle and every
+    one above ankle-hip (None: no single switch)."""
+    order = sorted(range(len(pushes)), key=lambda i: pushes[i])
+    pushes, kinds = [pushes[i] for i in order], [kinds[i] for i in order]
+    first = next((i for i, k in enumerate(kinds) if k == 'ankle-hip'), None)
+    if first is None or first == 0 or any(k != 'ankle-hip' for k in kinds[first:]):
+        return None
+    return (pushes[first - 1] + pushes[first]) / 2
 
 
 def parse_task_spec(spec: str) -> tuple[str, list[str]]:
@@ -55,6 +75,9 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
     curve = read_curve(run_dir)
     greedy = [float(r['greedy_return']) for r in curve]
     evaluation = read_evaluation(run_dir)
+    if 'held_out' in evaluation:
+        evaluation['held_out'] = held_out_with_optima(evaluation['held_out'], task, parameters)
+        write_evaluation(run_dir, evaluation)
     final = evaluation.get('mean_return', greedy[-1] if greedy else None)
     optimum = known_optimum(task, parameters)
     best_policy = None
@@ -73,7 +96,9 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'iterations': len(curve),
         'episodes': int(curve[-1]['episodes']) if curve else 0,
         'final_greedy_return': final,
-        'final_evaluation': evaluation,
+        'final_evaluation': {k: v for k, v in evaluation.items() if k != 'held_out'},
+        'held_out': None if 'held_out' not in evaluation else
+        {k: v for k, v in evaluation['held_out'].items() if k != 'conditions'},
         'best_greedy_return': max(policy_returns(greedy, final), default=None),
         f'worst_of_last_{LAST}': min(policy_returns(greedy, final)[-LAST:], default=None),
         'best_policy': best_policy,
@@ -87,6 +112,24 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
     }
     (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
     return summary
+
+
+def held_out_with_optima(held: dict, task: str, parameters: dict) -> dict:
+    """evaluation.json's ``held_out`` block with each condition's stored optimum
+    (``optimal_return``, ``fraction_of_optimum``) where one is known, and their mean
+    (``mean_fraction_of_optimum``, over ``optima_known`` conditions)."""
+    fractions = []
+    for entry in held['conditions'].values():
+        start = entry.get('start', {})
+        optimum = _optima.held_out_optimum(task, parameters,
+                                           list(start.get('q', [])) + list(start.get('dq', [])))
+        entry['optimal_return'] = optimum
+        entry['fraction_of_optimum'] = None if optimum is None else \
+            fraction_of_optimum(entry['return'], optimum)
+        if optimum is not None:
+            fractions.append(entry['fraction_of_optimum'])
+    return {**held, 'optima_known': len(fractions),
+            'mean_fraction_of_optimum': sum(fractions) / len(fractions) if fractions else None}
 
 
 def _template_spans(t: list[float], template: list[float]):
@@ -130,6 +173,9 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)
 
+    held = read_evaluation(run_dir).get('held_out')
+    if held:
+        written.append(_held_out_plot(run_dir, held, plt))
     rollouts = read_rollouts(run_dir)
     if not rollouts:
         return written
@@ -177,6 +223,71 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)
     return written
+
+
+def _held_out_plot(run_dir: pathlib.Path, held: dict, plt) -> pathlib.Path:
+    """held_out.png: the final policy on every held-out condition. Pushes (balance2_random):
+    return and hip angle against the push, the strategy marked; start states (swing-ups):
+    the start box, each start coloured by its fraction of the optimum (or its return)."""
+    entries = list(held['conditions'].values())
+    failed = [not e['success'] for e in entries]
+    rate = f'{held["success_rate"]:.0%} of {held["count"]} held-out conditions succeed'
+    if any(e['start']['push'] for e in entries):
+        push = [e['start']['push'] for e in entries]
+        hip = [e.get('max_abs_q', [0.0, 0.0])[1] for e in entries]
+        kinds = [strategy_of(h) for h in hip]
+        fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+        for kind, marker in (('ankle', 'o'), ('ankle-hip', '^')):
+            rows = [i for i, k in enumerate(kinds) if k == kind and not failed[i]]
+            top.plot([push[i] for i in rows], [entries[i]['return'] for i in rows], marker,
+                     ls='', label=f'{kind} strategy')
+            bottom.plot([push[i] for i in rows], [hip[i] for i in rows], marker, ls='')
+        lost = [i for i, f in enumerate(failed) if f]
+        top.plot([push[i] for i in lost], [entries[i]['return'] for i in lost], 'x', color='r',
+                 ms=9, ls='', label='fell')
+        bottom.plot([push[i] for i in lost], [hip[i] for i in lost], 'x', color='r', ms=9, ls='')
+        top.set_yscale('symlog', linthresh=10.0)
+        top.set_ylabel('discounted return (symlog)')
+        bottom.axhline(ANKLE_HIP_RAD, color='0.5', ls='--', lw=1)
+        switch = strategy_switch(push, kinds)
+        for ax in (top, bottom):
+            if switch is not None:
+                ax.axvline(switch, color='k', ls=':', lw=1)
+            ax.grid(alpha=0.3)
+        bottom.set_xlabel('push F [N s]')
+        bottom.set_ylabel('largest hip angle [rad]')
+        top.legend(fontsize=8)
+        top.set_title(f'held-out pushes ({run_dir.name}): {rate}; switch to ankle-hip '
+                      + ('none' if switch is None else f'at {switch:.1f} N s'), fontsize=9)
+    else:
+        dq = [e['start']['dq'][0] for e in entries]
+        q = [e['start']['q'][0] % (2 * math.pi) - math.pi for e in entries]  # from hanging
+        fractions = [e.get('fraction_of_optimum') for e in entries]
+        known = all(f is not None for f in fractions)
+        colour = fractions if known else [e['return'] for e in entries]
+        fig, ax = plt.subplots(figsize=(6.5, 5))
+        ok = [i for i, f in enumerate(failed) if not f]
+        points = ax.scatter([q[i] for i in ok], [dq[i] for i in ok], c=[colour[i] for i in ok],
+                            cmap='viridis', s=60)
+        fig.colorbar(points, label='fraction of the optimum from that start' if known
+                     else 'discounted return')
+        lost = [i for i, f in enumerate(failed) if f]
+        ax.plot([q[i] for i in lost], [dq[i] for i in lost], 'x', color='r', ms=10, ls='',
+                label='not balanced')
+        ax.plot([0], [0], '+', color='k', ms=12, label='hanging at rest (learning curve)')
+        ax.set_xlabel('start angle of joint 1 from hanging [rad]')
+        ax.set_ylabel('start velocity of joint 1 [rad/s]')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        mean = held.get('mean_fraction_of_optimum')
+        ax.set_title(f'held-out starts ({run_dir.name}): {rate}'
+                     + (f', mean {mean:.3f} of the optimum' if mean is not None else ''),
+                     fontsize=9)
+    fig.tight_layout()
+    path = run_dir / 'held_out.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _interesting_end(spans) -> float:

@@ -49,7 +49,7 @@ def strategy(data: dict, torque_limit) -> dict:
     hip = max(abs(v) for v in data['q2'])
     effort = [sum(abs(v) for v in data[f'u{j + 1}']) / torque_limit[j] for j in range(2)]
     return {'max_hip_rad': round(hip, 3), 'hip_torque_share': round(effort[1] / sum(effort), 3),
-            'strategy': 'ankle' if hip < 0.1 else 'ankle-hip'}
+            'strategy': _report.strategy_of(hip)}
 
 
 def run_one(spec: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str],

@@ -37,7 +37,7 @@ import _report  # noqa: E402
 import run_graph  # noqa: E402
 from mt_executor.evaluation import evaluation_record, write_evaluation  # noqa: E402
 from mt_executor.open_loop import PlanSpace, SequencePolicy  # noqa: E402
-from mt_executor.rollout import BatchRollout, write_rollout_csv  # noqa: E402
+from mt_executor.rollout import BatchRollout, write_rollouts  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
 from mt_learner.curve import append_row, start_curve  # noqa: E402
@@ -120,8 +120,7 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
     mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
     _, final, greedy, rollout = ev.run(mean[None].repeat(popsize, 0), mean, generations)
     trajectories = rollout.pop_trajectories()
-    for traj in trajectories:
-        write_rollout_csv(out / ev.task.rollout_file_name(traj.condition), traj)
+    write_rollouts(out, ev.task, trajectories)
     write_evaluation(out, evaluation_record(ev.task, 0, greedy, rollout.pop_transitions(),
                                             trajectories))
 

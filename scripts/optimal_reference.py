@@ -1062,7 +1062,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description='Optimal swing-up reference: trajectory optimisation (casadi + IPOPT) on '
                     'the project\'s exact dynamics and reward; prints the best discounted return.')
-    parser.add_argument('task', choices=('swingup1', 'swingup2'))
+    parser.add_argument('task', choices=('swingup1', 'swingup2', 'swingup1_random',
+                                         'swingup2_random'))
+    parser.add_argument('--held-out', action='store_true',
+                        help='a *_random task: the optimum from each of its held-out start '
+                             'states, into OUT/held_out.json (what scripts/_optima.py reads)')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='a task or robot parameter, e.g. --set c2=0.075, '
                              '--set torque_limit=[6.0,3.0] or --set link_mass=[1.5] '
@@ -1090,6 +1094,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.horizon <= 0 or args.tail < 0:
         parser.error('--horizon must be > 0 and --tail >= 0')
+    if args.held_out != args.task.endswith('_random') or (args.held_out and args.warm_start):
+        parser.error('--held-out takes a *_random task (its held-out start states) and no '
+                     '--warm-start; from the hanging start a *_random task is its base task '
+                     '(swingup1 or swingup2)')
     if args.starts is None:
         args.starts = 0 if args.warm_start else DEFAULT_STARTS
     if args.starts < 0 or (args.starts == 0 and not args.warm_start):
@@ -1110,6 +1118,8 @@ def main(argv=None) -> int:
         make_problem(args.task, args.overrides, horizon=args.horizon)
     except ValueError as error:
         raise SystemExit(f'bad task parameter: {error}') from None
+    if args.held_out:
+        return held_out_main(args)
     rollout = None
     if args.warm_start:
         path = args.warm_start
@@ -1160,6 +1170,39 @@ def main(argv=None) -> int:
     (out / 'optimal.json').write_text(json.dumps(summary, indent=2) + '\n')
     print(f'wrote {out}/optimal_torques.csv, optimal.png, optimal.json '
           f'({result.wall_s:.1f} s)')
+    return 0
+
+
+def held_out_main(args) -> int:
+    """--held-out: the optimum from every held-out start of a *_random task, one line each,
+    into OUT/held_out.json: the problem's settings (as optimal.json's, without x0) and per
+    condition its start x0 and optimal return."""
+    task = make_task(args.task, **task_overrides(args.overrides))
+    out = args.out or ROOT / 'runs' / f'optimal-{args.task}-held-out-{time.strftime("%Y%m%d-%H%M%S")}'
+    out.mkdir(parents=True, exist_ok=True)
+    print(f'{args.task} ({describe_overrides(args.overrides)}): the optimum from each of '
+          f'{len(task.held_out)} held-out starts, {args.starts} start(s) each', flush=True)
+    conditions, settings, started = {}, None, time.perf_counter()
+    base = args.task.removesuffix('_random')  # the same problem; only the start differs
+    spread = {'start_angle_spread', 'start_velocity_spread', 'held_out'}
+    overrides = {k: v for k, v in args.overrides.items() if k not in spread}
+    for name, c in task.held_out.items():
+        x0 = np.r_[c.position, c.velocity]
+        result = optimal_return(base, overrides, horizon=args.horizon,
+                                starts=args.starts, seed=args.seed, tail=args.tail, x0=x0,
+                                jit=False if args.no_jit else None)
+        summary = result.summary()
+        settings = {k: v for k, v in summary['settings'].items() if k != 'x0'}
+        conditions[name] = {'x0': x0.tolist(), 'return': result.return_,
+                            'swingup_time_s': result.swingup_time, 'wall_s': result.wall_s}
+        print(f'  {name} q0 {np.round(c.position, 3).tolist()} dq0 '
+              f'{np.round(c.velocity, 3).tolist()}: {result.return_:.6f} ({result.wall_s:.1f} s)',
+              flush=True)
+    entry = {'task': base, 'robot': task.robot, 'overrides': overrides, 'settings': settings, 'conditions': conditions,
+             'command': ' '.join(['python', 'scripts/optimal_reference.py', *sys.argv[1:]]),
+             'wall_s': round(time.perf_counter() - started, 1)}
+    (out / 'held_out.json').write_text(json.dumps(entry, indent=2) + '\n')
+    print(f'wrote {out}/held_out.json ({entry["wall_s"]:.0f} s)')
     return 0
 
 

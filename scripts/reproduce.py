@@ -474,14 +474,14 @@ class Report:
                 hips.append(s['max_hip_rad'])
                 kinds.append(s['strategy'])
             order = np.argsort(pushes)
-            pushes, hips = np.asarray(pushes)[order], np.asarray(hips)[order]
-            kinds = [kinds[i] for i in order]
-            ax.plot(pushes, hips, 'o-', label=f'seed {r["summary"]["seed"]}')
-            first = next((i for i, k in enumerate(kinds) if k == 'ankle-hip'), None)
-            if first is not None and first > 0 and all(k == 'ankle-hip' for k in kinds[first:]):
-                boundaries.append((pushes[first - 1] + pushes[first]) / 2)
+            ax.plot(np.asarray(pushes)[order], np.asarray(hips)[order], 'o-',
+                    label=f'seed {r["summary"]["seed"]}')
+            switch = _report.strategy_switch(pushes, kinds)
+            if switch is not None:
+                boundaries.append(switch)
         ax.axvline(PAPER_BOUNDARY, color='k', ls=':', lw=1, label='paper: 17.5 N s')
-        ax.axhline(0.1, color='0.5', ls='--', lw=1, label='ankle / ankle-hip (0.1 rad)')
+        ax.axhline(_report.ANKLE_HIP_RAD, color='0.5', ls='--', lw=1,
+                   label=f'ankle / ankle-hip ({_report.ANKLE_HIP_RAD:g} rad)')
         ax.set_xlabel('push F [N s]')
         ax.set_ylabel('largest hip angle of the greedy episode [rad]')
         ax.set_title('balance2: the strategy against the push', fontsize=9)

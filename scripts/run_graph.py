@@ -197,11 +197,11 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
         config_from_parameters(learner, bool(common.get('flat', False)), common['beta'])
     except (ValueError, TypeError) as error:
         raise SystemExit(f'bad learner parameter: {error}') from None
-    nodes['mt_sim']['num_envs'] = task.batch_size()
+    nodes['mt_sim']['num_envs'] = task.num_envs()
     # /joint_states and /mt/markers show the greedy episode of the first start condition
     shown = nodes['mt_sim'].setdefault('joint_state_env', task.episodes)
-    if not 0 <= shown < task.batch_size():
-        raise SystemExit(f'joint_state_env must be an environment, 0 .. {task.batch_size() - 1}, '
+    if not 0 <= shown < task.num_envs():
+        raise SystemExit(f'joint_state_env must be an environment, 0 .. {task.num_envs() - 1}, '
                          f'got {shown}')
     if nodes['mt_sim'].get('marker_rate', 0.0) < 0:
         raise SystemExit(f'marker_rate must be >= 0 Hz, got {nodes["mt_sim"]["marker_rate"]}')
@@ -687,6 +687,13 @@ def run(args: argparse.Namespace) -> int:
           f'waiting {split["messaging_and_waiting_s"]:.0f} s', file=sys.stderr)
     for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
         print(f'plot: {path}', file=sys.stderr)
+    held = summary['held_out']
+    if held:
+        fraction = held['mean_fraction_of_optimum']
+        print(f'held out: {held["success_rate"]:.0%} of {held["count"]} conditions succeed, '
+              f'mean return {held["mean_return"]:.3f}, worst {held["worst_return"]:.3f}'
+              + (f', mean {fraction:.3f} of the optimum' if fraction is not None else '')
+              + ' (evaluation.json, held_out.png)', file=sys.stderr)
     print(json.dumps({k: summary[k] for k in ('task', 'iterations', 'final_greedy_return',
                                               'best_greedy_return', 'wall_s')}), flush=True)
     return code

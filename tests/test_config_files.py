@@ -18,7 +18,8 @@ EXECUTOR = {'max_batches', 'first_batch', 'wait_for_policy', 'policy_timeout', '
 
 
 def test_every_task_has_a_file():
-    assert [p.stem for p in FILES] == ['balance2', 'swingup1', 'swingup2']
+    assert [p.stem for p in FILES] == ['balance2', 'balance2_random', 'swingup1', 'swingup1_random',
+                                      'swingup2', 'swingup2_random']
 
 
 @pytest.mark.parametrize('path', FILES, ids=lambda p: p.stem)

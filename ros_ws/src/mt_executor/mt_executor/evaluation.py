@@ -31,7 +31,9 @@ def evaluation_record(task, policy_version: int, episodes, transitions, trajecto
 
     Per start condition: the return, template sequence, parameters, whether it fell or
     diverged, the final state (after the last tick) with ``balanced`` and ``success``, and
-    the largest |q| and |u| per joint of the greedy trajectory.
+    the largest |q| and |u| per joint of the greedy trajectory. ``mean_return`` and
+    ``success`` are the task's start conditions'; a task with held-out conditions adds
+    ``held_out`` (`held_out_summary`), which nothing learns from.
     """
     by_condition = {}
     trajs = {t.condition: t for t in trajectories}
@@ -53,11 +55,30 @@ def evaluation_record(task, policy_version: int, episodes, transitions, trajecto
             entry['max_abs_q'] = np.abs(wrap_angle(traj.q)).max(axis=0).tolist()
             entry['max_abs_u'] = np.abs(traj.u).max(axis=0).tolist()
         by_condition[e.condition] = entry
-    returns = [v['return'] for v in by_condition.values()]
-    return {'task': task.name, 'flat': task.flat, 'policy_version': int(policy_version),
-            'mean_return': float(np.mean(returns)) if returns else None,
-            'success': all(v['success'] for v in by_condition.values()),
-            'template_names': task.template_names, 'conditions': by_condition}
+    nominal = {c: v for c, v in by_condition.items() if c not in task.held_out}
+    returns = [v['return'] for v in nominal.values()]
+    record = {'task': task.name, 'flat': task.flat, 'policy_version': int(policy_version),
+              'mean_return': float(np.mean(returns)) if returns else None,
+              'success': all(v['success'] for v in nominal.values()),
+              'template_names': task.template_names, 'conditions': nominal}
+    held = {c: by_condition[c] for c in task.held_out if c in by_condition}
+    if held:
+        record['held_out'] = held_out_summary(task, held)
+    return record
+
+
+def held_out_summary(task, entries: dict) -> dict:
+    """The final policy on the held-out conditions (`Task.held_out`): success rate, mean and
+    worst return, and each condition's entry with its start (q0 [rad], dq0 [rad/s], push
+    [N s])."""
+    for name, entry in entries.items():
+        c = task.held_out[name]
+        entry['start'] = {'q': list(c.position), 'dq': list(c.velocity), 'push': c.push}
+    returns = [v['return'] for v in entries.values()]
+    return {'count': len(entries),
+            'success_rate': float(np.mean([v['success'] for v in entries.values()])),
+            'mean_return': float(np.mean(returns)), 'worst_return': float(np.min(returns)),
+            'conditions': entries}
 
 
 def write_evaluation(folder, evaluation: dict) -> pathlib.Path:

@@ -59,7 +59,7 @@ from mt_sim.spin import run_node
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import as_array, doubles, episode_to_msg, transition_to_msg
 from mt_executor.policy_check import checked_policy, policy_from_file
-from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollout_csv
+from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollouts
 from mt_executor.schedule import BatchSchedule, simulator_mismatch
 from mt_executor.tasks import make_task, parameter_table, task_parameters
 
@@ -376,8 +376,7 @@ class ExecutorNode(Node):
         if self.rollout_dir:
             folder = pathlib.Path(self.rollout_dir)
             folder.mkdir(parents=True, exist_ok=True)
-            for traj in trajectories:
-                write_rollout_csv(folder / self.task.rollout_file_name(traj.condition), traj)
+            write_rollouts(folder, self.task, trajectories)
         wall = time.monotonic() - self._batch_started
         summary = {'batch_id': self.batch_id, 'evaluation': self.schedule.evaluating,
                    'policy_version': rollout.policy_version,

@@ -137,6 +137,13 @@ def write_rollout_csv(path, trajectory: GreedyTrajectory) -> pathlib.Path:
     return path
 
 
+def write_rollouts(folder, task: Task, trajectories) -> list[pathlib.Path]:
+    """greedy_rollout*.csv of each trajectory in ``folder`` (`Task.rollout_file_name`),
+    except those of held-out conditions."""
+    names = [(task.rollout_file_name(t.condition), t) for t in trajectories]
+    return [write_rollout_csv(pathlib.Path(folder) / name, t) for name, t in names if name]
+
+
 class BatchRollout:
     """One batch of episodes as a tick-by-tick state machine (see the module docstring).
 
@@ -167,10 +174,8 @@ class BatchRollout:
         self.specs = list(specs)
         if not self.specs:
             raise ValueError('a batch needs at least one episode')
-        for spec in self.specs:
-            if spec.condition not in task.conditions:
-                raise ValueError(f'unknown start condition {spec.condition!r}; '
-                                 f'{task.name} has {list(task.conditions)}')
+        # drawn first, so that a random task's starts depend on the seed and batch alone
+        self._starts = task.start_states(self.specs, rng)
         self.rng = rng
         self.batch_id = int(batch_id)
         self.first_episode_id = int(first_episode_id)
@@ -223,12 +228,9 @@ class BatchRollout:
         return self.num_envs
 
     def reset_request(self) -> ResetRequest:
-        """The batch's initial joint states and pushes, from each episode's start condition."""
-        conds = [self.task.conditions[s.condition] for s in self.specs]
-        return ResetRequest(
-            position=np.array([c.position for c in conds], dtype=float).reshape(self.num_envs, -1),
-            velocity=np.array([c.velocity for c in conds], dtype=float).reshape(self.num_envs, -1),
-            push=np.array([c.push for c in conds], dtype=float))
+        """The batch's initial joint states and pushes (`Task.start_states`)."""
+        position, velocity, push = (x.copy() for x in self._starts)
+        return ResetRequest(position=position, velocity=velocity, push=push)
 
     def act(self, q, dq, fallen=None, applied_effort=None) -> np.ndarray:
         """Torques (B, n) [N m] for the observation (q, dq) (B, n) of every environment.

@@ -52,7 +52,7 @@ class BatchSchedule:
         """The current batch's episodes: greedy only when evaluating or replaying."""
         greedy_only = self.replay or self.evaluating
         return BatchRollout(
-            task, policy, task.episode_specs(0 if greedy_only else None),
+            task, policy, task.evaluation_specs() if greedy_only else task.episode_specs(),
             batch_rng(seed, self.batch_id, self.evaluating), batch_id=self.batch_id,
             first_episode_id=self.batch_id * task.batch_size(), policy_version=policy_version,
             control_period=control_period)
@@ -61,9 +61,9 @@ class BatchSchedule:
 def simulator_mismatch(task: Task, num_envs: int, num_joints: int, replay: bool) -> str:
     """Why a simulator of ``num_envs`` environments of ``num_joints`` joints cannot run this
     task's batches ('' if it can)."""
-    need = task.batch_size(0 if replay else None)
+    need = len(task.evaluation_specs()) if replay else task.num_envs()
     if num_joints != task.num_joints or num_envs < need:
         return (f'the simulator runs {num_envs} env(s) of {num_joints} joint(s); {task.name} '
                 f'needs {task.num_joints} joint(s) and at least {need} envs (set num_envs = '
-                f'{task.batch_size()} for episodes = {task.episodes})')
+                f'{task.num_envs()} for episodes = {task.episodes})')
     return ''

@@ -6,6 +6,8 @@ name           what                                                 module
 ``swingup1``   1-link pendulum swing-up, templates m0..m5 (5.1.1)   `swingup`
 ``swingup2``   2-link pendulum swing-up, templates m0..m5 (5.1.2)   `swingup`
 ``balance2``   2-link balancing after a push, m0/m1 (5.2)           `balance`
+``*_random``   the same, exploration from a random start or push,   `swingup`, `balance`
+               evaluated on held-out ones too (`Task.held_out`)
 =============  ===================================================  ====================
 
 Every task also runs as flat RL (``flat=True``, or the name with a ``_flat`` suffix):
@@ -30,6 +32,11 @@ _FAMILIES = {
     'swingup1': (lambda: swingup.parameter_table('swingup1', 1), swingup.build),
     'swingup2': (lambda: swingup.parameter_table('swingup2', 2), swingup.build),
     'balance2': (lambda: balance.parameter_table('balance2'), balance.build),
+    'swingup1_random': (lambda: swingup.parameter_table('swingup1_random', 1, True),
+                        swingup.build),
+    'swingup2_random': (lambda: swingup.parameter_table('swingup2_random', 2, True),
+                        swingup.build),
+    'balance2_random': (lambda: balance.parameter_table('balance2_random', True), balance.build),
 }
 TASK_NAMES = tuple(_FAMILIES)
 

@@ -90,7 +90,8 @@ from __future__ import annotations
 import numpy as np
 from mt_sim.robots import BALANCER2_JOINT_LOWER, BALANCER2_JOINT_UPPER
 
-from mt_executor.tasks.task import StartCondition, Task, TaskParameter, common_parameters
+from mt_executor.tasks.task import (StartCondition, StartSpread, Task, TaskParameter,
+                                     common_parameters)
 from mt_executor.templates import LinearController
 
 M0, M1 = 0, 1
@@ -98,6 +99,8 @@ TORQUE_LIMIT = (70.0, 500.0)  #: [N m] (ankle, hip), paper
 # m1's set-points stay within the robot's joint limits (the simulator checks them)
 JOINT_LOWER, JOINT_UPPER = BALANCER2_JOINT_LOWER, BALANCER2_JOINT_UPPER  #: [rad] (ankle, hip)
 PUSHES = (10.0, 15.0, 20.0, 25.0)  #: [N s] paper
+PUSH_RANGE = (5.0, 30.0)  #: [N s] balance2_random's pushes (module docstring)
+HELD_OUT = 25  #: [-] balance2_random's held-out pushes: 5.5, 6.5, ..., 29.5 N s
 FALL_PENALTY = -10000.0  #: [-] paper
 BALANCE_DURATION = 5.0  #: [s] m0's run time (the horizon after the last decision)
 #: [s] returns count the first 7 s: the longest template episode (m1 at most 2 s, then m0),
@@ -117,8 +120,15 @@ GAIN_BOX = 2.0  #: [-] each gain within +- GAIN_BOX x |its initial mean| of that
 STATE_SCALE = (0.2, 0.2, 0.5, 0.5)  #: (q1 [rad], q2 [rad], dq1 [rad/s], dq2 [rad/s])
 
 
-def parameter_table(name: str = 'balance2') -> list[TaskParameter]:
-    return common_parameters(
+def parameter_table(name: str = 'balance2', random: bool = False) -> list[TaskParameter]:
+    """balance2's parameters; ``random``: those of ``balance2_random`` (module docstring)."""
+    spread = [
+        TaskParameter('push_range', list(PUSH_RANGE), '[N s] exploration episodes get a push '
+                      'drawn uniformly from [low, high]', -1e4, 1e4, length=2),
+        TaskParameter('held_out', HELD_OUT, '[-] held-out pushes, evenly spread over '
+                      'push_range (midpoints of equal bins), never learned from', 0, 1000),
+    ]
+    return (spread if random else []) + common_parameters(
         name, 'balancer2', 2, control_period=0.01, c1=C1, c2=C2, torque_limit=TORQUE_LIMIT,
         episodes=20, flat_horizon=BALANCE_DURATION,
         eval_horizon=EVAL_HORIZON, divergence_velocity=100.0) + [
@@ -171,6 +181,16 @@ def build(name: str, config: dict, table) -> BalanceTask:
     if len(set(names)) != len(names):
         raise ValueError(f'{name}: pushes must be distinct, got {pushes}')
     conditions = [StartCondition(nm, (0.0, 0.0), (0.0, 0.0), p) for nm, p in zip(names, pushes)]
-    return BalanceTask(config, table, [m0, m1], [M0, M1], conditions,
-                       fall_penalty=float(config['fall_penalty']),
+    spread, held_out = None, []
+    if 'push_range' in config:
+        low, high = config['push_range']
+        if not low < high:
+            raise ValueError(f'{name}: push_range must be [low, high] with low < high, got '
+                             f'{config["push_range"]}')
+        spread = StartSpread((0.0, 0.0), (0.0, 0.0), (low, high))
+        count = config['held_out']
+        held_out = [StartCondition(push_name(p), (0.0, 0.0), (0.0, 0.0), float(p))
+                    for p in low + (np.arange(count) + 0.5) * (high - low) / count]
+    return BalanceTask(config, table, [m0, m1], [M0, M1], conditions, spread=spread,
+                       held_out=held_out, fall_penalty=float(config['fall_penalty']),
                        description='keep balance after a push (ankle / ankle-hip strategy)')

@@ -47,7 +47,8 @@ class FlatTask(Task):
                                   angle_features=base.templates[0].angle_features,
                                   description=f'constant torque for {flat_dt * 1e3:g} ms')
         super().__init__(config, base.table, [template], [0], list(base.conditions.values()),
-                         fall_penalty=base.fall_penalty,
+                         fall_penalty=base.fall_penalty, spread=base.spread,
+                         held_out=list(base.held_out.values()),
                          description=f'flat RL baseline of {base.name}: {base.description}')
         self.horizon = float(config['flat_horizon'])
         self.base = base

@@ -113,7 +113,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mt_executor.tasks.task import StartCondition, Task, TaskParameter, common_parameters
+from mt_executor.tasks.task import (StartCondition, StartSpread, Task, TaskParameter,
+                                     common_parameters)
 from mt_executor.templates import ANGLE_FEATURES, LinearController, SigmoidFall, SigmoidRise
 
 M0, M1, M2, M3, M4, M5 = range(6)
@@ -129,6 +130,10 @@ C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
 #: the shoulder torque at most once, swingup1's twice
 MAX_PEAKS = {1: 5, 2: 2}
 BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
+#: ``*_random`` (module docstring, "Random starts"): half-widths of the start box per joint
+START_ANGLE_SPREAD = {1: 0.3, 2: 0.2}  #: [rad] around hanging
+START_VELOCITY_SPREAD = {1: 0.5, 2: 0.3}  #: [rad/s] around rest
+HELD_OUT = 25  #: [-] held-out start states
 ANGLE_FEATURES_DEFAULT = 'wrap'  #: see the module docstring
 #: [s] returns count the first 20 s (every template episode lasts longer: m5 alone is 20 s;
 #: exp(-0.2 * 20) = 1.8 % of the discount is left beyond)
@@ -152,9 +157,24 @@ INITIAL_2 = {'m0_a': np.array([0.95, -0.5]), 'm0_o': np.array([0.7, 0.3]), 'm0_d
              'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([1.0, 0.5]), 'rise_d': 0.8}
 
 
-def parameter_table(name: str, num_joints: int) -> list[TaskParameter]:
-    """Task parameters of swingup1 (num_joints=1) or swingup2 (num_joints=2)."""
-    return common_parameters(
+def random_parameters(num_joints: int) -> list[TaskParameter]:
+    """The start distribution of ``swingup1_random`` / ``swingup2_random`` (module doc)."""
+    n = num_joints
+    return [
+        TaskParameter('start_angle_spread', [START_ANGLE_SPREAD[n]] * n, '[rad] exploration '
+                      'episodes start within +- this of hanging, per joint', 0.0, np.pi,
+                      length=n),
+        TaskParameter('start_velocity_spread', [START_VELOCITY_SPREAD[n]] * n, '[rad/s] and '
+                      'within +- this of rest, per joint', 0.0, 100.0, length=n),
+        TaskParameter('held_out', HELD_OUT, '[-] held-out start states H01.. (drawn from the '
+                      'same box, never learned from) in the final evaluation', 0, 1000),
+    ]
+
+
+def parameter_table(name: str, num_joints: int, random: bool = False) -> list[TaskParameter]:
+    """Task parameters of swingup1 (num_joints=1) or swingup2 (num_joints=2); ``random``: the
+    ``*_random`` variant's start distribution too."""
+    return (random_parameters(num_joints) if random else []) + common_parameters(
         name, ROBOT[num_joints], num_joints, control_period=0.01, c1=C1, c2=C2,
         torque_limit=TORQUE_LIMIT[num_joints], episodes=50, flat_horizon=10.0,
         eval_horizon=EVAL_HORIZON, divergence_velocity=100.0) + [
@@ -177,8 +197,15 @@ class SwingupTask(Task):
         n = len(config['torque_limit'])
         start = StartCondition('start', position=(np.pi,) + (0.0,) * (n - 1),
                                velocity=(0.0,) * n)
-        super().__init__(config, table, templates, [M0], [start],
-                         description='swing the pendulum up from the bottom and balance it')
+        spread, held_out = None, []
+        if 'start_angle_spread' in config:
+            spread = StartSpread(tuple(config['start_angle_spread']),
+                                 tuple(config['start_velocity_spread']))
+            held_out = spread.held_out(start, config['held_out'])
+        super().__init__(config, table, templates, [M0], [start], spread=spread,
+                         held_out=held_out,
+                         description='swing the pendulum up from the bottom and balance it'
+                                     + (', from a random start near it' if spread else ''))
         self.max_peaks = int(max_peaks)
         # table[prev] -> allowed mask; rows for m5 (terminal) are all False
         self._next = np.zeros((6, 6), dtype=bool)

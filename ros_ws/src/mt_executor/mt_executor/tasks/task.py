@@ -155,6 +155,40 @@ class StartCondition:
     push: float = 0.0
 
 
+#: the random stream of every task's held-out start conditions: fixed, so that the held-out
+#: set is the same for every run and seed, and apart from the runs' streams (seed, batch)
+HELD_OUT_KEY = (20261215, 0xE1A1)
+
+
+@dataclasses.dataclass(frozen=True)
+class StartSpread:
+    """Where the exploration episodes of a ``*_random`` task start: around their nominal
+    condition, uniform within +-``angle`` [rad] and +-``velocity`` [rad/s] per joint, and
+    with a push uniform in ``push_range`` [N s] (None: the nominal push)."""
+
+    angle: tuple
+    velocity: tuple
+    push_range: tuple | None = None
+
+    def draw(self, conds: Sequence[StartCondition], rng: np.random.Generator):
+        """(position (b, n), velocity (b, n), push (b,)) of one draw per condition."""
+        b = len(conds)
+        q = np.array([c.position for c in conds], dtype=float).reshape(b, -1)
+        dq = np.array([c.velocity for c in conds], dtype=float).reshape(b, -1)
+        q = q + rng.uniform(-1.0, 1.0, q.shape) * np.asarray(self.angle, dtype=float)
+        dq = dq + rng.uniform(-1.0, 1.0, dq.shape) * np.asarray(self.velocity, dtype=float)
+        push = np.array([c.push for c in conds], dtype=float)
+        if self.push_range is not None:
+            push = rng.uniform(self.push_range[0], self.push_range[1], b)
+        return q, dq, push
+
+    def held_out(self, nominal: StartCondition, count: int) -> list[StartCondition]:
+        """``count`` conditions H01, H02, ... drawn around ``nominal`` from `HELD_OUT_KEY`."""
+        q, dq, push = self.draw([nominal] * count, np.random.default_rng(HELD_OUT_KEY))
+        return [StartCondition(f'H{k + 1:02d}', tuple(q[k].tolist()), tuple(dq[k].tolist()),
+                               float(push[k])) for k in range(count)]
+
+
 @dataclasses.dataclass(frozen=True)
 class EpisodeSpec:
     """One episode of a batch: its start condition and whether it is the greedy one."""
@@ -181,12 +215,20 @@ class Task:
         The start conditions, in batch order.
     fall_penalty : float or None
         Reward added when a joint limit is left (None: the robot has no limits).
+    spread : StartSpread or None
+        A ``*_random`` task: the exploration episodes start from a new draw around their
+        condition (`start_states`); the greedy episodes of a batch start from the condition
+        itself, so the learning curve stays comparable from batch to batch.
+    held_out : sequence of StartCondition
+        Conditions never learned from: the final evaluation adds one greedy episode of
+        each (`evaluation_specs`), and they are not drawn from.
     """
 
     def __init__(self, config: dict, table: Sequence[TaskParameter],
                  templates: Sequence[MotionTemplate], start_templates: Sequence[int],
                  conditions: Sequence[StartCondition], *, fall_penalty: float | None = None,
-                 description: str = ''):
+                 description: str = '', spread: StartSpread | None = None,
+                 held_out: Sequence[StartCondition] = ()):
         self.config = dict(config)
         self.table = tuple(table)
         self.name = str(config['task'])
@@ -206,6 +248,10 @@ class Task:
         self.conditions = {c.name: c for c in conditions}
         if len(self.conditions) != len(conditions) or not conditions:
             raise ValueError(f'{self.name}: need distinct, non-empty start conditions')
+        self.spread = spread
+        self.held_out = {c.name: c for c in held_out}
+        if len(self.held_out) != len(held_out) or set(self.held_out) & set(self.conditions):
+            raise ValueError(f'{self.name}: held-out conditions need names of their own')
         self.fall_penalty = None if fall_penalty is None else float(fall_penalty)
         self.description = description
         self.control_period = float(config['control_period'])
@@ -284,8 +330,41 @@ class Task:
         """B, environments of one batch: (L + 1) times the number of start conditions."""
         return len(self.episode_specs(episodes))
 
-    def rollout_file_name(self, condition: str) -> str:
-        """``greedy_rollout.csv``, or ``greedy_rollout_<condition>.csv`` with several."""
+    def evaluation_specs(self) -> list[EpisodeSpec]:
+        """The final evaluation: a greedy episode per start condition, then per held-out one."""
+        return self.episode_specs(0) + [EpisodeSpec(name, True) for name in self.held_out]
+
+    def num_envs(self, episodes: int | None = None) -> int:
+        """Environments the simulator needs: a learning batch or the evaluation, the larger."""
+        return max(self.batch_size(episodes), len(self.evaluation_specs()))
+
+    def condition(self, name: str) -> StartCondition:
+        """A start condition or a held-out one by name; ValueError naming the known ones."""
+        found = self.conditions.get(name) or self.held_out.get(name)
+        if found is None:
+            raise ValueError(f'unknown start condition {name!r}; {self.name} has '
+                             f'{list(self.conditions) + list(self.held_out)}')
+        return found
+
+    def start_states(self, specs: Sequence[EpisodeSpec], rng: np.random.Generator):
+        """(position (B, n), velocity (B, n), push (B,)) of a batch. Without a spread every
+        episode starts from its condition and ``rng`` is not used; with one, the exploration
+        episodes of the start conditions start from a draw of ``rng``."""
+        conds = [self.condition(s.condition) for s in specs]
+        b = len(conds)
+        q = np.array([c.position for c in conds], dtype=float).reshape(b, -1)
+        dq = np.array([c.velocity for c in conds], dtype=float).reshape(b, -1)
+        push = np.array([c.push for c in conds], dtype=float)
+        drawn = [i for i, s in enumerate(specs) if not s.greedy and s.condition in self.conditions]
+        if self.spread is not None and drawn:
+            q[drawn], dq[drawn], push[drawn] = self.spread.draw([conds[i] for i in drawn], rng)
+        return q, dq, push
+
+    def rollout_file_name(self, condition: str) -> str | None:
+        """``greedy_rollout.csv``, or ``greedy_rollout_<condition>.csv`` with several; None
+        for a held-out condition (its episode is summed up in evaluation.json only)."""
+        if condition in self.held_out:
+            return None
         if len(self.conditions) == 1:
             return 'greedy_rollout.csv'
         return f'greedy_rollout_{condition}.csv'
