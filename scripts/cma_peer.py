@@ -37,7 +37,7 @@ import _report  # noqa: E402
 import run_graph  # noqa: E402
 from mt_executor.evaluation import evaluation_record, write_evaluation  # noqa: E402
 from mt_executor.open_loop import PlanSpace, SequencePolicy  # noqa: E402
-from mt_executor.rollout import BatchRollout, write_rollouts  # noqa: E402
+from mt_executor.rollout import BatchRollout, batch_rng, write_rollouts  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
 from mt_learner.curve import append_row, start_curve  # noqa: E402
@@ -46,37 +46,68 @@ from mt_sim.robots import robot_from_parameters  # noqa: E402
 
 
 class PlanEvaluator:
-    """Returns of plans, one batch of ``popsize + 1`` episodes per start condition."""
+    """Returns of plans: one batch of ``popsize + 1`` episodes per start condition (the
+    task's, or ``conditions``, e.g. held-out ones), the last of each the mean plan's.
+    A ``*_random`` task draws the candidates' starts from the batch's stream (seed, batch),
+    as in a learning run."""
 
-    def __init__(self, params: dict, sequence, popsize: int):
+    def __init__(self, params: dict, sequence, popsize: int, conditions=None):
         self.task = make_task(params['task'], **{k: v for k, v in params.items()
                                                  if k in task_parameters(params['task'])})
         self.space = PlanSpace(self.task, sequence)
-        self.conditions = list(self.task.conditions)
+        self.conditions = list(conditions or self.task.conditions)
         self.popsize = int(popsize)
+        self.seed = int(params['seed'])
         model = robot_from_parameters(self.task.robot,
                                       {**params, 'torque_limit': self.task.torque_limit})
         self.batch = (self.popsize + 1) * len(self.conditions)
-        self.sim = BatchSim(model, self.batch, self.task.control_period,
-                            int(params.get('substeps', 4)))
+        self.sim = BatchSim(model, max(self.batch, len(self.task.evaluation_specs())),
+                            self.task.control_period, int(params.get('substeps', 4)))
 
-    def run(self, plans: np.ndarray, mean: np.ndarray, batch_id: int):
-        """(candidate returns (popsize,), the mean's return, the greedy episodes, the
-        finished rollout: its transitions and greedy trajectories not popped)."""
-        per_condition = np.vstack([plans, mean[None]])
-        specs = [EpisodeSpec(c, greedy=(i == self.popsize)) for c in self.conditions
-                 for i in range(self.popsize + 1)]
-        policy = SequencePolicy(self.space, np.tile(per_condition, (len(self.conditions), 1)))
-        rollout = BatchRollout(self.task, policy, specs, np.random.default_rng(batch_id),
-                               batch_id=batch_id, first_episode_id=batch_id * self.batch)
+    def _collect(self, specs, plans: np.ndarray, batch_id: int, record: bool) -> BatchRollout:
+        rollout = BatchRollout(self.task, SequencePolicy(self.space, plans), specs,
+                               batch_rng(self.seed, batch_id), batch_id=batch_id,
+                               first_episode_id=batch_id * self.batch, record_greedy=record)
         _pure_loop.collect(self.sim, rollout)
         if rollout.policy_errors:
             raise RuntimeError(f'{rollout.policy_errors} decisions broke the sequence '
                                f'{" ".join(self.space.names)}')
+        return rollout
+
+    def run_each(self, plans: np.ndarray, means: np.ndarray, batch_id: int):
+        """Per condition c its own candidates ``plans[c]`` (popsize, dim) and mean
+        ``means[c]``: (returns (C, popsize), the means' returns (C,))."""
+        specs = [EpisodeSpec(c, greedy=(i == self.popsize)) for c in self.conditions
+                 for i in range(self.popsize + 1)]
+        per_env = np.concatenate([np.vstack([p, m[None]]) for p, m in zip(plans, means)])
+        rollout = self._collect(specs, per_env, batch_id, record=False)
         episodes = sorted(rollout.pop_episodes(), key=lambda e: e.episode_id)
         returns = np.array([e.episode_return for e in episodes]).reshape(
-            len(self.conditions), self.popsize + 1).mean(axis=0)
-        return returns[:-1], float(returns[-1]), [e for e in episodes if e.greedy], rollout
+            len(self.conditions), self.popsize + 1)
+        return returns[:, :-1], returns[:, -1]
+
+    def run(self, plans: np.ndarray, mean: np.ndarray, batch_id: int):
+        """One plan set for every condition: (candidate returns (popsize,) and the mean's
+        return, each averaged over the conditions)."""
+        C = len(self.conditions)
+        returns, mean_returns = self.run_each(np.broadcast_to(plans, (C,) + plans.shape),
+                                              np.broadcast_to(mean, (C,) + mean.shape), batch_id)
+        return returns.mean(axis=0), float(mean_returns.mean())
+
+    def evaluate(self, plan: np.ndarray, out: pathlib.Path, specs=None) -> dict:
+        """The final evaluation of one plan (dim,), or one per episode (E, dim), as a
+        learning run's (``specs`` default `Task.evaluation_specs`: each start condition, then
+        each held-out one): greedy_rollout*.csv and evaluation.json in ``out``; returns the
+        evaluation."""
+        specs = self.task.evaluation_specs() if specs is None else specs
+        rollout = self._collect(specs, np.broadcast_to(plan, (len(specs), plan.shape[-1])), 0,
+                                record=True)
+        trajectories = rollout.pop_trajectories()
+        write_rollouts(out, self.task, trajectories)
+        evaluation = evaluation_record(self.task, 0, rollout.pop_episodes(),
+                                       rollout.pop_transitions(), trajectories)
+        write_evaluation(out, evaluation)
+        return evaluation
 
 
 def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
@@ -105,7 +136,7 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
         xs = np.array(es.ask())
         theta = space.lower + np.clip(xs, 0.0, 1.0) * width
         mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
-        returns, mean_return, _, _ = ev.run(theta, mean, g)
+        returns, mean_return = ev.run(theta, mean, g)
         es.tell(list(xs), list(-returns))  # cma minimises
         i = int(np.argmax(returns))
         if returns[i] > best[0]:
@@ -118,11 +149,7 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
         if progress is not None:
             progress(row, generations)
     mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
-    _, final, greedy, rollout = ev.run(mean[None].repeat(popsize, 0), mean, generations)
-    trajectories = rollout.pop_trajectories()
-    write_rollouts(out, ev.task, trajectories)
-    write_evaluation(out, evaluation_record(ev.task, 0, greedy, rollout.pop_transitions(),
-                                            trajectories))
+    final = ev.evaluate(mean, out)['mean_return']
 
     names = np.split(np.array([n.split('.', 1)[1] for n in space.param_names]),
                      np.cumsum(space.sizes)[:-1])
@@ -132,7 +159,7 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
                 for template, keys, theta in zip(space.names, names, space.split(plan))]
     (out / 'plan.json').write_text(json.dumps({
         'sequence': space.names, 'generations': generations, 'popsize': popsize,
-        'episodes': (generations + 1) * ev.batch, 'final_return': final, 'mean_plan':
+        'episodes': generations * ev.batch, 'final_return': final, 'mean_plan':
         per_template(mean), 'best_return': best[0], 'best_plan': per_template(best[1])},
         indent=2))
     summary = _report.write_summary(out, ev.task.name, {**params, 'method': 'cma-es',
@@ -140,6 +167,61 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
                                     time.monotonic() - started)
     _report.write_plots(out)
     return summary
+
+
+def oracle_search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
+                  popsize: int | None = None, progress=None) -> dict:
+    """The per-condition oracle of a ``*_random`` task: CMA-ES on the plan of ``sequence``,
+    once per held-out condition, each with ``episodes`` of its own (default: a whole
+    learning run's budget, so the oracle spends that many times more in all, one per
+    held-out condition). All conditions step together in one batch. Writes
+    ``out/oracle.json`` and the evaluation of each condition's best plan (evaluation.json
+    ``held_out``); returns the oracle's record."""
+    import cma
+    seed = int(params['seed'])
+    task = make_task(params['task'], **{k: v for k, v in params.items()
+                                        if k in task_parameters(params['task'])})
+    if not task.held_out:
+        raise SystemExit(f'--oracle: {task.name} has no held-out conditions; take a *_random '
+                         'task')
+    popsize = int(popsize or params['episodes'])
+    ev = PlanEvaluator(params, sequence, popsize, conditions=list(task.held_out))
+    space, C = ev.space, len(ev.conditions)
+    run_budget = int(params['max_batches']) * task.batch_size()
+    budget = int(episodes or run_budget)
+    generations = max(1, budget // (popsize + 1))
+    width = space.upper - space.lower
+    options = {'popsize': popsize, 'bounds': [0.0, 1.0], 'CMA_stds': space.init_std / width,
+               'verbose': -9}
+    strategies = [cma.CMAEvolutionStrategy((space.init_mean - space.lower) / width, 1.0,
+                                           {**options, 'seed': seed * 1000 + c + 1})
+                  for c in range(C)]
+    best = np.full(C, -np.inf)
+    best_plan = np.tile(space.init_mean, (C, 1))
+    started = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    for g in range(generations):
+        xs = np.array([es.ask() for es in strategies])
+        theta = space.lower + np.clip(xs, 0.0, 1.0) * width
+        means = space.lower + np.clip(np.array([es.mean for es in strategies]), 0.0, 1.0) * width
+        returns, mean_returns = ev.run_each(theta, means, g)
+        for c, es in enumerate(strategies):
+            es.tell(list(xs[c]), list(-returns[c]))
+            for value, plan in ((returns[c].max(), theta[c, returns[c].argmax()]),
+                                (mean_returns[c], means[c])):
+                if value > best[c]:
+                    best[c], best_plan[c] = value, plan
+        if progress is not None:
+            progress({'iteration': g + 1, 'mean_best': float(best.mean())}, generations)
+    specs = [EpisodeSpec(c, greedy=True) for c in ev.conditions]
+    evaluation = ev.evaluate(best_plan, out, specs)
+    record = {'task': task.name, 'sequence': space.names, 'seed': seed, 'popsize': popsize,
+              'generations': generations, 'episodes_per_condition': generations * (popsize + 1),
+              'learning_run_episodes': run_budget, 'conditions': C,
+              'budget_multiple': generations * (popsize + 1) * C / run_budget,
+              'held_out': evaluation['held_out'], 'wall_s': round(time.monotonic() - started, 1)}
+    (out / 'oracle.json').write_text(json.dumps(record, indent=2))
+    return record
 
 
 def peer_parameters(task: str, seed: int, sets, out: pathlib.Path) -> dict:
