@@ -20,6 +20,8 @@ Experiments (paper figure -> runs):
 - The strategy boundary: balance2 learned on pushes from 10 to 25 N s at once.
 - The peer: CMA-ES over m0 m3 m4 m5 (the optimum's sequence: a push, one of the other sign,
   the balancer) on swingup1 and swingup2, with the episodes of an MT run.
+- Beyond the paper: the jobs of `bench_generalise.py` (balance2_random, swingup1_random:
+  MT-Tree, CMA-ES and the per-condition oracle on held-out conditions).
 """
 from __future__ import annotations
 
@@ -42,6 +44,7 @@ import numpy as np  # noqa: E402
 
 import _report  # noqa: E402
 import bench_compare  # noqa: E402
+import bench_generalise  # noqa: E402
 import bench_tasks  # noqa: E402
 from _animate import link_lengths, link_points  # noqa: E402
 
@@ -66,17 +69,20 @@ class Scale:
     lams: tuple
     n_mins: tuple
     sweep_pushes: tuple
+    #: bench_generalise's jobs: (seeds, oracle seeds, --set items for every job)
+    generalise: tuple
 
 
 FULL = Scale('full', (0, 1, 2), {}, {}, (0.005, 0.025, 0.1, 0.4), (3, 5, 7, 12, 20),
-             (10.0, 12.5, 15.0, 17.5, 20.0, 22.5, 25.0))
+             (10.0, 12.5, 15.0, 17.5, 20.0, 22.5, 25.0), ((0, 1, 2), (0,), ()))
 QUICK = Scale('quick', (0, 1), {'swingup1': 12, 'swingup2': 15, 'balance2': 10},
               {'swingup1': 20, 'swingup2': 20, 'balance2': 10}, (0.005, 0.025, 0.1),
-              (3, 7, 20), (10.0, 15.0, 17.5, 20.0, 25.0))
+              (3, 7, 20), (10.0, 15.0, 17.5, 20.0, 25.0),
+              ((0,), (0,), ('max_batches=10', 'episodes=10', 'held_out=10')))
 #: for the test: every figure and row from the smallest runs that make them
 TINY = Scale('tiny', (0,), {'swingup1': 2, 'swingup2': 2, 'balance2': 2},
              {'swingup1': 3, 'swingup2': 3, 'balance2': 2}, (0.025, 0.1), (5, 7),
-             (10.0, 20.0))
+             (10.0, 20.0), ((0,), (0,), ('max_batches=1', 'episodes=3', 'held_out=3')))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -281,6 +287,7 @@ class Report:
         self.out, self.scale, self.results, self.command = out, scale, results, command
         self.figures: list[tuple[str, str, str]] = []  # (file, title, caption)
         self.claims: list[dict] = []
+        self.sections: list[str] = []  # markdown between the claims and the figures
 
     def runs(self, group: str, method: str | None = None, **match) -> list[dict]:
         picked = []
@@ -529,13 +536,31 @@ class Report:
                        else 'no', 'trajectory optimisation, scripts/optimal_reference.py; '
                        'yes: every seed within 10 %')
 
+    def generalise(self) -> None:
+        """bench_generalise's jobs at this scale: its figure and table in the report."""
+        seeds, oracle_seeds, sets = self.scale.generalise
+        jobs = bench_generalise.plan(bench_generalise.TASKS, seeds, oracle_seeds, sets)
+        summary = bench_generalise.report(jobs, self.out, self.command)
+        self.figures.append(('fig8_generalise.png', 'One policy for many situations (beyond the '
+                             'paper)', 'Held-out pushes and start states, never learned from '
+                             f'(seeds {list(seeds)}; oracle seeds {list(oracle_seeds)}).'))
+        self.sections.append('\n'.join([
+            '## One policy for many situations (beyond the paper)', '',
+            'The `*_random` tasks draw a new push or start state for every exploration episode; '
+            'each final policy is then evaluated on held-out conditions that no method learned '
+            'from (`scripts/bench_generalise.py`, README "One policy for many situations"). '
+            'CMA-ES searches one plan of a fixed sequence on the same draws with the same '
+            'episodes; the oracle tunes CMA-ES on each held-out condition alone, with a whole '
+            'run\'s budget each.', '', summary['markdown'], '', 'Targets (MT-Tree):', '',
+            *[f'- {line}' for line in summary['targets']], '']))
+
     def write(self, header: str) -> pathlib.Path:
         lines = [header, '', '## Claims', '',
                  '| claim | paper | this project (seeds ' + ', '.join(map(str, self.scale.seeds))
                  + ') | reproduced | why / how measured |', '|---|---|---|---|---|']
         lines += [f'| {c["claim"]} | {c["paper"]} | {c["measured"]} | {c["reproduced"]} | '
                   f'{c["why"]} |' for c in self.claims]
-        lines += ['', '## Figures', '']
+        lines += [''] + self.sections + ['## Figures', '']
         for name, title, caption in self.figures:
             lines += [f'### {title}', '', f'![{title}]({name})', '', caption, '']
         path = self.out / 'REPORT.md'
@@ -583,11 +608,16 @@ def main(argv=None) -> int:
             what = future.result()
             print(f'[reproduce] {k}/{len(todo)} {what} {run.folder} '
                   f'({time.monotonic() - started:.0f} s)', file=sys.stderr)
+    seeds, oracle_seeds, sets = scale.generalise
+    bench_generalise.run_jobs(bench_generalise.plan(bench_generalise.TASKS, seeds, oracle_seeds,
+                                                    sets), out / 'runs', args.jobs,
+                              log=lambda line: print(line, file=sys.stderr, flush=True))
     results = {name: [(run, load(out / 'runs' / run.folder)) for run in runs]
                for name, runs in groups.items()}
     report = Report(out, scale, results, command)
     for step in (report.figure1, report.figure2, report.figure3, report.figure4,
-                 report.figure5, report.figure6, report.peer, report.optimum_claims):
+                 report.figure5, report.figure6, report.peer, report.optimum_claims,
+                 report.generalise):
         step()
     path = report.write(header(scale, command, time.monotonic() - started))
     print(f'[reproduce] wrote {path} ({len(report.figures)} figures, {len(report.claims)} '

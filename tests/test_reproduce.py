@@ -8,7 +8,7 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FIGURES = ('fig1_swingup1_torques.png', 'fig2_swingup1_curves.png', 'fig3_sensitivity.png',
            'fig4_swingup2.png', 'fig5_curves_2link.png', 'fig6_balance2.png',
-           'fig6b_boundary.png', 'fig7_peer.png')
+           'fig6b_boundary.png', 'fig7_peer.png', 'fig8_generalise.png')
 CLAIMS = ('number of torque peaks depends on c2',
           'Tree needs fewer episodes than Gauss (c2 = 0.025)',
           'Tree needs fewer episodes than Gauss (c2 = 0.075)',
@@ -40,8 +40,14 @@ def test_tiny_report_has_every_figure_and_claim_and_resumes(tmp_path):
         assert rows[0]['measured'] and rows[0]['reproduced'], rows[0]
         assert f'| {rows[0]["claim"]} |' in report
     assert re.search(r'Made by `python scripts/reproduce.py --tiny` .* at commit \w+', report)
+    section = report.split('## One policy for many situations')[1].split('## Figures')[0]
+    for task in ('balance2_random', 'swingup1_random'):
+        for method in ('MT-Tree', 'CMA-ES', 'oracle'):
+            assert re.search(rf'\| {task} \| {method}[^|]* \| 0 \|', section), (task, method)
+        assert f'- {task} seed 0:' in section, 'the targets, met or not'
     # the runs are kept: a second call reuses every one of them and writes the same claims
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert again.returncode == 0, again.stderr[-4000:]
-    assert ' ran ' not in again.stderr and again.stderr.count(" reused ") == 19
+    # 19 runs of the paper's figures, 8 generalisation jobs (MT, CMA-ES per sequence, oracle)
+    assert ' ran ' not in again.stderr and again.stderr.count(" reused ") == 19 + 8
     assert json.loads((tmp_path / 'claims.json').read_text()) == claims
