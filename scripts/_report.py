@@ -41,6 +41,31 @@ def strategy_switch(pushes, kinds) -> float | None:
     return (pushes[first - 1] + pushes[first]) / 2
 
 
+def push_segments(u, dt: float, threshold: float, min_s: float = 0.0) -> list[dict]:
+    """The pushes of a torque channel ``u`` (K,) [N m], one value per tick of ``dt`` [s]:
+    runs of ticks of one sign above ``threshold``, runs shorter than ``min_s`` dropped (flat
+    LAWER's 50 ms decisions chatter), successive runs of the same sign merged. Each segment:
+    sign, start_s, end_s, peak_Nm. Shared by the optimum's push count
+    (optimal_reference.py) and the report's peak count (reproduce.py)."""
+    import numpy as np
+    u = np.asarray(u, dtype=float)
+    signs = np.sign(u) * (np.abs(u) > threshold)
+    segments = []
+    starts = np.r_[0, np.flatnonzero(np.diff(signs)) + 1] if signs.size else []
+    for a, b in zip(starts, list(starts[1:]) + [signs.size]):
+        sign = int(signs[a])
+        if sign == 0 or (b - a) * dt < min_s:
+            continue
+        peak = float(np.abs(u[a:b]).max())
+        if segments and segments[-1]['sign'] == sign:
+            segments[-1].update(end_s=round(float(b * dt), 10),
+                                peak_Nm=max(segments[-1]['peak_Nm'], peak))
+        else:
+            segments.append({'sign': sign, 'start_s': round(float(a * dt), 10),
+                             'end_s': round(float(b * dt), 10), 'peak_Nm': peak})
+    return segments
+
+
 def parse_task_spec(spec: str) -> tuple[str, list[str]]:
     """'swingup2:c2=0.075,torque_limit=[6.0,3.0]' -> ('swingup2', ['c2=0.075',
     'torque_limit=[6.0,3.0]']): commas inside brackets belong to the value."""

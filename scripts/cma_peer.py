@@ -2,6 +2,7 @@
 
     python scripts/cma_peer.py swingup2 --sequence m0,m3,m4,m5 --seed 0
     python scripts/cma_peer.py swingup1 --set c2=0.075 --sequence m0,m3,m4,m5 --episodes 1530
+    python scripts/cma_peer.py balance2_random --sequence m1,m0 --oracle   # per held-out push
 
 Episodic black-box search, what a user might pick instead of a value-based learner: CMA-ES
 (the ``cma`` package) on the concatenated parameters of a fixed sequence of the task's own
@@ -258,6 +259,9 @@ def main(argv=None) -> int:
                                                  'max_batches x (L + 1) per condition)')
     ap.add_argument('--popsize', type=int, help='candidates per generation (default: L)')
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
+    ap.add_argument('--oracle', action='store_true',
+                    help='a *_random task: CMA-ES on each held-out condition alone, each with '
+                         '--episodes (default a whole run\'s), into OUT/oracle.json')
     ap.add_argument('--out', type=pathlib.Path)
     args = ap.parse_args(argv)
     out = args.out or run_graph.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
@@ -278,6 +282,18 @@ def main(argv=None) -> int:
             space.split(start)
     except ValueError as error:
         raise SystemExit(f'--sequence: {error}') from None
+
+    if args.oracle:
+        record = oracle_search(params, sequence, out, args.episodes, args.popsize,
+                               lambda row, total: print(
+                                   f'\r[cma] generation {row["iteration"]}/{total}: mean of the '
+                                   f'best per condition {row["mean_best"]:.3f}', end='',
+                                   file=sys.stderr, flush=True))
+        held = record['held_out']
+        print(f'\noracle: {held["success_rate"]:.0%} of {held["count"]} held-out conditions '
+              f'succeed, mean {held["mean_return"]:.4f}, worst {held["worst_return"]:.4f} '
+              f'({record["budget_multiple"]:.3g} x a learning run\'s episodes); {out}')
+        return 0
 
     def progress(row, total):
         print(f'\r[cma] generation {row["iteration"]}/{total}: mean plan {row["greedy_return"]:.3f}'

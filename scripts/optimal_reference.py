@@ -96,6 +96,7 @@ from mt_executor.tasks import make_task  # noqa: E402
 from mt_executor.templates import wrap_angle  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, RobotModel, robot_from_parameters  # noqa: E402
+from _report import push_segments  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TWO_PI = 2.0 * math.pi
@@ -769,21 +770,10 @@ def balanced_from(problem: Problem, states: np.ndarray) -> Optional[int]:
 
 def shoulder_pushes(problem: Problem, torques: np.ndarray, until: Optional[int]):
     """(reversals, segments) of u1 over ticks < ``until``: ticks with |u1| above 10 % of the
-    limit, grouped into runs of one sign; a reversal is a sign change between runs."""
+    limit, grouped into runs of one sign (`_report.push_segments`); a reversal is a sign
+    change between runs."""
     u1 = np.asarray(torques[:until if until is not None else len(torques), 0])
-    threshold = REVERSAL_FRACTION * float(problem.torque_limit[0])
-    idx = np.flatnonzero(np.abs(u1) > threshold)
-    segments = []
-    for k in idx:
-        s = int(np.sign(u1[k]))
-        if segments and segments[-1]['sign'] == s:
-            seg = segments[-1]
-            seg['end_s'] = round(float((k + 1) * problem.dt), 10)
-            seg['peak_Nm'] = max(seg['peak_Nm'], float(abs(u1[k])))
-        else:
-            segments.append({'sign': s, 'start_s': round(float(k * problem.dt), 10),
-                             'end_s': round(float((k + 1) * problem.dt), 10),
-                             'peak_Nm': float(abs(u1[k]))})
+    segments = push_segments(u1, problem.dt, REVERSAL_FRACTION * float(problem.torque_limit[0]))
     return max(0, len(segments) - 1), segments
 
 

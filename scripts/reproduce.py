@@ -98,9 +98,21 @@ class Run:
 
     @property
     def folder(self) -> str:
+        """The run's folder name; learner settings at their task-file value are left out, so
+        a sweep's point at the defaults shares the folder (and the run) of Figure 2's."""
+        defaults = _learner_defaults(self.task)
         sets = '-'.join(s.replace('=', '_').replace('[', '').replace(']', '').replace(',', '_')
-                        for s in self.sets)
+                        for s in self.sets if s.split('=', 1)[0] not in defaults
+                        or defaults[s.split('=', 1)[0]] != float(s.split('=', 1)[1]))
         return '-'.join(x for x in (self.task, sets, self.method, f's{self.seed}') if x)
+
+
+def _learner_defaults(task: str) -> dict:
+    """{learner setting: value} of the task file's numeric learner settings."""
+    import yaml
+    section = yaml.safe_load((ROOT / 'config' / f'{task}.yaml').read_text())['mt_learner']
+    return {k: float(v) for k, v in section['ros__parameters'].items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
 def plan(scale: Scale) -> dict[str, list[Run]]:
@@ -187,14 +199,8 @@ def torque_peaks(rollout: dict, limit: float, templates: bool) -> int:
         ok = np.all(np.abs(wrapped) < 0.1, axis=1) & np.all(np.abs(dq) < 0.5, axis=1)
         end = np.flatnonzero(ok)
     stop = int(end[0]) if end.size else t.size
-    signs = np.sign(u[:stop]) * (np.abs(u[:stop]) > 0.1 * limit)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.01
-    peaks = []  # signs of the runs, each lasting at least PEAK_S (flat torques chatter)
-    runs = np.split(signs, np.flatnonzero(np.diff(signs)) + 1) if signs.size else []
-    for run in runs:
-        if run[0] != 0 and run.size * dt >= PEAK_S and (not peaks or peaks[-1] != run[0]):
-            peaks.append(run[0])
-    return len(peaks)
+    return len(_report.push_segments(u[:stop], dt, 0.1 * limit, PEAK_S))
 
 
 # -- figures --------------------------------------------------------------------------------
@@ -596,7 +602,7 @@ def main(argv=None) -> int:
     out = args.out
     (out / 'runs').mkdir(parents=True, exist_ok=True)
     groups = plan(scale)
-    todo = {run for runs in groups.values() for run in runs}
+    todo = {run.folder: run for runs in groups.values() for run in runs}.values()
     started = time.monotonic()
     print(f'[reproduce] {len(todo)} runs ({scale.name}), {args.jobs} at a time, into '
           f'{out / "runs"}', file=sys.stderr)

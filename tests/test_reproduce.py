@@ -48,6 +48,6 @@ def test_tiny_report_has_every_figure_and_claim_and_resumes(tmp_path):
     # the runs are kept: a second call reuses every one of them and writes the same claims
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert again.returncode == 0, again.stderr[-4000:]
-    # 19 runs of the paper's figures, 8 generalisation jobs (MT, CMA-ES per sequence, oracle)
-    assert ' ran ' not in again.stderr and again.stderr.count(" reused ") == 19 + 8
+    # 17 runs of the paper's figures, 8 generalisation jobs (MT, CMA-ES per sequence, oracle)
+    assert ' ran ' not in again.stderr and again.stderr.count(" reused ") == 17 + 8
     assert json.loads((tmp_path / 'claims.json').read_text()) == claims
