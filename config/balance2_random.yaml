@@ -23,11 +23,11 @@
     divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
     balance_duration: 5.0          # [s] how long m0 runs before the episode ends
     fall_penalty: -10000.0         # [-] reward when a joint limit is left (the episode ends)
-    pushes: [10.0, 15.0, 20.0, 25.0]# [N s] one start condition F<value> per push
+    pushes: [10.0, 15.0, 20.0, 25.0, 30.0]  # [N s] the greedy episodes of each batch (one start condition F<value> per push); 30 N s too: the high pushes learned better (README)
 
 mt_sim:
   ros__parameters:
-    num_envs: 84                 # [-] B = (L + 1) x start conditions = 21 x 4 (run_graph.py sets it from episodes and pushes)
+    num_envs: 105                # [-] B = (L + 1) x start conditions = 21 x 5 (run_graph.py sets it from episodes and pushes)
     mode: lockstep               # lockstep (advance on each command) or free_running (real time)
     substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
     # The robot (mt_sim/robots.py): uniform rods, one value per joint (link 1 first), e.g.

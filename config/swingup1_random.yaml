@@ -10,6 +10,7 @@
     start_angle_spread: [0.3]         # [rad] exploration episodes start within +- this of hanging, per joint
     start_velocity_spread: [0.5]      # [rad/s] and within +- this of rest, per joint
     held_out: 25                 # [-] held-out start states H01.. (the same box, never learned from) in the final evaluation
+    negative_start: true         # an episode may also start with a negative peak (m3, m4, ...) instead of m0: a start already swinging may go either way first (README)
     robot: pendulum1               # robot model the simulator runs (mt_sim.robots)
     flat: false                    # flat RL baseline: one constant-torque template of flat_dt instead of the motion templates
     control_period: 0.01           # [s] control tick: one state and one torque command per period

@@ -168,6 +168,8 @@ def random_parameters(num_joints: int) -> list[TaskParameter]:
                       'within +- this of rest, per joint', 0.0, 100.0, length=n),
         TaskParameter('held_out', HELD_OUT, '[-] held-out start states H01.. (drawn from the '
                       'same box, never learned from) in the final evaluation', 0, 1000),
+        TaskParameter('negative_start', False, 'an episode may also start with a negative '
+                      'peak (m3, m4, ...) instead of m0'),
     ]
 
 
@@ -197,12 +199,14 @@ class SwingupTask(Task):
         n = len(config['torque_limit'])
         start = StartCondition('start', position=(np.pi,) + (0.0,) * (n - 1),
                                velocity=(0.0,) * n)
-        spread, held_out = None, []
+        spread, held_out, first = None, [], [M0]
         if 'start_angle_spread' in config:
             spread = StartSpread(tuple(config['start_angle_spread']),
                                  tuple(config['start_velocity_spread']))
             held_out = spread.held_out(start, config['held_out'])
-        super().__init__(config, table, templates, [M0], [start], spread=spread,
+            if config['negative_start']:  # a start already swinging: either way first
+                first = [M0, M3]
+        super().__init__(config, table, templates, first, [start], spread=spread,
                          held_out=held_out,
                          description='swing the pendulum up from the bottom and balance it'
                                      + (', from a random start near it' if spread else ''))
