@@ -128,3 +128,11 @@ def test_the_per_condition_oracle_tunes_each_held_out_start_on_its_own(tmp_path)
     again = cma_peer.oracle_search(params, ['m0', 'm3', 'm4', 'm5'], tmp_path / 'p',
                                    episodes=24, popsize=7)
     assert again['held_out']['mean_return'] == held['mean_return'], 'deterministic for a seed'
+
+
+def test_a_random_swingup_may_start_with_a_peak_of_either_sign():
+    from mt_executor.tasks.swingup import M0, M3
+    assert np.flatnonzero(make_task('swingup1').start_mask).tolist() == [M0]
+    assert np.flatnonzero(make_task('swingup1_random', negative_start=True).start_mask).tolist() \
+        == [M0, M3]
+    assert np.flatnonzero(make_task('swingup1_random').start_mask).tolist() == [M0]

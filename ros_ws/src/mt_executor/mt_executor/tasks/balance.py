@@ -84,6 +84,13 @@ Values the paper leaves open, chosen here:
   bend of ~1 and ~1.3 rad for 20 and 25 N s (m1 then m0); seed 0 still falls at 25 N s
   after 30 updates and holds it from update 37 on (a 50-iteration run passes).
 - L = 20 exploration episodes per push (paper), so B = 4 * 21 = 84.
+
+``balance2_random`` (beyond the paper): every exploration episode is pushed with F drawn
+uniformly from ``push_range`` (5-30 N s), the greedy episodes of a batch with ``pushes``
+(its task file adds 30 N s: on tuning seeds 100 and 101 the held-out success went from 0.80
+and 0.68 to 0.88 and 0.80 with it, while 80 iterations or L = 40 did not help as much), and
+``held_out`` pushes at the midpoints of equal bins (5.5, 6.5, ..., 29.5 N s) are only
+evaluated.
 """
 from __future__ import annotations
 

@@ -40,6 +40,18 @@ cover; with 5 peaks the greedy policies of (6, 3) N m chained up to 5 peaks, eac
 precise step whose small changes from one update to the next made the greedy return jump
 between -21 and -50 (README, "A learner that keeps its policy").
 
+Random starts (``swingup1_random``, ``swingup2_random``; beyond the paper): the exploration
+episodes start uniformly within +-``start_angle_spread`` of hanging and
++-``start_velocity_spread`` of rest per joint (swingup1 0.3 rad and 0.5 rad/s, swingup2 0.2 rad
+and 0.3 rad/s: starts a small disturbance could leave); each batch's greedy episode starts
+hanging at rest, and ``held_out`` start states from the same box (`Task.held_out`) are only
+evaluated. ``negative_start``: an episode may also begin with m3 (a negative peak, then the
+cycle m4, m1, ...), since a start that already swings one way may best be pushed either way
+first, where m0 only pushes positively (from rest the two are mirror images); on tuning seeds
+100 and 101 it raised the held-out fraction of the per-start optimum from 0.886 and 0.891 to
+0.921 and 0.913. The angle features are ``sincos`` in their task files: starts either side of
+the bottom lie 2 pi apart in wrapped angles.
+
 Values the paper leaves open, chosen here (all are task parameters or documented below):
 
 - Torque limits (``torque_limit``): swingup1 3 N m, below the 4.9 N m gravity torque so
