@@ -575,7 +575,7 @@ class Report:
         return path
 
 
-def header(scale: Scale, command: str, seconds: float) -> str:
+def header(scale: Scale, command: str, seconds: float, run_seconds: float) -> str:
     try:
         commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, text=True,
                                 capture_output=True).stdout.strip() or 'unknown'
@@ -584,9 +584,10 @@ def header(scale: Scale, command: str, seconds: float) -> str:
     return (f'# Reproducing "Learning Complex Motions by Sequencing Simpler Motion Templates"'
             f'\n\nMade by `{command}` ({scale.name} scale: seeds {list(scale.seeds)}) at commit '
             f'{commit}, on {platform.machine()} Linux with {os.cpu_count()} cores, Python '
-            f'{platform.python_version()}, in {seconds / 60:.0f} minutes. Runs: `runs/` next '
-            f'to this file (not committed); the README ("Reproducing the paper") says how the '
-            f'runs relate to the graph.')
+            f'{platform.python_version()}: the figures\' runs took {run_seconds / 60:.0f} '
+            f'minutes in all, this call {seconds / 60:.0f} (finished runs are reused). Runs: '
+            f'`runs/` next to this file (not committed); the README ("Reproducing the paper") '
+            f'says how the runs relate to the graph.')
 
 
 def main(argv=None) -> int:
@@ -625,7 +626,9 @@ def main(argv=None) -> int:
                  report.figure5, report.figure6, report.peer, report.optimum_claims,
                  report.generalise):
         step()
-    path = report.write(header(scale, command, time.monotonic() - started))
+    run_seconds = sum({r['folder']: r['summary']['wall_s'] for runs in results.values()
+                       for _, r in runs}.values())
+    path = report.write(header(scale, command, time.monotonic() - started, run_seconds))
     print(f'[reproduce] wrote {path} ({len(report.figures)} figures, {len(report.claims)} '
           f'claims)', file=sys.stderr)
     return 0
