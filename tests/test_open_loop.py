@@ -87,11 +87,15 @@ def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
     assert strip(a / 'learning_curve.csv') == strip(b / 'learning_curve.csv')
     plan = json.loads((a / 'plan.json').read_text())
     assert plan == json.loads((b / 'plan.json').read_text())
-    assert plan['sequence'] == ['m0', 'm3', 'm4', 'm5'] and plan['episodes'] == 28
+    # the search's episodes; the final evaluation is one greedy episode per condition, not
+    # counted, as a learning run's is not
+    assert plan['sequence'] == ['m0', 'm3', 'm4', 'm5'] and plan['episodes'] == 21
     assert plan['best_return'] >= max(float(r['mean_return']) for r in rows)
     assert [p['template'] for p in plan['mean_plan']] == plan['sequence']
     summary = json.loads((a / 'summary.json').read_text())
     assert summary['final_greedy_return'] == pytest.approx(plan['final_return'])
+    evaluation = json.loads((a / 'evaluation.json').read_text())
+    assert evaluation['conditions']['start']['template_sequence'] == [0, 3, 4, 5]
     assert summary['parameters']['method'] == 'cma-es'
     for name in ('greedy_rollout.csv', 'evaluation.json', 'learning_curve.png', 'torques.png'):
         assert (a / name).exists(), name
