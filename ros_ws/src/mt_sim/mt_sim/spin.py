@@ -5,12 +5,15 @@ executor" schedules callbacks; it is not the template-executor node.)
 """
 from __future__ import annotations
 
+import gc
 import os
+import signal
 import sys
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 
 def make_ros_executor(context=None, events: bool = True):
@@ -28,16 +31,29 @@ def make_ros_executor(context=None, events: bool = True):
 
 
 def spin(executor, context=None, finished=None) -> None:
-    """``executor.spin()`` as a ``spin_once`` loop until the context shuts down (or the
-    future ``finished`` is done).
+    """``executor.spin()`` as a ``spin_once`` loop until the context shuts down, a signal
+    asks to stop (`run_nodes`) or the future ``finished`` is done.
 
     The EventsExecutor of the Jazzy wheels (rclpy 7.1) fires no timers in ``spin()`` and
-    burns a core; its ``spin_once`` works and sleeps while idle. A SIGINT/SIGTERM shuts the
-    context down (rclpy's signal handler), which wakes the executor and ends the loop.
+    burns a core; its ``spin_once`` works and sleeps while idle.
     """
     context = context or rclpy.get_default_context()
-    while context.ok() and not (finished is not None and finished.done()):
+    while context.ok() and not _STOP and not (finished is not None and finished.done()):
         executor.spin_once(timeout_sec=0.25)
+
+
+_STOP = []  #: the SIGINT / SIGTERM received: the spin loop ends after the current callback
+
+
+def _stop_on_signal(signum, frame):
+    """The first SIGINT or SIGTERM ends the spin after the running callback; a second one
+    (the launcher's escalation when a long callback, e.g. a learner update, does not end in
+    time) interrupts that callback, and later ones are ignored."""
+    _STOP.append(signum)
+    if len(_STOP) > 1:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+        raise KeyboardInterrupt
 
 
 def run_node(make_node, name: str, args=None) -> int:
@@ -49,9 +65,18 @@ def run_node(make_node, name: str, args=None) -> int:
 
 def run_nodes(makers, args=None) -> int:
     """`run_node` for several nodes in one process, on one rclpy executor: ``makers`` is a
-    list of (name, make_node); the last node with a ``finished`` future ends the spin."""
-    rclpy.init(args=args)
+    list of (name, make_node); the last node with a ``finished`` future ends the spin.
+
+    SIGINT and SIGTERM end the spin loop between callbacks (`_stop_on_signal`; rclpy's own
+    handler is off). rclpy's handler shuts the context down from the signal and raises
+    KeyboardInterrupt inside whatever callback runs; the EventsExecutor then crashed the
+    process at its teardown in 3 of 100 SIGINT stops (a segfault, or "Destroying callback
+    manager with callbacks remaining"); stopping between callbacks: 0 of 300."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    _STOP.clear()
+    previous = {sig: signal.signal(sig, _stop_on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     nodes = []
+    executor = None
     code = 0
     try:
         for name, make_node in makers:
@@ -65,19 +90,30 @@ def run_nodes(makers, args=None) -> int:
         for node in nodes:
             executor.add_node(node)
         finished = next((n.finished for n in reversed(nodes) if hasattr(n, 'finished')), None)
-        try:
-            spin(executor, finished=finished)
-        finally:
-            executor.shutdown()
+        spin(executor, finished=finished)
         if finished is not None and finished.done() and finished.result() != 0:
             code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for sig in previous:  # no KeyboardInterrupt in the middle of the teardown
+            signal.signal(sig, signal.SIG_IGN)
+        # Teardown in order: the executor lets go of the nodes' callbacks, the nodes go, the
+        # executor's native side goes, and only then the context (the EventsExecutor aborts
+        # when it is freed holding callbacks, or after its context).
+        if executor is not None:
+            for node in nodes:
+                try:
+                    executor.remove_node(node)
+                except Exception:  # noqa: BLE001 -- a context already shut down: let go anyway
+                    pass
+            executor.shutdown()
         for node in reversed(nodes):
             node.destroy_node()
-        try:
-            rclpy.try_shutdown()
-        except RuntimeError:  # a SIGINT's handler shut the context down meanwhile
-            pass
+        executor = None
+        nodes.clear()
+        gc.collect()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
