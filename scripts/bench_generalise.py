@@ -112,12 +112,11 @@ def run_jobs(jobs: list[Job], runs: pathlib.Path, workers: int, log=print) -> No
 
 def held_out_of(job: Job, folder: pathlib.Path) -> dict:
     """The held-out block of a finished job, with the stored optima where known."""
+    import cma_peer
     held = json.loads((folder / 'evaluation.json').read_text())['held_out']
-    if job.kind == 'oracle':  # no summary.json (whose writing adds the optima) for the oracle
-        import cma_peer
-        params = cma_peer.peer_parameters(job.task, job.seed, list(job.sets), folder)
-        held = _report.held_out_with_optima(held, job.task, params)
-    return held
+    # read against the optima stored now (a run's summary adds those known when it ran)
+    params = cma_peer.peer_parameters(job.task, job.seed, list(job.sets), folder)
+    return _report.held_out_with_optima(held, job.task, params)
 
 
 def collect(jobs: list[Job], runs: pathlib.Path) -> dict:
