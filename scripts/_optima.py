@@ -61,14 +61,22 @@ def known_optimum(task: str, parameters: dict, folder=FOLDER) -> dict | None:
     return None
 
 
+def held_out_optima(task: str, parameters: dict, folder=FOLDER) -> list[tuple[list, float]]:
+    """(start state [q, dq], optimal return) of every stored start of this task's problem
+    (``optimal_reference.py TASK_random --held-out`` writes them)."""
+    return [(stored.get('x0', []), float(stored['return']))
+            for _, entry in _stored('*/held_out.json', task, parameters, folder)
+            for stored in entry.get('conditions', {}).values()]
+
+
+def optimum_from(optima: list[tuple[list, float]], x0) -> float | None:
+    """The optimal return from start state ``x0`` among `held_out_optima`'s, or None."""
+    return next((value for start, value in optima if _close(start, x0)), None)
+
+
 def held_out_optimum(task: str, parameters: dict, x0, folder=FOLDER) -> float | None:
-    """The stored optimal return from start state ``x0`` ([q, dq]) of this task's problem
-    (``optimal_reference.py TASK_random --held-out`` writes them), or None."""
-    for _, entry in _stored('*/held_out.json', task, parameters, folder):
-        for stored in entry.get('conditions', {}).values():
-            if _close(stored.get('x0', []), x0):
-                return float(stored['return'])
-    return None
+    """The stored optimal return from start state ``x0`` ([q, dq]), or None."""
+    return optimum_from(held_out_optima(task, parameters, folder), x0)
 
 
 def _same_body(entry: dict, parameters: dict) -> bool:

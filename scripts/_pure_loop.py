@@ -66,16 +66,21 @@ def collect(sim: BatchSim, rollout: BatchRollout) -> BatchRollout:
         sim.advance(torque)
 
 
+def task_from_parameters(params: dict):
+    """The task the nodes build from the merged parameters (its own ones among them)."""
+    name = params['task']
+    return make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
+
+
 def _task_and_sim(params: dict):
     """The task and the simulator that the nodes build from the merged parameters."""
-    name = params['task']
-    task = make_task(name, **{k: v for k, v in params.items() if k in task_parameters(name)})
+    task = task_from_parameters(params)
     model = robot_from_parameters(task.robot, {**params, 'torque_limit': task.torque_limit})
     sim = BatchSim(model, task.num_envs(), task.control_period, int(params.get('substeps', 4)))
     return task, sim
 
 
-def _write_evaluation(task, rollout: BatchRollout, version: int, run_dir) -> dict:
+def write_final_evaluation(task, rollout: BatchRollout, version: int, run_dir) -> dict:
     """greedy_rollout*.csv and evaluation.json of a finished evaluation batch."""
     trajectories = rollout.pop_trajectories()
     write_rollouts(run_dir, task, trajectories)
@@ -98,7 +103,7 @@ def replay(params: dict, run_dir) -> dict:
     schedule.next()
     rollout = collect(sim, schedule.rollout(task, policy, version, int(params['seed']),
                                             sim.control_period))
-    evaluation = _write_evaluation(task, rollout, version, run_dir)
+    evaluation = write_final_evaluation(task, rollout, version, run_dir)
     write_summary(run_dir, task.name, params, time.monotonic() - started,
                   replay=str(params['policy_file']))
     return evaluation
@@ -156,7 +161,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
         rollout_s += time.monotonic() - t0
     finally:
         store.close()
-    evaluation = _write_evaluation(task, rollout, version, run_dir)
+    evaluation = write_final_evaluation(task, rollout, version, run_dir)
     summary = write_summary(run_dir, task.name, params, time.monotonic() - started)
     return {'task': task.name, 'seed': seed, 'flat': task.flat, 'kernel': config.kernel,
             'params': dict(params), 'curve': rows, 'evaluation': evaluation,

@@ -144,10 +144,10 @@ def held_out_with_optima(held: dict, task: str, parameters: dict) -> dict:
     (``optimal_return``, ``fraction_of_optimum``) where one is known, and their mean
     (``mean_fraction_of_optimum``, over ``optima_known`` conditions)."""
     fractions = []
+    optima = _optima.held_out_optima(task, parameters)  # read once, not per condition
     for entry in held['conditions'].values():
         start = entry.get('start', {})
-        optimum = _optima.held_out_optimum(task, parameters,
-                                           list(start.get('q', [])) + list(start.get('dq', [])))
+        optimum = _optima.optimum_from(optima, list(start.get('q', [])) + list(start.get('dq', [])))
         entry['optimal_return'] = optimum
         entry['fraction_of_optimum'] = None if optimum is None else \
             fraction_of_optimum(entry['return'], optimum)

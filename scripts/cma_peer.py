@@ -36,10 +36,8 @@ import numpy as np  # noqa: E402
 import _pure_loop  # noqa: E402
 import _report  # noqa: E402
 import run_graph  # noqa: E402
-from mt_executor.evaluation import evaluation_record, write_evaluation  # noqa: E402
 from mt_executor.open_loop import PlanSpace, SequencePolicy  # noqa: E402
-from mt_executor.rollout import BatchRollout, batch_rng, write_rollouts  # noqa: E402
-from mt_executor.tasks import make_task, task_parameters  # noqa: E402
+from mt_executor.rollout import BatchRollout, batch_rng  # noqa: E402
 from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
 from mt_learner.curve import append_row, start_curve  # noqa: E402
 from mt_sim.batch import BatchSim  # noqa: E402
@@ -53,8 +51,7 @@ class PlanEvaluator:
     as in a learning run."""
 
     def __init__(self, params: dict, sequence, popsize: int, conditions=None):
-        self.task = make_task(params['task'], **{k: v for k, v in params.items()
-                                                 if k in task_parameters(params['task'])})
+        self.task = _pure_loop.task_from_parameters(params)
         self.space = PlanSpace(self.task, sequence)
         self.conditions = list(conditions or self.task.conditions)
         self.popsize = int(popsize)
@@ -103,12 +100,7 @@ class PlanEvaluator:
         specs = self.task.evaluation_specs() if specs is None else specs
         rollout = self._collect(specs, np.broadcast_to(plan, (len(specs), plan.shape[-1])), 0,
                                 record=True)
-        trajectories = rollout.pop_trajectories()
-        write_rollouts(out, self.task, trajectories)
-        evaluation = evaluation_record(self.task, 0, rollout.pop_episodes(),
-                                       rollout.pop_transitions(), trajectories)
-        write_evaluation(out, evaluation)
-        return evaluation
+        return _pure_loop.write_final_evaluation(self.task, rollout, 0, out)
 
 
 def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
@@ -180,8 +172,7 @@ def oracle_search(params: dict, sequence, out: pathlib.Path, episodes: int | Non
     ``held_out``); returns the oracle's record."""
     import cma
     seed = int(params['seed'])
-    task = make_task(params['task'], **{k: v for k, v in params.items()
-                                        if k in task_parameters(params['task'])})
+    task = _pure_loop.task_from_parameters(params)
     if not task.held_out:
         raise SystemExit(f'--oracle: {task.name} has no held-out conditions; take a *_random '
                          'task')
@@ -275,9 +266,7 @@ def main(argv=None) -> int:
         raise SystemExit('give the template sequence (--sequence m0,m3,m4,m5) or a run '
                          'folder to start from (--start RUN_DIR)')
     try:
-        space = PlanSpace(make_task(params['task'], **{k: v for k, v in params.items()
-                                                       if k in task_parameters(params['task'])}),
-                          sequence)
+        space = PlanSpace(_pure_loop.task_from_parameters(params), sequence)
         if start is not None:
             space.split(start)
     except ValueError as error:

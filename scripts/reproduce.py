@@ -416,7 +416,7 @@ class Report:
                    'works robustly for a wide range of parameters',
                    f'Tree final over lambda {list(self.scale.lams)}: '
                    + ', '.join(stats(v) for v in finals['mt-tree'])
-                   + f'; Gauss: ' + ', '.join(stats(v) for v in finals['mt-gauss'])
+                   + '; Gauss: ' + ', '.join(stats(v) for v in finals['mt-gauss'])
                    + f'; Tree over n_min {list(self.scale.n_mins)}: '
                    + ', '.join(stats(v) for v in vals),
                    'yes' if spread < 0.1 * abs(optimum or 10.0) else 'partly',
