@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
+import functools
 import json
 import os
 import pathlib
@@ -107,6 +108,7 @@ class Run:
         return '-'.join(x for x in (self.task, sets, self.method, f's{self.seed}') if x)
 
 
+@functools.lru_cache(maxsize=None)  # every folder name asks: read each task file once
 def _learner_defaults(task: str) -> dict:
     """{learner setting: value} of the task file's numeric learner settings."""
     import yaml
