@@ -9,6 +9,7 @@
     seed: 0                      # [-] seed of the whole run
     push_range: [5.0, 30.0]      # [N s] exploration episodes get a push drawn uniformly from [low, high]
     held_out: 25                 # [-] held-out pushes 5.5, 6.5, ..., 29.5 N s (midpoints of equal bins), never learned from
+    held_out_range: [5.0, 30.0]  # [N s] the range of the held-out pushes
     robot: balancer2               # robot model the simulator runs (mt_sim.robots)
     flat: false                    # flat RL baseline: one constant-torque template of flat_dt instead of the motion templates
     control_period: 0.01           # [s] control tick: one state and one torque command per period

@@ -99,6 +99,20 @@ def test_warm_start_continues_fitted_q_iteration_across_updates():
     assert second.info['warm_start'] and not third.info['warm_start']
 
 
+def test_templates_on_threads_give_the_same_policy():
+    data, specs = _chain(300)
+    config = LearnerConfig(n_trees=10, fqi_iterations=2, n_opt=40, m_opt=30, n_opt_exp=20)
+    arrays = []
+    for threads in (1, 3):
+        c = config.replace(template_threads=threads)
+        first = learn(data, specs, c, seed=4)
+        arrays.append(learn(data, specs, c, seed=5, previous=first).to_arrays()[1])
+    one, three = arrays
+    assert one.keys() == three.keys()
+    for key in one:
+        assert np.array_equal(one[key], three[key]), f'array {key} differs with 3 threads'
+
+
 def test_progress_and_info():
     data, specs = _chain(100)
     seen = []

@@ -65,6 +65,13 @@ def test_balance2_random_holds_out_pushes_between_its_nominal_ones():
     assert list(request.push[[s.greedy for s in specs]]) == [10.0, 15.0, 20.0, 25.0]
     with pytest.raises(ValueError, match='push_range'):
         make_task('balance2_random', push_range=[20.0, 10.0])
+    # exploration may reach beyond the held-out pushes; those stay where they were
+    wider = make_task('balance2_random', push_range=[5.0, 40.0])
+    assert [c.push for c in wider.held_out.values()] == pytest.approx(pushes)
+    wide = BatchRollout(wider, InitialPolicy(wider), specs, batch_rng(0, 0)).reset_request()
+    assert wide.push[[not s.greedy for s in specs]].max() > 30.0
+    with pytest.raises(ValueError, match='held_out_range'):
+        make_task('balance2_random', held_out_range=[30.0, 30.0])
     with pytest.raises(ValueError, match='start_angle_spread.*>= 0'):
         make_task('swingup1_random', start_angle_spread=[-0.1])
 

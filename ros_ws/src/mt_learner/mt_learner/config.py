@@ -77,6 +77,8 @@ SETTINGS = {
     'n_min': Setting('n_min: fewest samples a tree node needs to be split', 2, 10**6),
     'tree_threads': Setting('threads that grow and apply the Extra-Trees (any number gives the '
                             'same trees: only the time changes)', 1, 1024),
+    'template_threads': Setting('threads that learn the templates side by side (any number '
+                                'gives the same policy: only the time changes)', 1, 1024),
     'tree_target': Setting('what the Extra-Trees are fitted to: value (V, the paper) or target '
                            '(the FQI targets of the samples)', choices=('value', 'target')),
     'max_neighbors': Setting('Gaussian kernel: at most this many nearest neighbours per state, '
@@ -189,6 +191,7 @@ class LearnerConfig:
     k_splits: int = 20
     n_min: int = 7
     tree_threads: int = 2
+    template_threads: int = 2
     exact_k: bool = False
     gauss_bandwidth: tuple | None = None
     gauss_cutoff: float = 1e-3

@@ -58,17 +58,19 @@ class NextStateQueries:
             self.states[q] = np.concatenate([d.next_states[q][r] for d, r in
                                              zip(datasets, rows) if r.size], axis=0)
 
-    def max_over_templates(self, value_fns, unexplored: float) -> list[np.ndarray]:
+    def max_over_templates(self, value_fns, unexplored: float, map_fn=map) -> list[np.ndarray]:
         """V(sigma'_i) for every row: max over allowed q with a value function.
 
-        ``value_fns[q]`` is None (no data) or a callable (q, raw states) -> values.
+        ``value_fns[q]`` is None (no data) or a callable (q, raw states) -> values; ``map_fn``
+        evaluates them (a thread pool's ``map`` evaluates several templates at once).
         Terminal rows get 0.
         """
         out = [np.full(n, -np.inf) for n in self.sizes]
-        for q, rows in self.rows.items():
-            if value_fns[q] is None:
-                continue
-            v = np.asarray(value_fns[q](q, self.states[q]), dtype=float)
+        live = [q for q in self.rows if value_fns[q] is not None]
+        values = map_fn(lambda q: np.asarray(value_fns[q](q, self.states[q]), dtype=float),
+                        live)
+        for q, v in zip(live, values):
+            rows = self.rows[q]
             start = 0
             for p, r in enumerate(rows):
                 if r.size:
@@ -81,7 +83,7 @@ class NextStateQueries:
 
 
 def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_targets=None,
-                       warm=None, progress=None):
+                       warm=None, progress=None, map_fn=map):
     """Run ``n_iterations`` of Eq. 4 with one :class:`TemplateLAWER` per template.
 
     Args:
@@ -93,6 +95,9 @@ def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_tar
             start, see :mod:`mt_learner.learning`); default Eq. 4 with V = 0, i.e. r_i.
         warm: optional per-template dict with ``kernel``, ``u``, ``u_exp`` for ``fit``.
         progress: optional callable receiving a dict after every iteration.
+        map_fn: how the templates' estimates are advanced and evaluated, each template
+            alone: ``map`` one after the other, a thread pool's ``map`` several at once
+            (each template has its own random state, so the result is the same).
 
     Returns:
         (models, targets): fitted models and the last targets per template.
@@ -107,27 +112,32 @@ def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_tar
     fns = [value_fn if m is not None else None for m in models]
     targets = [None] * len(datasets)
     t0 = time.perf_counter()
+    warm = warm or [None] * len(models)
+
+    def advance(p, k):
+        if k == 0:
+            w = warm[p] or {}
+            models[p].fit(z_support[p], targets[p], kernel=w.get('kernel'),
+                          u_init=w.get('u'), u_exp_init=w.get('u_exp'))
+        else:
+            models[p].update(targets[p])
+
+    live = [p for p, m in enumerate(models) if m is not None]
     for k in range(int(n_iterations)):
         if k == 0:
             vnext = [np.zeros(len(d)) for d in datasets]
         else:
-            live = [t for t, m in zip(targets, models) if m is not None and t.size]
-            unexplored = max(float(np.max(t)) for t in live) if live else 0.0
-            vnext = queries.max_over_templates(fns, unexplored)
-        for p, (d, model) in enumerate(zip(datasets, models)):
-            if model is None:
+            unexplored = max((float(np.max(targets[p])) for p in live if targets[p].size),
+                             default=0.0)
+            vnext = queries.max_over_templates(fns, unexplored, map_fn)
+        for p, d in enumerate(datasets):
+            if models[p] is None:
                 targets[p] = np.zeros(0)
-                continue
-            if k == 0 and initial_targets is not None:
+            elif k == 0 and initial_targets is not None:
                 targets[p] = np.asarray(initial_targets[p], dtype=float)
             else:
                 targets[p] = smdp_targets(d.rewards, d.durations, d.terminal, vnext[p], beta)
-            if k == 0:
-                w = (warm or [None] * len(models))[p] or {}
-                model.fit(z_support[p], targets[p], kernel=w.get('kernel'),
-                          u_init=w.get('u'), u_exp_init=w.get('u_exp'))
-            else:
-                model.update(targets[p])
+        list(map_fn(lambda p: advance(p, k), live))
         if progress is not None:
             progress({'stage': 'fqi', 'iteration': k + 1, 'iterations': int(n_iterations),
                       'elapsed_s': time.perf_counter() - t0})

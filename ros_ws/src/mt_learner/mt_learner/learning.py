@@ -45,6 +45,7 @@ Choices the paper leaves open, and where they are made (each module explains why
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -76,13 +77,12 @@ def _check_previous(previous, specs):
                              f'{b.param_dim}; pass previous=None')
 
 
-def _warm_start(previous, datasets, scales, config):
+def _warm_start(previous, datasets, scales, config, map_fn=map):
     """Per template: warm u, u_exp (NaN for rows the previous policy did not know) and the
     previous trees on the new support; plus the first FQI targets, Eq. 4 with the previous
     policy's V at every next state."""
-    warm = []
-    for p, d in enumerate(datasets):
-        w = {}
+    def warm_one(p):
+        d, w = datasets[p], {}
         sup = previous.support(p)
         n = len(d)
         if sup is not None and n:
@@ -97,11 +97,14 @@ def _warm_start(previous, datasets, scales, config):
             if config.kernel == 'tree' and isinstance(kern, TreeKernel) and same_scale:
                 w['kernel'] = TreeKernel.from_support(kern.ensemble, d.states / scales[p],
                                                       known=kern)
-        warm.append(w)
+        return w
+
+    warm = list(map_fn(warm_one, range(len(datasets))))
     has = previous.has_data
     fns = [(lambda q, s: previous.values(q, s)) if has[q] and len(datasets[q]) else None
            for q in range(len(datasets))]
-    vnext = NextStateQueries(datasets).max_over_templates(fns, previous.value_unexplored)
+    vnext = NextStateQueries(datasets).max_over_templates(fns, previous.value_unexplored,
+                                                           map_fn)
     initial = [smdp_targets(d.rewards, d.durations, d.terminal, v, config.beta)
                for d, v in zip(datasets, vnext)]
     return warm, initial
@@ -142,19 +145,24 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     models = [TemplateLAWER(config, int(seeds[p])) if len(d) else None
               for p, d in enumerate(datasets)]
 
-    warm = initial = None
-    if previous is not None and config.warm_start:
-        _check_previous(previous, specs)
-        warm, initial = _warm_start(previous, datasets, scales, config)
-
-    models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
-                                         config.fqi_iterations, initial, warm, progress)
+    # Templates are learned side by side on threads: the sparse products and the trees
+    # release the GIL, and each template has its own random state, so the policy is the
+    # same for any number of threads.
+    with ThreadPoolExecutor(config.template_threads) as pool:
+        map_fn = map if config.template_threads == 1 else pool.map
+        warm = initial = None
+        if previous is not None and config.warm_start:
+            _check_previous(previous, specs)
+            warm, initial = _warm_start(previous, datasets, scales, config, map_fn)
+        models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
+                                             config.fqi_iterations, initial, warm, progress,
+                                             map_fn)
+        list(map_fn(lambda m: m.fit_exploration(), [m for m in models if m is not None]))
     entries = []
     for p, (d, spec, model) in enumerate(zip(datasets, specs, models)):
         if model is None:
             entries.append(TemplateModel(spec, scales[p]))
             continue
-        model.fit_exploration()
         support = {'states': d.states.copy(), 'params': d.params.copy(),
                    'q': targets[p].copy(), 'u': model.u_.copy(), 'u_exp': model.u_exp_.copy()}
         entries.append(TemplateModel(spec, scales[p], support, model.kernel_, config.ridge,

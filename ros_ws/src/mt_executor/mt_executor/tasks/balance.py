@@ -133,7 +133,9 @@ def parameter_table(name: str = 'balance2', random: bool = False) -> list[TaskPa
         TaskParameter('push_range', list(PUSH_RANGE), '[N s] exploration episodes get a push '
                       'drawn uniformly from [low, high]', -1e4, 1e4, length=2),
         TaskParameter('held_out', HELD_OUT, '[-] held-out pushes, evenly spread over '
-                      'push_range (midpoints of equal bins), never learned from', 0, 1000),
+                      'held_out_range (midpoints of equal bins), never learned from', 0, 1000),
+        TaskParameter('held_out_range', list(PUSH_RANGE), '[N s] the range of the held-out '
+                      'pushes, [low, high]', -1e4, 1e4, length=2),
     ]
     return (spread if random else []) + common_parameters(
         name, 'balancer2', 2, control_period=0.01, c1=C1, c2=C2, torque_limit=TORQUE_LIMIT,
@@ -195,6 +197,10 @@ def build(name: str, config: dict, table) -> BalanceTask:
             raise ValueError(f'{name}: push_range must be [low, high] with low < high, got '
                              f'{config["push_range"]}')
         spread = StartSpread((0.0, 0.0), (0.0, 0.0), (low, high))
+        low, high = config['held_out_range']
+        if not low < high:
+            raise ValueError(f'{name}: held_out_range must be [low, high] with low < high, '
+                             f'got {config["held_out_range"]}')
         count = config['held_out']
         held_out = [StartCondition(push_name(p), (0.0, 0.0), (0.0, 0.0), float(p))
                     for p in low + (np.arange(count) + 0.5) * (high - low) / count]
