@@ -248,15 +248,19 @@ class LearnerNode(Node):
             return
         seconds = time.monotonic() - started
         self.diagnostics.seconds['learning'] += seconds
+        self.version = batch_id + 1
+        meta, arrays = self.policy.to_arrays()
+        msg = policy_msg.to_msg(meta, arrays, self.version, self.task_name)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        # Published before its file is written: the executor starts the next batch while
+        # this process deflates the file on the other core. The curve row still follows the
+        # file, so a learner that dies in between resumes at the previous version and
+        # learns this one again from the same data and seed (the same policy).
+        self.policy_pub.publish(msg)
         greedy, mean = self.store.batch_returns(batch_id)
         # the batch's greedy episode evaluated the policy it ran with: the best so far?
         self.policies.record(self.store.batch_policy_version(batch_id), greedy)
-        self.version = batch_id + 1
-        meta, arrays = self.policy.to_arrays()
         self.policies.save(meta, arrays, self.version)
-        msg = policy_msg.to_msg(meta, arrays, self.version, self.task_name)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.policy_pub.publish(msg)
 
         wall = self.wall_offset + time.monotonic() - self.started
         append_row(self.run_dir, self.version, self.store.num_episodes(), greedy, mean, wall)

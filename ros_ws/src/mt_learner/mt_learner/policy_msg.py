@@ -6,6 +6,7 @@ as int64 when the meta lists them under 'int_arrays' (exact below 2**53).
 """
 from __future__ import annotations
 
+import array
 import json
 
 import numpy as np
@@ -22,8 +23,10 @@ def to_msg(meta: dict, arrays: dict[str, np.ndarray], version: int, task: str) -
     msg.meta_json = json.dumps({**meta, 'int_arrays': _int_names(arrays)})
     for name, value in arrays.items():
         value = np.asarray(value)
-        msg.arrays.append(NamedArray(name=name, shape=[int(d) for d in value.shape],
-                                     data=value.astype(np.float64).ravel().tolist()))
+        # array.array('d') is what rclpy stores for float64[]: built from the bytes, no
+        # element is converted or checked on its own (a list took 0.5 s for a 28 MB policy)
+        data = array.array('d', np.ascontiguousarray(value, dtype=np.float64).tobytes())
+        msg.arrays.append(NamedArray(name=name, shape=[int(d) for d in value.shape], data=data))
     return msg
 
 

@@ -192,8 +192,17 @@ class RunStore:
         return len(self.episodes)
 
     def records_for(self, template_id: int) -> list[dict]:
-        return [r for _, r in sorted(self.transitions.items())
-                if r['template_id'] == template_id and not r['diverged']]
+        return self.records_by_template().get(template_id, [])
+
+    def records_by_template(self) -> dict[int, list[dict]]:
+        """The transitions to learn from (not diverged), per template id, in (episode,
+        decision) order: one sort for all templates."""
+        out = {}
+        for key in sorted(self.transitions):
+            r = self.transitions[key]
+            if not r['diverged']:
+                out.setdefault(r['template_id'], []).append(r)
+        return out
 
     def close(self) -> None:
         for f in (self._t_file, self._e_file):
@@ -211,8 +220,9 @@ def build_datasets(store: RunStore, specs) -> list:
     from mt_learner.data import TemplateData
 
     datasets = []
+    by_template = store.records_by_template()
     for p, spec in enumerate(specs):
-        rows = store.records_for(p)
+        rows = by_template.get(p, [])
         if not rows:
             datasets.append(TemplateData.empty(spec, len(specs)))
             continue
