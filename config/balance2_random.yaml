@@ -51,7 +51,7 @@ mt_learner:
     eta_exp: 25.0                # [-] target summed activation of the exploration weights (paper, 2-link tasks)
     n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
     k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
-    n_min: 4                     # paper: 8; smaller leaves resolve the post-bend states of m0 (tasks/balance.py)
+    n_min: 6                     # paper: 8; balance2: 4; 6 held more held-out pushes on tuning seeds 100-103 (README, "One policy for many situations")
     ridge: 10.0                  # LWR slope ridge (default 1): curbs linear extrapolation of V across falls (tasks/balance.py)
     softmax_temperature: 1.0e-4  # x mean|Q| (default 0.05): mean|Q| is ~1e3 with falls, so the default is a uniform template choice
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

@@ -5,7 +5,8 @@ Usage:
     python scripts/bench_learner.py              # N = 1000, 5000, 20000, 50000 (a few min)
     python scripts/bench_learner.py --quick      # N = 1000, 5000 (under a minute)
     python scripts/bench_learner.py --sizes 1000 2000 --kernel gauss
-    python scripts/bench_learner.py --swingup2   # also a 6-template, swingup2-sized update
+    python scripts/bench_learner.py --swingup2   # also a 6-template, swingup2-sized update,
+                                                 # on 1 thread and on template_threads
 
 Each measurement runs in a fresh subprocess so that its peak resident memory (ru_maxrss,
 minus the resident size just before the update) belongs to that update alone; with
@@ -110,7 +111,8 @@ def measure(args) -> dict:
                           d.terminal[:s], d.next_allowed[:s],
                           {q: v[:s] for q, v in d.next_states.items()})
              for d, s in zip(data, sizes)]
-    config = LearnerConfig(kernel=args.kernel)
+    config = LearnerConfig(kernel=args.kernel,
+                           template_threads=args.template_threads)
     import sklearn.ensemble  # noqa: F401  (import cost is not part of an update)
     if args.tracemalloc:
         import tracemalloc
@@ -169,20 +171,23 @@ def main() -> int:
         print(json.dumps(measure(child)))
         return 0
     sizes = args.sizes or ([1000, 5000] if args.quick else [1000, 5000, 20000, 50000])
-    runs = [('pair', n) for n in sizes]
-    if args.swingup2:
-        runs.append(('swingup2', None))
+    from mt_learner.config import LearnerConfig
+    threads = LearnerConfig().template_threads
+    runs = [('pair', n, threads) for n in sizes]
+    if args.swingup2:  # the same update with the templates one after the other, and side by side
+        runs += [('swingup2', None, 1), ('swingup2', None, threads)]
     print(f'one learner update, kernel={args.kernel}; data: synthetic, 2 templates x N '
           'transitions ("pair") unless stated')
     print('times: wall [s] and, in parentheses, CPU [s] of the update (CPU time does not '
           'grow when other processes share the cores)')
-    print(f'{"scenario":>9} {"N/template":>11} {"cold [s]":>13} {"warm [s]":>13} '
+    print(f'{"scenario":>12} {"N/template":>11} {"cold [s]":>13} {"warm [s]":>13} '
           f'{"t/t0":>6} {"N/N0":>6} {"peak RSS [MB]":>14} {"policy [MB]":>11} '
           f'{"select b=51 [ms]":>16}' + ('  tracemalloc [MB]' if args.tracemalloc else ''))
     base = None
-    for name, n in runs:
+    swingup2_warm = {}
+    for name, n, t in runs:
         spec = {'scenario': name, 'n': n, 'kernel': args.kernel,
-                'tracemalloc': args.tracemalloc}
+                'tracemalloc': args.tracemalloc, 'template_threads': t}
         proc = subprocess.run([sys.executable, __file__, '--child', json.dumps(spec)],
                               capture_output=True, text=True)
         if proc.returncode != 0:
@@ -190,6 +195,9 @@ def main() -> int:
             return 1
         r = json.loads(proc.stdout.strip().splitlines()[-1])
         label = str(n) if n is not None else '/'.join(str(s) for s in r['n'])
+        if name == 'swingup2':
+            swingup2_warm[t] = r['warm_s']
+            name = f'{name} t={t}'
         ratio = nratio = ''
         if name == 'pair':
             if base is None:
@@ -198,11 +206,14 @@ def main() -> int:
             nratio = f'{n / base[1]:.0f}'
         cold = f'{r["cold_s"]:.2f} ({r["cold_cpu"]:.2f})'
         warm = f'{r["warm_s"]:.2f} ({r["warm_cpu"]:.2f})'
-        print(f'{name:>9} {label:>11} {cold:>13} {warm:>13} {ratio:>6} '
+        print(f'{name:>12} {label:>11} {cold:>13} {warm:>13} {ratio:>6} '
               f'{nratio:>6} {max(r["peak_rss_mb"], r["peak_rss_warm_mb"]):14.0f} '
               f'{r["policy_mb"]:11.1f} {r["select_ms"]:16.2f}'
               + (f'  {r["tracemalloc_peak_mb"]:.0f}' if args.tracemalloc else ''),
               flush=True)
+    if len(swingup2_warm) == 2:
+        print(f'swingup2, warm update: templates side by side on {threads} threads / one after '
+              f'the other = {swingup2_warm[threads] / swingup2_warm[1]:.2f} (t = template_threads)')
     print(f'settings: fqi_iterations={r["fqi"]}, n_opt={r["n_opt"]}, m_opt={r["m_opt"]}; '
           f'kernel fits in the warm update per template: {r["kernel_fits"]}')
     return 0

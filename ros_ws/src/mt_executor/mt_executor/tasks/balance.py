@@ -89,8 +89,9 @@ Values the paper leaves open, chosen here:
 uniformly from ``push_range`` (5-30 N s), the greedy episodes of a batch with ``pushes``
 (its task file adds 30 N s: on tuning seeds 100 and 101 the held-out success went from 0.80
 and 0.68 to 0.88 and 0.80 with it, while 80 iterations or L = 40 did not help as much), and
-``held_out`` pushes at the midpoints of equal bins (5.5, 6.5, ..., 29.5 N s) are only
-evaluated.
+``held_out`` pushes at the midpoints of equal bins of ``held_out_range`` (5.5, 6.5, ...,
+29.5 N s) are only evaluated. Its task file sets ``n_min`` 6 (balance2: 4): on tuning seeds
+100-103 the held-out success went from 80 / 80 / 72 / 88 % to 88 / 88 / 84 / 80 %.
 """
 from __future__ import annotations
 
