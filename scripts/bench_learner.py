@@ -33,6 +33,10 @@ import subprocess
 import sys
 import time
 
+import _env
+
+_env.ensure()  # the project's virtual environment (scikit-learn), as every script
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'ros_ws' / 'src' / 'mt_learner'))
 
