@@ -51,8 +51,9 @@ def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
     assert any('torn write' in m for m in messages)
     again.add_transition(transition(0, 1, reward=-2.0))  # the replayed batch sends it again
     assert len(again.transitions) == 4
-    assert [r['reward'] for r in again.records_for(0)] == [-1.0, -2.0, -1.0]
-    assert again.records_for(1) == [], 'diverged transitions are kept on disk, not learned'
+    assert [r['reward'] for r in again.records_by_template()[0]] == [-1.0, -2.0, -1.0]
+    assert 1 not in again.records_by_template(), \
+        'diverged transitions are kept on disk, not learned'
     lines = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
     assert json.loads(lines[-1])['reward'] == -2.0
 

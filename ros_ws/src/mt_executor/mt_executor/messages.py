@@ -11,11 +11,7 @@ import array
 import numpy as np
 
 from mt_msgs.msg import EpisodeSummary, Transition
-
-
-def doubles(values) -> array.array:
-    """float64[] field value without per-element conversion."""
-    return array.array('d', np.ascontiguousarray(values, dtype=np.float64).tobytes())
+from mt_sim.topics import doubles  # noqa: F401  (re-exported for the executor's nodes)
 
 
 def as_array(values) -> np.ndarray:

@@ -6,12 +6,12 @@ as int64 when the meta lists them under 'int_arrays' (exact below 2**53).
 """
 from __future__ import annotations
 
-import array
 import json
 
 import numpy as np
 
 from mt_msgs.msg import NamedArray, Policy as PolicyMsg
+from mt_sim.topics import doubles
 
 
 def _int_names(arrays: dict[str, np.ndarray]) -> list[str]:
@@ -23,10 +23,8 @@ def to_msg(meta: dict, arrays: dict[str, np.ndarray], version: int, task: str) -
     msg.meta_json = json.dumps({**meta, 'int_arrays': _int_names(arrays)})
     for name, value in arrays.items():
         value = np.asarray(value)
-        # array.array('d') is what rclpy stores for float64[]: built from the bytes, no
-        # element is converted or checked on its own (a list took 0.5 s for a 28 MB policy)
-        data = array.array('d', np.ascontiguousarray(value, dtype=np.float64).tobytes())
-        msg.arrays.append(NamedArray(name=name, shape=[int(d) for d in value.shape], data=data))
+        msg.arrays.append(NamedArray(name=name, shape=[int(d) for d in value.shape],
+                                     data=doubles(value)))
     return msg
 
 

@@ -191,9 +191,6 @@ class RunStore:
     def num_episodes(self) -> int:
         return len(self.episodes)
 
-    def records_for(self, template_id: int) -> list[dict]:
-        return self.records_by_template().get(template_id, [])
-
     def records_by_template(self) -> dict[int, list[dict]]:
         """The transitions to learn from (not diverged), per template id, in (episode,
         decision) order: one sort for all templates."""

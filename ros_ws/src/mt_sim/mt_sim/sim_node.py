@@ -86,11 +86,6 @@ MODES = ('lockstep', 'free_running')
 MAX_ENVS = 100000  #: [-] upper end of the num_envs range
 
 
-def _double_array(values: np.ndarray) -> array.array:
-    """A float64 array as the array.array('d') rclpy stores for float64[] (no per-element checks)."""
-    return array.array('d', np.ascontiguousarray(values, dtype=np.float64).tobytes())
-
-
 def _stamp(nanoseconds: int) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
@@ -230,9 +225,9 @@ class SimNode(Node):
         msg = self._state_msg
         msg.header.stamp = stamp
         msg.step = sim.step
-        msg.position = _double_array(sim.state[:, :n])
-        msg.velocity = _double_array(sim.state[:, n:])
-        msg.effort = _double_array(sim.applied)
+        msg.position = topics.doubles(sim.state[:, :n])
+        msg.velocity = topics.doubles(sim.state[:, n:])
+        msg.effort = topics.doubles(sim.applied)
         msg.fallen = sim.fallen.tolist()
         self.state_pub.publish(msg)
 

@@ -10,8 +10,14 @@ started with ``-r __ns:=/a`` (``run_graph.py --namespace a``: two graphs in one 
 without crosstalk). Compare or print the resolved name: ``node.resolve_topic_name(name)``.
 The simulated clock is namespaced too (``/a/clock``): a ``use_sim_time`` node outside the
 graph listens on ``/clock`` and needs ``-r /clock:=/a/clock``.
+
+How arrays travel on them: `doubles` fills a float64[] field.
 """
 from __future__ import annotations
+
+import array
+
+import numpy as np
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -73,3 +79,10 @@ TOPIC_QOS = {
     LEARNER_PROGRESS: QoSProfile(depth=10),
     DIAGNOSTICS: QoSProfile(depth=10),
 }
+
+
+def doubles(values) -> array.array:
+    """A float64[] field value: the array.array('d') rclpy stores, made from the numpy bytes,
+    so no element is converted or checked on its own (a list of a policy's 3.5 million
+    floats took 0.5 s)."""
+    return array.array('d', np.ascontiguousarray(values, dtype=np.float64).tobytes())
