@@ -135,8 +135,8 @@ def run(params: dict, run_dir, progress=None) -> dict:
                                                     sim.control_period))
             _store(store, rollout)
             t1 = time.monotonic()
-            learned = learn(build_datasets(store, specs), specs, config, seed=seed + k,
-                            previous=learned)
+            datasets = build_datasets(store, specs, config.learn_from_greedy)
+            learned = learn(datasets, specs, config, seed=seed + k, previous=learned)
             t2 = time.monotonic()
             version = k + 1
             greedy, mean = store.batch_returns(k)

@@ -1,6 +1,8 @@
 """The learner's transition/episode log: nothing received is lost, replays do not double-count."""
 import json
 
+import numpy as np
+
 from mt_learner.run_store import RunStore
 
 
@@ -56,6 +58,21 @@ def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
         'diverged transitions are kept on disk, not learned'
     lines = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
     assert json.loads(lines[-1])['reward'] == -2.0
+
+
+def test_greedy_episodes_can_be_left_out_of_the_learning_data(tmp_path):
+    from mt_learner.data import TemplateSpec
+    from mt_learner.run_store import build_datasets
+    store = RunStore(tmp_path)
+    store.add_transition(transition(0, 0, reward=-1.0))
+    store.add_transition(transition(1, 0, reward=-3.0, greedy=True))
+    specs = [TemplateSpec('m0', 2, np.zeros(1), np.ones(1), np.full(1, 0.5), np.full(1, 0.1),
+                          np.ones(2))]
+    assert [r['reward'] for r in store.records_by_template()[0]] == [-1.0, -3.0]
+    assert [r['reward'] for r in store.records_by_template(greedy=False)[0]] == [-1.0]
+    assert list(build_datasets(store, specs)[0].rewards) == [-1.0, -3.0]
+    assert list(build_datasets(store, specs, greedy=False)[0].rewards) == [-1.0]
+    assert len(store.transitions) == 2, 'left out of the data, still in the log'
 
 
 def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path):

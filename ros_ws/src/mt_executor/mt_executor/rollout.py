@@ -215,6 +215,7 @@ class BatchRollout:
         self._trajectories: list[GreedyTrajectory] = []
         self._greedy_idx = np.flatnonzero(self.greedy) if self.record_greedy else np.zeros(0, int)
         self._traj_chunks: list[tuple] = []
+        self._groups: list | None = None  # see _running_groups
         self.ticks = 0  #: act() calls answered so far
 
     # -- the interface -------------------------------------------------------------------
@@ -299,8 +300,9 @@ class BatchRollout:
         fell = run & finite & fallen
         ended = diverged | fell
         elapsed = self._ticks * dt
-        for p in np.unique(self._template[run & finite]):
-            rows = np.flatnonzero(run & finite & (self._template == p))
+        for p, rows in self._running_groups():
+            if not finite[rows].all():
+                rows = rows[finite[rows]]
             tmpl = task.templates[p]
             ended[rows] |= tmpl.done(q[rows], dq[rows], elapsed[rows],
                                      self._theta[rows, :tmpl.num_params])
@@ -319,8 +321,7 @@ class BatchRollout:
         u = np.zeros((self.num_envs, self.num_joints))
         run = self._active
         elapsed = self._ticks * self.dt
-        for p in np.unique(self._template[run]):
-            rows = np.flatnonzero(run & (self._template == p))
+        for p, rows in self._running_groups():
             tmpl = task.templates[p]
             u[rows] = tmpl.torque(q[rows], dq[rows], elapsed[rows],
                                   self._theta[rows, :tmpl.num_params], self._u_start[rows])
@@ -337,6 +338,15 @@ class BatchRollout:
                                           u[g].copy()))
         self._commanded = u
         return u
+
+    def _running_groups(self) -> list[tuple[int, np.ndarray]]:
+        """(template id, rows of the active envs running it), by id; recomputed only after a
+        decision or an episode end, not every tick."""
+        if self._groups is None:
+            run = np.flatnonzero(self._active)
+            ids = self._template[run]
+            self._groups = [(int(p), run[ids == p]) for p in np.unique(ids)]
+        return self._groups
 
     # -- decisions and template ends -----------------------------------------------------
     def _decide(self, envs: np.ndarray, q, dq, u_last, allowed: np.ndarray) -> None:
@@ -389,6 +399,7 @@ class BatchRollout:
             self._decision_state[e] = np.asarray(states[p][j], dtype=float).copy()
             self._sequence[e].append(p)
             self._params[e].append(theta)
+        self._groups = None
         self._ticks[envs] = 0
         self._u_start[envs] = u_last[envs]
         self._reward[envs] = 0.0
@@ -446,6 +457,7 @@ class BatchRollout:
             num_transitions=int(self._num_transitions[e]), fallen=bool(self._fell[e]),
             diverged=bool(self._diverged[e])))
         self._template[e] = -1
+        self._groups = None
         if self.greedy[e] and self.record_greedy:
             self._trajectories.append(self._collect_trajectory(e))
 

@@ -93,6 +93,8 @@ SETTINGS = {
                          'parameter range', 0, 1),
     'max_samples': Setting('keep at most this many most recent rows per template', 1, 10**9),
     'warm_start': Setting('start each update from the previous policy (V, u, u_exp, trees)'),
+    'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
+                                 'only evaluate the policy)'),
 }
 PARAMETER_FIELDS = tuple(SETTINGS)
 
@@ -174,6 +176,13 @@ class LearnerConfig:
         cov_floor: the exploration covariance gets (cov_floor * (upper - lower))^2 added on
             its diagonal so it stays positive definite with few neighbours.
         warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
+        learn_from_greedy: True (default): the greedy episodes of each batch are data like the
+            exploration episodes. False: they only evaluate the policy. Where every episode
+            starts in the same state this changes little; with a distribution of starts
+            (``*_random`` tasks) the greedy episodes repeat the same few start states batch
+            after batch, with the policy's mean as their parameters, and the tree kernel cannot
+            split identical states: their leaves then hold only past greedy rows, which freeze
+            mu there and shrink the exploration covariance to the spread of past means.
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
     """
@@ -205,6 +214,7 @@ class LearnerConfig:
     max_samples: int = 50_000
     cov_floor: float = 0.01
     warm_start: bool = True
+    learn_from_greedy: bool = True
     tree_target: str = 'value'
 
     def __post_init__(self):

@@ -191,13 +191,14 @@ class RunStore:
     def num_episodes(self) -> int:
         return len(self.episodes)
 
-    def records_by_template(self) -> dict[int, list[dict]]:
-        """The transitions to learn from (not diverged), per template id, in (episode,
-        decision) order: one sort for all templates."""
+    def records_by_template(self, greedy: bool = True) -> dict[int, list[dict]]:
+        """The transitions to learn from (not diverged; ``greedy`` False: not of greedy
+        episodes either), per template id, in (episode, decision) order: one sort for all
+        templates."""
         out = {}
         for key in sorted(self.transitions):
             r = self.transitions[key]
-            if not r['diverged']:
+            if not r['diverged'] and (greedy or not r['greedy']):
                 out.setdefault(r['template_id'], []).append(r)
         return out
 
@@ -207,8 +208,9 @@ class RunStore:
             f.close()
 
 
-def build_datasets(store: RunStore, specs) -> list:
-    """One `TemplateData` per template from the logged transitions.
+def build_datasets(store: RunStore, specs, greedy: bool = True) -> list:
+    """One `TemplateData` per template from the logged transitions (``greedy`` False: without
+    those of greedy episodes, `LearnerConfig.learn_from_greedy`).
 
     ``specs`` are the task's `TemplateSpec` (from the executor's /mt/templates): a record's
     ``next_states`` holds its end state in each ``next_allowed`` template's state space, in
@@ -217,7 +219,7 @@ def build_datasets(store: RunStore, specs) -> list:
     from mt_learner.data import TemplateData
 
     datasets = []
-    by_template = store.records_by_template()
+    by_template = store.records_by_template(greedy)
     for p, spec in enumerate(specs):
         rows = by_template.get(p, [])
         if not rows:
