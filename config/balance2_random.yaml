@@ -52,6 +52,7 @@ mt_learner:
     n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
     k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
     n_min: 6                     # paper: 8; balance2: 4; 6 held more held-out pushes on tuning seeds 100-103 (README, "One policy for many situations")
+    template_n_min: [0, 100]     # m1 (id 1) with n_min 100: its states differ by the push alone, and leaves of 6 there were ~0.04 N s wide (README)
     ridge: 10.0                  # LWR slope ridge (default 1): curbs linear extrapolation of V across falls (tasks/balance.py)
     softmax_temperature: 1.0e-4  # x mean|Q| (default 0.05): mean|Q| is ~1e3 with falls, so the default is a uniform template choice
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

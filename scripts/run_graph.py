@@ -235,7 +235,8 @@ def _set(params: dict, name: str, value) -> None:
             old = values[name]
             if isinstance(old, float) and isinstance(value, int):
                 value = float(value)  # ROS parameters are typed: 1 would not set a double
-            if isinstance(old, list) and isinstance(value, list):
+            if isinstance(old, list) and isinstance(value, list) \
+                    and any(isinstance(v, float) for v in old):  # a double array stays one
                 try:
                     value = [float(v) for v in value]
                 except (TypeError, ValueError):

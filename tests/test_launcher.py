@@ -39,6 +39,16 @@ def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it(t
     assert cfg.warm_start is False and cfg.n_opt == 1000 and cfg.eta == 2.0
 
 
+def test_an_integer_list_setting_stays_integers_when_set(tmp_path):
+    """template_n_min is a ROS integer array: --set must not turn it into doubles."""
+    cfg = learner_config(['balance2_random', '--set', 'template_n_min=[0,40]'], tmp_path)
+    assert cfg.template_n_min == (0, 40)
+    params = run_graph.build_parameters(
+        run_graph.parse_args(['balance2_random', '--set', 'template_n_min=[0,40]']), tmp_path)
+    assert params['mt_learner']['ros__parameters']['template_n_min'] == [0, 40]
+    assert all(type(v) is int for v in params['mt_learner']['ros__parameters']['template_n_min'])
+
+
 def refused(argv, cwd=ROOT):
     """run_graph.py's exit code and stderr for ``argv`` (it must stop before any node)."""
     import subprocess
@@ -60,6 +70,8 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
              (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam'),
              (['swingup1', '--set', 'kernel=bogus'], 'bad learner parameter: kernel'),
              (['swingup1', '--set', 'n_min=-5'], 'bad learner parameter: n_min'),
+             (['swingup1', '--set', 'template_n_min=[0,1]'],
+              'bad learner parameter: template_n_min entries must be 0'),
              (['swingup1', '--policy', str(bad_npz)], '--policy:'),
              (['swingup1', '--out', str(old)], 'holds the data of another run'),
              (['swingup1', '--set', 'episodes=0'], 'episodes'),

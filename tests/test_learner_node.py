@@ -4,6 +4,7 @@ import csv
 import time
 
 import numpy as np
+import pytest
 
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 from rclpy.executors import SingleThreadedExecutor
@@ -212,3 +213,23 @@ def test_a_resumed_learner_takes_its_version_from_the_curve_even_after_a_gap(con
         executor.shutdown()
         for n in (node, watcher.node):
             n.destroy_node()
+
+
+def test_a_list_setting_is_an_integer_array_parameter(context, tmp_path):
+    """template_n_min (a list) is an integer array parameter: by default [0] (n_min for every
+    template); set, it reaches the learner's settings; a bad entry stops the node with a
+    message that names it."""
+    node = learner(context, tmp_path / 'a')
+    assert node.get_parameter('template_n_min').type_ == Parameter.Type.INTEGER_ARRAY
+    assert node.config.for_template(1).n_min == node.config.n_min
+    node.destroy_node()
+    base = [Parameter('task', value=TASK['task']), Parameter('run_dir', value=str(tmp_path / 'b'))]
+    node = LearnerNode(context=context, parameter_overrides=[
+        *base, Parameter('template_n_min', value=[0, 100])])
+    assert node.config.template_n_min == (0, 100)
+    assert node.config.for_template(1).n_min == 100
+    assert node.config.for_template(0).n_min == node.config.n_min
+    node.destroy_node()
+    with pytest.raises(SystemExit, match='template_n_min entries must be 0'):
+        LearnerNode(context=context, parameter_overrides=[
+            *base, Parameter('template_n_min', value=[1])])

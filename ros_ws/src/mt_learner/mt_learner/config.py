@@ -75,6 +75,9 @@ SETTINGS = {
     'n_trees': Setting('M: Extra-Trees of the tree kernel', 1, 10**4),
     'k_splits': Setting('K: candidate splits per tree node', 1, 10**4),
     'n_min': Setting('n_min: fewest samples a tree node needs to be split', 2, 10**6),
+    'template_n_min': Setting('n_min per template id, overriding n_min where an entry is not 0 '
+                              '([0]: n_min everywhere; [0, 100]: n_min for m0, 100 for m1)',
+                              0, 10**6),
     'tree_threads': Setting('threads that grow and apply the Extra-Trees (any number gives the '
                             'same trees: only the time changes)', 1, 1024),
     'template_threads': Setting('threads that learn the templates side by side (any number '
@@ -99,13 +102,17 @@ SETTINGS = {
 PARAMETER_FIELDS = tuple(SETTINGS)
 
 
-def _check_setting(name: str, value, default):
+def _check_setting(name: str, value, default, rule: Setting | None = None):
     """``value`` of setting ``name`` (of the type of ``default``), or ValueError saying why."""
-    rule = SETTINGS[name]
+    rule = rule or SETTINGS[name]
     if isinstance(default, bool):
         if not isinstance(value, (bool, np.bool_)):
             raise ValueError(f'{name} must be true or false, got {value!r}')
         return bool(value)
+    if isinstance(default, tuple):  # a list of integers in [low, high]
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
+            raise ValueError(f'{name} must be a list of integers, got {value!r}')
+        return tuple(_check_setting(f'{name}[{i}]', v, 0, rule) for i, v in enumerate(value))
     if isinstance(default, str):
         if value not in rule.choices:
             raise ValueError(f'{name} must be one of {", ".join(rule.choices)}, got {value!r}')
@@ -147,6 +154,13 @@ class LearnerConfig:
         n_opt_exp: gradient steps for u_exp, once per update after the FQI loop.
         fqi_iterations: SMDP fitted Q-iterations (Eq. 4) per learner update.
         n_trees, k_splits, n_min, exact_k: tree kernel M, K, n_min (see module docstring).
+        template_n_min: n_min per template id where an entry is not 0 (the others, and
+            templates beyond the list, use n_min). Why: a template whose states lie on a line
+            (balance2's m1 decides only right after the push, so its states differ by the push
+            alone) gets leaves of n_min samples along that line, a few hundredths of a N s
+            wide after 50 batches, and its mean there copies the best one or two samples; a
+            larger n_min for it pools the neighbouring pushes (README, "One policy for many
+            situations").
         gauss_bandwidth: None, or one entry per template: None or the diagonal of D
             (w = exp(-(s_i - s)^T D (s_i - s))). None uses D = diag(1/state_scale^2).
         gauss_cutoff: Gaussian weights below this are dropped (sparse kernel); the neighbour
@@ -199,6 +213,7 @@ class LearnerConfig:
     n_trees: int = 80
     k_splits: int = 20
     n_min: int = 7
+    template_n_min: tuple = (0,)  # a ROS integer array cannot be empty (it would be bytes)
     tree_threads: int = 2
     template_threads: int = 2
     exact_k: bool = False
@@ -225,6 +240,9 @@ class LearnerConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f'{name} must be a finite number > 0, got {v!r}')
+        if any(n == 1 for n in self.template_n_min):
+            raise ValueError(f'template_n_min entries must be 0 (use n_min) or >= 2, got '
+                             f'{list(self.template_n_min)}')
         if not self.min_activation >= 0:
             raise ValueError(f'min_activation must be >= 0, got {self.min_activation!r}')
         if not self.gauss_cutoff < 1:
@@ -267,6 +285,11 @@ class LearnerConfig:
             out[f.name] = [list(x) if x is not None else None for x in v] \
                 if f.name == 'gauss_bandwidth' and v is not None else v
         return out
+
+    def for_template(self, p: int) -> 'LearnerConfig':
+        """The settings template ``p`` is learned with (its ``template_n_min`` entry)."""
+        n_min = self.template_n_min[p] if p < len(self.template_n_min) else 0
+        return self.replace(n_min=n_min) if n_min else self
 
     def bandwidth_scale(self, p: int, spec_scale: np.ndarray) -> np.ndarray:
         """Scale used for template p: 1/sqrt(D) if ``gauss_bandwidth`` sets D for p and the

@@ -142,7 +142,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     scales = [config.bandwidth_scale(p, s.state_scale) for p, s in enumerate(specs)]
     rng = np.random.default_rng(int(seed))
     seeds = rng.integers(2 ** 31 - 1, size=n_t)
-    models = [TemplateLAWER(config, int(seeds[p])) if len(d) else None
+    models = [TemplateLAWER(config.for_template(p), int(seeds[p])) if len(d) else None
               for p, d in enumerate(datasets)]
 
     # Templates are learned side by side on threads: the sparse products and the trees

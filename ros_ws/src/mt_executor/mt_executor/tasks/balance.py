@@ -91,7 +91,10 @@ uniformly from ``push_range`` (5-30 N s), the greedy episodes of a batch with ``
 and 0.68 to 0.88 and 0.80 with it, while 80 iterations or L = 40 did not help as much), and
 ``held_out`` pushes at the midpoints of equal bins of ``held_out_range`` (5.5, 6.5, ...,
 29.5 N s) are only evaluated. Its task file sets ``n_min`` 6 (balance2: 4): on tuning seeds
-100-103 the held-out success went from 80 / 80 / 72 / 88 % to 88 / 88 / 84 / 80 %.
+100-103 the held-out success went from 80 / 80 / 72 / 88 % to 88 / 88 / 84 / 80 %; and
+``template_n_min`` [0, 100], n_min 100 for m1 alone: m1's states differ by the push alone (a
+line), where leaves of 6 samples were 0.04 N s wide and m1's mean copied the two or three
+samples in them (88 / 92 / 84 / 88 %; README, "One policy for many situations").
 """
 from __future__ import annotations
 
