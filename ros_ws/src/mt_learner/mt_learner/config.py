@@ -196,7 +196,9 @@ class LearnerConfig:
             (``*_random`` tasks) the greedy episodes repeat the same few start states batch
             after batch, with the policy's mean as their parameters, and the tree kernel cannot
             split identical states: their leaves then hold only past greedy rows, which freeze
-            mu there and shrink the exploration covariance to the spread of past means.
+            mu there and shrink the exploration covariance to the spread of past means. On
+            balance2_random leaving them out did worse all the same (README), and a larger
+            ``template_n_min`` for m1 dissolves those leaves instead.
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
     """
