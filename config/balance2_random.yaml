@@ -48,6 +48,7 @@ mt_learner:
   ros__parameters:
     kernel: tree                 # state similarity: tree (adaptive Extra-Trees, Eq. 5) or gauss
     lam: 0.025                   # [-] lambda of Eq. 8: greediness against the summed-activation error (paper)
+    eta: 5.0                     # paper: 1; 5 (V and mu from the best ~5 neighbours) held more held-out pushes on tuning seeds 100-105 (README)
     eta_exp: 25.0                # [-] target summed activation of the exploration weights (paper, 2-link tasks)
     n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
     k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
