@@ -122,17 +122,20 @@ def run(params: dict, run_dir, progress=None) -> dict:
     store = RunStore(run_dir)
     policies = PolicyFolder(run_dir, task.name, int(params.get('keep_policy_every', 10)))
     specs = task.template_specs()
-    learned, acting, version = None, InitialPolicy(task), 0
+    learned, version = None, 0
+    held = {0: InitialPolicy(task)}  # the policies by version that a later batch may run with
     start_curve(run_dir)
     rows, learn_s, rollout_s, started = [], 0.0, 0.0, time.monotonic()
     try:
-        schedule = BatchSchedule(0, iterations)
+        schedule = BatchSchedule(0, iterations, policy_lag=int(params.get('policy_lag', 0)))
         schedule.next()
         while not schedule.evaluating:
             k = schedule.batch_id
             t0 = time.monotonic()
-            rollout = collect(sim, schedule.rollout(task, acting, version, seed,
+            acting = schedule.policy_version()
+            rollout = collect(sim, schedule.rollout(task, held[acting], acting, seed,
                                                     sim.control_period))
+            held = {v: p for v, p in held.items() if v >= acting}
             _store(store, rollout)
             t1 = time.monotonic()
             datasets = build_datasets(store, specs, config.learn_from_greedy)
@@ -142,7 +145,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
             greedy, mean = store.batch_returns(k)
             policies.record(store.batch_policy_version(k), greedy)
             meta, arrays = learned.to_arrays()
-            acting = Policy.from_arrays(meta, arrays)  # what the executor receives
+            held[version] = Policy.from_arrays(meta, arrays)  # what the executor receives
             policies.save(meta, arrays, version)
             row = {'iteration': version, 'episodes': store.num_episodes(),
                    'greedy_return': greedy, 'mean_return': mean,
@@ -157,7 +160,8 @@ def run(params: dict, run_dir, progress=None) -> dict:
                 progress(row)
             schedule.finished_batch()
         t0 = time.monotonic()
-        rollout = collect(sim, schedule.rollout(task, acting, version, seed, sim.control_period))
+        rollout = collect(sim, schedule.rollout(task, held[version], version, seed,
+                                                sim.control_period))
         rollout_s += time.monotonic() - t0
     finally:
         store.close()

@@ -88,6 +88,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='continue the run in DIR (stopped or crashed)')
     parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
                         help='replay a saved policy (greedy, no learning)')
+    parser.add_argument('--overlap', action='store_true',
+                        help='collect batch k with policy k-1 while the learner learns from '
+                             'batch k-1 (not the paper, which collects, then learns; '
+                             'executor parameter policy_lag = 1)')
     parser.add_argument('--separate', action='store_true',
                         help='run the simulator and the executor in a process each (by '
                              'default they share one: the same nodes and topics, faster)')
@@ -168,7 +172,8 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
             if name in nodes['mt_learner']:
                 nodes['mt_learner'][name] = getattr(flat, name)
     explicit = {'seed': args.seed, 'episodes': args.episodes, 'kernel': args.kernel,
-                'max_batches': args.iterations, 'flat': True if args.flat else None}
+                'max_batches': args.iterations, 'flat': True if args.flat else None,
+                'policy_lag': 1 if args.overlap else None}
     for name, value in explicit.items():
         if value is not None:
             _set(params, name, value)
@@ -221,6 +226,8 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
 
 #: simulator parameters --set may give although the task files leave them out, and their type
 SIM_VIEW = {'joint_state_env': int, 'marker_rate': float}
+#: executor parameters --set may give although the task files leave them out
+EXECUTOR_VIEW = {'policy_lag'}
 #: the robot's parameters a task file may leave out (or list only as a comment): unset, the
 #: simulator derives them (mt_sim.robots.robot_from_parameters), so they are added when --set
 SIM_ROBOT = sorted(set(ROBOT_PARAMETERS) - {'torque_limit'})
@@ -246,6 +253,11 @@ def _set(params: dict, name: str, value) -> None:
     if not found and name in SIM_VIEW:  # what the simulator shows; not in the task files
         params['mt_sim']['ros__parameters'][name] = SIM_VIEW[name](value)
         found = True
+    if not found and name in EXECUTOR_VIEW:
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise SystemExit(f'{name} must be an integer >= 0, got {value!r}')
+        params['mt_executor']['ros__parameters'][name] = value
+        found = True
     if not found and name in SIM_ROBOT:  # validated with the whole robot in build_parameters
         params['mt_sim']['ros__parameters'][name] = value
         found = True
@@ -257,7 +269,8 @@ def _set(params: dict, name: str, value) -> None:
         found = True
     if not found:
         known = sorted({k for s in params.values() for k in s['ros__parameters']}
-                       | set(PARAMETER_FIELDS) | set(SIM_VIEW) | set(SIM_ROBOT))
+                       | set(PARAMETER_FIELDS) | set(SIM_VIEW) | set(EXECUTOR_VIEW)
+                       | set(SIM_ROBOT))
         raise SystemExit(f'unknown parameter {name!r} for this task; known: {", ".join(known)}')
 
 
@@ -343,10 +356,12 @@ class Graph:
                         f'{k} {v}' for k, v in counts['rejected'].items()))
         return '; '.join(parts)
 
-    def time_split(self, wall: float) -> dict:
+    def time_split(self, wall: float, overlap: bool = False) -> dict:
         """[s] where the wall time went, from the nodes' exit lines: learning (the learner's
         updates), simulation (the physics), templates (the executor's pure core: templates,
-        policy, SMDP bookkeeping) and the rest (messages, process start-up, waiting)."""
+        policy, SMDP bookkeeping) and the rest (messages, process start-up, waiting).
+        ``overlap`` (policy_lag > 0): the learner learns while the rollouts run, so the rest
+        is what the rollouts leave of the wall time, and learning is not subtracted."""
         seconds = {}
         for process in self.procs:
             path = self.run_dir / 'logs' / f'{process}.log'
@@ -358,7 +373,9 @@ class Graph:
                           ('templates_s', 'templates')):
             split[key] = round(seconds.get(kind, 0.0), 2)
         split['messaging_and_waiting_s'] = round(wall - sum(
-            v for k, v in split.items() if k != 'wall_s'), 2)
+            v for k, v in split.items() if k != 'wall_s' and not (overlap and k == 'learning_s')), 2)
+        if overlap:
+            split['overlap'] = True
         return split
 
     def wait_for_line(self, name: str, text: str, timeout: float) -> bool:
@@ -602,6 +619,7 @@ def run(args: argparse.Namespace) -> int:
     node_params_file = nodes_parameter_file(run_dir, params, namespace)
     flat_params = _flat_parameters(params)
     iterations = int(flat_params.get('max_batches', 0))
+    overlap = int(flat_params.get('policy_lag', 0)) > 0
 
     def terminated(signum, frame):  # SIGTERM (kill, a job scheduler): stop like Ctrl-C
         raise KeyboardInterrupt
@@ -680,12 +698,14 @@ def run(args: argparse.Namespace) -> int:
     summary = _report.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
                                     parameters=flat_params, wall_s=wall,
                                     replay=str(args.policy) if args.policy else None,
-                                    time_split=graph.time_split(wall),
+                                    time_split=graph.time_split(wall, overlap),
                                     namespace=namespace or '/')
     split = summary['time_split']
-    print(f'time: {split["wall_s"]:.0f} s = learning {split["learning_s"]:.0f} + simulation '
-          f'{split["simulation_s"]:.0f} + templates {split["templates_s"]:.0f} + messaging and '
-          f'waiting {split["messaging_and_waiting_s"]:.0f} s', file=sys.stderr)
+    rest = (f'simulation {split["simulation_s"]:.0f} + templates {split["templates_s"]:.0f} + '
+            f'messaging and waiting {split["messaging_and_waiting_s"]:.0f} s')
+    print(f'time: {split["wall_s"]:.0f} s = ' + (
+        f'{rest}, learning {split["learning_s"]:.0f} s alongside' if overlap else
+        f'learning {split["learning_s"]:.0f} + {rest}'), file=sys.stderr)
     for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
         print(f'plot: {path}', file=sys.stderr)
     held = summary['held_out']

@@ -157,6 +157,27 @@ def test_a_new_policy_changes_the_parameters_chosen(graph_factory):
     assert {e.policy_version for e in g.episodes_of(1)} == {1}
 
 
+def test_with_a_policy_lag_batch_k_runs_with_version_k_minus_1_even_when_newer_ones_came(
+        graph_factory):
+    g = graph_factory(max_batches=3, wait_for_policy=True, policy_timeout=15.0, policy_lag=1)
+    B = g.task.batch_size()
+    means = {1: [2.0, 0.6, 0.3], 2: [2.5, 0.5, 0.4], 3: [1.5, 0.7, 0.35]}
+    for v in (1, 2):  # both in before batch 2 starts: the batches must not take the newest
+        g.publish_policy(make_policy_msg(g.task, v, m0_mean=means[v]))
+        assert g.spin_until(lambda: g.node.policy_version == v), f'version {v} not accepted'
+    assert g.spin_until(lambda: len(g.episodes_of(2)) == B), 'batch 2 did not finish'
+    init = g.task.templates[0].init_mean
+    for batch, version, mean in ((0, 0, init), (1, 0, init), (2, 1, means[1])):
+        np.testing.assert_allclose(greedy_m0(g, batch), mean)
+        assert {t.policy_version for t in g.transitions if t.batch_id == batch} == {version}
+    # the evaluation waits for the final version (3 = max_batches), however many lag
+    assert g.node._phase == 'waiting' and not g.node.finished.done()
+    g.publish_policy(make_policy_msg(g.task, 3, m0_mean=means[3]))
+    assert g.spin_until(g.node.finished.done), 'the executor did not finish'
+    assert g.node.evaluation['policy_version'] == 3
+    np.testing.assert_allclose(g.node.evaluation['conditions']['start']['params'][0], means[3])
+
+
 def test_a_malformed_policy_is_rejected_and_the_previous_one_stays(graph_factory, capfd):
     # resuming at batch 1: the executor waits for the learner's policy version 1 first
     g = graph_factory(first_batch=1, max_batches=2, wait_for_policy=True, policy_timeout=1.0)

@@ -223,6 +223,31 @@ def test_pure_loop_gives_the_graphs_data_curve_and_rollout(short_run, tmp_path):
     assert graph_eval == result['evaluation']
 
 
+def test_overlap_runs_batch_k_with_policy_k_minus_1_as_the_pure_loop_does(tmp_path):
+    """--overlap: batch k runs with version k - 1 while the learner learns from batch k - 1;
+    the pure loop with the same policy_lag gives the same data, so the run is as deterministic
+    as one without the overlap."""
+    import yaml
+    out = tmp_path / 'run'
+    result = launch('swingup1', '--iterations', '3', '--episodes', '3', '--seed', '1',
+                    '--overlap', '--out', str(out))
+    assert result.returncode == 0, f'launcher failed:\n{result.stderr[-4000:]}'
+    assert 'learning' in result.stderr and 'alongside' in result.stderr
+    transitions = [json.loads(line) for line in
+                   (out / 'data' / 'transitions.jsonl').read_text().splitlines()]
+    used = {t['batch_id']: set() for t in transitions}
+    for t in transitions:
+        used[t['batch_id']].add(t['policy_version'])
+    assert used == {0: {0}, 1: {0}, 2: {1}}
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['time_split']['overlap'] is True
+    assert json.loads((out / 'evaluation.json').read_text())['policy_version'] == 3
+    assert yaml.safe_load((out / 'params.yaml').read_text())['mt_executor'][
+        'ros__parameters']['policy_lag'] == 1
+    for name, (graph, pure) in pure_loop_files(out, tmp_path / 'pure').items():
+        assert graph == pure, name
+
+
 def test_best_policy_is_kept_and_named_in_the_summary(short_run):
     out, _ = short_run
     summary = json.loads((out / 'summary.json').read_text())

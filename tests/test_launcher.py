@@ -49,6 +49,15 @@ def test_an_integer_list_setting_stays_integers_when_set(tmp_path):
     assert all(type(v) is int for v in params['mt_learner']['ros__parameters']['template_n_min'])
 
 
+def test_overlap_gives_the_executor_a_policy_lag_of_1_and_the_default_none(tmp_path):
+    def executor(argv):
+        params = run_graph.build_parameters(run_graph.parse_args(argv), tmp_path)
+        return params['mt_executor']['ros__parameters']
+    assert 'policy_lag' not in executor(['swingup1'])  # the node's default: 0, the paper's
+    assert executor(['swingup1', '--overlap'])['policy_lag'] == 1
+    assert executor(['swingup1', '--set', 'policy_lag=2'])['policy_lag'] == 2
+
+
 def refused(argv, cwd=ROOT):
     """run_graph.py's exit code and stderr for ``argv`` (it must stop before any node)."""
     import subprocess
@@ -82,6 +91,7 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
              (['swingup2', '--set', 'link_length=[1.0]'],
               'bad robot parameter: pendulum2: link_length must have 2 entries'),
              (['swingup1', '--set', 'joint_lower=[-1.0]'], 'continuous joints'),
+             (['swingup1', '--set', 'policy_lag=-1'], 'policy_lag must be an integer >= 0'),
              (['swingup1', '--namespace', '2a'], '--namespace must be a ROS name')]
     for argv, text in cases:
         code, line = refused(argv)

@@ -35,6 +35,19 @@ def test_replay_and_no_wait_never_wait_for_a_policy():
     assert [v for *_, v in walk(BatchSchedule(0, 2, wait_for_policy=False))] == [None] * 3
 
 
+def test_with_a_policy_lag_batch_k_runs_with_version_k_minus_1_and_the_evaluation_waits():
+    steps = []
+    schedule = BatchSchedule(0, 3, policy_lag=1)
+    schedule.next()
+    while not schedule.done:
+        steps.append((schedule.batch_id, schedule.policy_version(), schedule.needed_version()))
+        schedule.finished_batch()
+    # batches 0 and 1 both run with the initial distributions; the evaluation with the last
+    assert steps == [(0, 0, None), (1, 0, None), (2, 1, 1), (3, 3, 3)]
+    with pytest.raises(ValueError, match='policy_lag must be >= 0'):
+        BatchSchedule(0, 3, policy_lag=-1)
+
+
 def test_rollouts_are_seeded_per_batch_and_greedy_only_when_evaluating():
     task = make_task('swingup1', episodes=4)
     policy = Policy.initial(task.template_specs())

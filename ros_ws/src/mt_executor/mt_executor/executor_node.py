@@ -21,8 +21,10 @@ without a namespace; under ``/NS/`` in namespace NS):
   what the template ids mean, for the learner).
 
 Batches (`mt_executor.schedule`): batch k runs L exploration episodes and one greedy
-episode per start condition; with ``wait_for_policy`` it waits for a policy of version >= k,
-at most ``policy_timeout`` seconds, then continues with the policy it has (logged). After the
+episode per start condition; with ``wait_for_policy`` it waits for policy version k, at most
+``policy_timeout`` seconds, then continues with the newest policy it has (logged);
+``policy_lag`` 1 runs batch k with version k - 1 instead, so collecting and learning overlap
+(`mt_executor.schedule`; run_graph.py --overlap). After the
 last batch one evaluation batch writes ``greedy_rollout*.csv`` and ``evaluation.json`` to
 ``rollout_dir``; it is not published (not training data). Every batch's greedy episodes also
 (over)write ``greedy_rollout*.csv``. With ``max_batches`` < 0 it never stops.
@@ -30,7 +32,8 @@ last batch one evaluation batch writes ``greedy_rollout*.csv`` and ``evaluation.
 waiting); with max_batches = 0 only the evaluation.
 
 Parameters are declared once (read-only): ``task``, ``seed``, ``max_batches``,
-``first_batch``, ``wait_for_policy``, ``policy_timeout``, ``policy_file``, ``rollout_dir``
+``first_batch``, ``wait_for_policy``, ``policy_lag``, ``policy_timeout``, ``policy_file``,
+``rollout_dir``
 and every task parameter (`mt_executor.tasks.task_parameters`, e.g. ``episodes`` = L,
 ``c2``, ``torque_limit``). The simulator may have more environments than a batch needs;
 the extra ones get zero torque and are not reset.
@@ -117,11 +120,13 @@ class ExecutorNode(Node):
                                        lambda: f'{self._phase}, batch {self.batch_id}')
         self.batch_log: list[dict] = []
         self.evaluation: dict | None = None  # the final greedy evaluation, once written
-        self.policy = InitialPolicy(self.task)
+        self.policy = InitialPolicy(self.task)  # the newest policy
         self.policy_version = 0
         self.replay = bool(self.policy_file)
         if self.replay:
             self._load_policy_file(self.policy_file)
+        # the versions a later batch may still run with (more than one with a policy_lag)
+        self._held = {self.policy_version: self.policy}
 
         self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, topics.TICK_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.DATA_QOS)
@@ -136,7 +141,7 @@ class ExecutorNode(Node):
         self.reset_client = self.create_client(ResetEnvs, topics.RESET_ENVS)
 
         self.schedule = BatchSchedule(self.first_batch, self.max_batches, self.replay,
-                                      self.wait_for_policy)
+                                      self.wait_for_policy, self.policy_lag)
         self.rollout: BatchRollout | None = None
         self._phase = 'startup'  # startup | waiting | resetting | running | done
         self._expected_step: int | None = None
@@ -168,7 +173,11 @@ class ExecutorNode(Node):
         self.first_batch = self.declare_parameter('first_batch', 0, _descriptor(
             '[-] id of the first batch (> 0 when resuming a run)', 0, 10**9, int)).value
         self.wait_for_policy = self.declare_parameter('wait_for_policy', True, _descriptor(
-            'before batch k > 0 wait for a policy of version >= k')).value
+            'before batch k > 0 wait for policy version k (k - policy_lag)')).value
+        self.policy_lag = self.declare_parameter('policy_lag', 0, _descriptor(
+            '[-] batch k runs with policy version k - policy_lag: 0 collects, then learns '
+            '(the paper); 1 collects batch k while the learner learns from batch k - 1',
+            0, 1000, int)).value
         self.policy_timeout = self.declare_parameter('policy_timeout', 300.0, _descriptor(
             '[s] longest wait for a new policy (or for the learner to subscribe); then '
             'continue with the policy at hand', 0.0, 1e6, float)).value
@@ -204,6 +213,7 @@ class ExecutorNode(Node):
                 f'[{len(self.rejected_policies)} rejected so far]')
             return
         self.policy, self.policy_version = policy, int(msg.version)
+        self._held[self.policy_version] = policy
         self.diagnostics.counts['policy'] += 1
         self.get_logger().info(f'policy version {msg.version} accepted'
                                f'{"; used from the next batch" if self._phase == "running" else ""}')
@@ -285,7 +295,11 @@ class ExecutorNode(Node):
         self._on_timer()
 
     def _start_batch(self) -> None:
-        self.rollout = self.schedule.rollout(self.task, self.policy, self.policy_version,
+        version = self.schedule.policy_version()
+        if version not in self._held:  # replaying, not waiting, or the wait timed out
+            version = self.policy_version
+        self._held = {v: p for v, p in self._held.items() if v >= version}  # never needed again
+        self.rollout = self.schedule.rollout(self.task, self._held[version], version,
                                              self.seed, self._control_period)
         self._batch_started = time.monotonic()
         self._phase = 'resetting'
@@ -397,11 +411,12 @@ class ExecutorNode(Node):
 
     def _write_evaluation(self, episodes, trajectories) -> None:
         """evaluation.json (`mt_executor.evaluation`) of the final greedy batch."""
-        evaluation = evaluation_record(self.task, self.policy_version, episodes,
+        version = self.rollout.policy_version
+        evaluation = evaluation_record(self.task, version, episodes,
                                        self.rollout.pop_transitions(), trajectories)
         self.evaluation = evaluation
         self.get_logger().info(
-            f'evaluation with policy version {self.policy_version}: ' + ', '.join(
+            f'evaluation with policy version {version}: ' + ', '.join(
                 f'{c} {v["return"]:.3f}' for c, v in evaluation['conditions'].items()))
         if self.rollout_dir:
             write_evaluation(self.rollout_dir, evaluation)

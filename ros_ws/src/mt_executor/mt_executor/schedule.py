@@ -3,11 +3,13 @@ how it is seeded.
 
 A run collects batches ``first_batch .. max_batches - 1`` (each: L exploration episodes plus
 one greedy episode per start condition), then one greedy-only evaluation batch, then stops;
-``max_batches < 0`` never stops. Before batch k > 0 it waits for policy version k (the
-learner's update after batch k - 1), before the evaluation for version ``max_batches``,
-unless it replays a saved policy or ``wait_for_policy`` is off. Batch k draws its
-exploration from the stream (seed, k) (`rollout.batch_rng`), so a resumed run continues the
-same random sequence.
+``max_batches < 0`` never stops. Batch k runs with policy version k (the learner's update
+after batch k - 1) and waits for it, the evaluation with version ``max_batches``, unless it
+replays a saved policy or ``wait_for_policy`` is off. With ``policy_lag`` 1 (an option, not
+the paper) batch k runs with version k - 1, so the executor collects batch k while the
+learner learns from batch k - 1; the evaluation still waits for the final version. Batch k
+draws its exploration from the stream (seed, k) (`rollout.batch_rng`), so a resumed run
+continues the same random sequence.
 """
 from __future__ import annotations
 
@@ -19,20 +21,30 @@ class BatchSchedule:
     """Where a run is in its sequence of batches (``batch_id``, ``evaluating``, ``done``)."""
 
     def __init__(self, first_batch: int, max_batches: int, replay: bool = False,
-                 wait_for_policy: bool = True):
+                 wait_for_policy: bool = True, policy_lag: int = 0):
         self.batch_id = int(first_batch)
         self.max_batches = int(max_batches)
         self.replay = bool(replay)
         self.wait_for_policy = bool(wait_for_policy)
+        self.policy_lag = int(policy_lag)
+        if self.policy_lag < 0:
+            raise ValueError(f'policy_lag must be >= 0, got {policy_lag}')
         self.evaluating = False
         self.done = False
 
-    def needed_version(self) -> int | None:
-        """The policy version the next batch waits for (None: do not wait)."""
+    def policy_version(self) -> int | None:
+        """The policy version the current batch runs with (None: whatever is newest)."""
         if self.replay or not self.wait_for_policy:
             return None
-        target = self.max_batches if self.evaluating else self.batch_id
-        return target if target > 0 else None
+        if self.evaluating:
+            return self.max_batches
+        return max(0, self.batch_id - self.policy_lag)
+
+    def needed_version(self) -> int | None:
+        """The policy version the next batch waits for (None: do not wait; version 0, the
+        initial distributions, is always at hand)."""
+        version = self.policy_version()
+        return version if version else None
 
     def next(self) -> None:
         """After the last collected batch the evaluation comes, after it the end."""
