@@ -57,7 +57,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--task', default='swingup2', help='task, NAME[:PARAM=VALUE,...]')
     parser.add_argument('--seeds', nargs='*', type=int, default=[0, 1, 2])
-    parser.add_argument('--plot', type=pathlib.Path, default=ROOT / 'results' / 'overlap_curves.png')
+    parser.add_argument('--plot', type=pathlib.Path,
+                        default=ROOT / 'results' / 'overlap_curves.png')
     args = parser.parse_args()
     sep = ',' if ':' in args.task else ':'
     specs = {'paper': args.task, 'overlap': f'{args.task}{sep}policy_lag=1'}

@@ -372,8 +372,8 @@ class Graph:
         for key, kind in (('learning_s', 'learning'), ('simulation_s', 'physics'),
                           ('templates_s', 'templates')):
             split[key] = round(seconds.get(kind, 0.0), 2)
-        split['messaging_and_waiting_s'] = round(wall - sum(
-            v for k, v in split.items() if k != 'wall_s' and not (overlap and k == 'learning_s')), 2)
+        counted = ('simulation_s', 'templates_s') + (() if overlap else ('learning_s',))
+        split['messaging_and_waiting_s'] = round(wall - sum(split[k] for k in counted), 2)
         if overlap:
             split['overlap'] = True
         return split
