@@ -1,4 +1,4 @@
-"""Tests of the pure dynamics core mt_sim.dynamics / robots / integrators (no ROS needed).
+"""Tests of the pure dynamics core mt_sim.dynamics / robots (no ROS needed).
 
 Properties, not saved floats: energy conservation, the closed-form equations against a
 Lagrangian derived numerically here from the link geometry alone, momentum balance of a
@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from mt_sim import dynamics as dyn
-from mt_sim.integrators import rk4
 from mt_sim.robots import ROBOT_NAMES, make_robot, robot_from_parameters
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -142,23 +141,48 @@ def test_energy_conserved_without_torque(name):
     assert worst < 1e-4, f'relative energy drift {worst:.2e} over 10 s'
 
 
-def test_rk4_is_fourth_order_and_returns_whole_state():
-    """Harmonic oscillator: halving the step cuts the error by about 16."""
-    def f(x):
-        return np.stack([x[:, 1], -x[:, 0]], axis=1)
+def numpy_rk4_step(model, state, tau, dt, substeps):
+    """The step as plain numpy: classical RK4 on ``state_derivative`` with the torque held."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = dyn.state_derivative(model, state, tau)
+        k2 = dyn.state_derivative(model, state + 0.5 * h * k1, tau)
+        k3 = dyn.state_derivative(model, state + 0.5 * h * k2, tau)
+        k4 = dyn.state_derivative(model, state + h * k3, tau)
+        state = state + (2.0 * (k2 + k3) + k1 + k4) * (h / 6.0)
+    return state
 
-    def solve(h):
-        x = np.array([[1.0, 0.0], [0.0, 2.0]])
-        for _ in range(int(round(2.0 / h))):
-            x = rk4(f, x, h)
-        return x
 
-    t = 2.0
-    exact = np.array([[np.cos(t), -np.sin(t)], [2 * np.sin(t), 2 * np.cos(t)]])
-    e1 = np.abs(solve(0.1) - exact).max()
-    e2 = np.abs(solve(0.05) - exact).max()
-    assert solve(0.1).shape == (2, 2)
-    assert 12 < e1 / e2 < 20
+@pytest.mark.parametrize('name', ROBOT_NAMES)
+def test_compiled_step_is_rk4_on_the_equations(name):
+    """The compiled kernel against RK4 written out in numpy (to rounding; the bits agree
+    where numpy's sin and cos are the C library's)."""
+    model = make_robot(name)
+    rng = np.random.default_rng(8)
+    state = random_states(model, 9, rng)
+    tau = dyn.clip_torque(model, rng.uniform(-30, 30, (9, model.num_joints)))
+    for substeps in (1, 4):
+        new, _ = dyn.step(model, state, tau, 0.01, substeps)
+        np.testing.assert_allclose(new, numpy_rk4_step(model, state, tau, 0.01, substeps),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_step_is_fourth_order():
+    """Halving the RK4 step cuts the error of a 0.4 s swing by about 16."""
+    model = make_robot('pendulum2')
+    start = random_states(model, 4, np.random.default_rng(9), speed=3.0)
+    tau = np.zeros((4, 2))
+
+    def swing(substeps):
+        state = start
+        for _ in range(40):
+            state, _ = dyn.step(model, state, tau, 0.01, substeps)
+        return state
+
+    exact = swing(64)
+    e1 = np.abs(swing(1) - exact).max()
+    e2 = np.abs(swing(2) - exact).max()
+    assert 12 < e1 / e2 < 20, e1 / e2
 
 
 def test_upright_is_an_equilibrium_and_bottom_is_stable():
@@ -404,7 +428,7 @@ def test_bad_robot_parameters_name_what_is_allowed(name, values, message):
 
 
 def test_core_does_not_import_rclpy():
-    code = ('import sys; import mt_sim.dynamics, mt_sim.robots, mt_sim.integrators; '
+    code = ('import sys; import mt_sim.dynamics, mt_sim.robots; '
             'bad = [m for m in sys.modules if m.split(".")[0] in ("rclpy", "rosidl_runtime_py")]; '
             'assert not bad, bad')
     env = dict(os.environ)

@@ -1,6 +1,6 @@
-"""Equations of motion of the 1- and 2-link chains, vectorised over a batch of environments.
+"""Equations of motion of the 1- and 2-link chains, over a batch of environments.
 
-Pure numpy, no rclpy. Array conventions (every function):
+numpy, plus numba for the hot path (no rclpy). Array conventions (every function):
 
 - ``state``: (B, 2n) rows ``[q1..qn, dq1..dqn]`` in rad and rad/s; 0 = upright, ``q2`` is
   link 2 relative to link 1, positive angles tilt towards +x (see ``mt_sim.robots``).
@@ -19,21 +19,27 @@ fastest time scales (gravity, 2-link coupling: a few rad/s; swing-up speeds up t
 through the 10 ms torque hold, so their stability is a property of the control period, not
 of the substeps; more substeps would not change it. Measured: over 10 s of free swinging
 from random states (speeds up to 28 rad/s) the relative energy drift is about 3e-6 with 4
-substeps (1e-4 with 2, 3e-3 with 1, 1e-7 with 8); the cost is about 70 us per substep for
-B = 51 2-link environments, so 4 substeps is the accuracy/speed knee.
+substeps (1e-4 with 2, 3e-3 with 1, 1e-7 with 8), so 4 substeps is the accuracy/speed knee.
+
+The step is compiled by numba (`_rk4_steps`). As numpy on arrays of 51 environments it cost
+about 500 us a control tick, nearly all of it the overhead of some 640 small array
+operations; compiled, about 20 us. The arithmetic is numpy's, in the same order: the same
+bits wherever numpy's sin and cos are the C library's (x86-64 without AVX-512, as here).
 """
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
-from mt_sim.integrators import rk4
 from mt_sim.robots import ROBOT_NAMES, RobotModel, make_robot  # noqa: F401  (re-exported)
 
 CONTROL_PERIOD = 0.01  #: [s] default control period (one StateBatch per period)
 DEFAULT_SUBSTEPS = 4  #: [-] RK4 steps per control period (2.5 ms at 10 ms), see module docstring
 
 __all__ = [
-    'CONTROL_PERIOD', 'DEFAULT_SUBSTEPS', 'ROBOT_NAMES', 'RobotModel', 'make_robot', 'rk4',
+    'CONTROL_PERIOD', 'DEFAULT_SUBSTEPS', 'ROBOT_NAMES', 'RobotModel', 'make_robot',
     'mass_matrix', 'bias_forces', 'accelerations', 'state_derivative', 'clip_torque', 'step',
     'energy', 'push_jacobian', 'apply_push', 'fallen', 'zero_state',
 ]
@@ -46,7 +52,7 @@ class _Coefficients:
     ``V = g1 cos q1 + g2 cos(q1 + q2)``; 1-link: ``M = b``, ``V = g1 cos q1``.
     """
 
-    __slots__ = ('n', 'a', 'b', 'h', 'g1', 'g2')
+    __slots__ = ('n', 'a', 'b', 'h', 'g1', 'g2', 'packed')
 
     def __init__(self, model: RobotModel):
         self.n = model.num_joints
@@ -62,6 +68,8 @@ class _Coefficients:
             self.h = m[1] * l[0] * c[1]  # [kg m^2] coupling
             self.g1 = g * (m[0] * c[0] + m[1] * l[0])  # [N m]
             self.g2 = g * m[1] * c[1]  # [N m]
+        #: what the compiled kernels read: [n, a, b, h, g1, g2]
+        self.packed = np.array([self.n, self.a, self.b, self.h, self.g1, self.g2], dtype=float)
 
 
 def _coefficients(model: RobotModel) -> _Coefficients:
@@ -127,53 +135,79 @@ def bias_forces(model: RobotModel, q, dq) -> np.ndarray:
     return out
 
 
-def _derivative_fn(model: RobotModel, torque: np.ndarray):
-    """f(state) -> d state / dt with ``torque`` (B, n) held constant; the hot path."""
-    k = _coefficients(model)
-    if k.n == 1:
-        inv_b, g1 = 1.0 / k.b, k.g1
-        tau = torque[:, 0]
+@numba.njit(cache=True)
+def _derivative(k, x, tau, out):
+    """d x / dt of one environment into ``out``: x = [q, dq], torque ``tau`` held constant.
 
-        def f1(x):
-            out = np.empty_like(x)
-            out[:, 0] = x[:, 1]
-            out[:, 1] = (tau + g1 * np.sin(x[:, 0])) * inv_b
-            return out
-        return f1
+    ``k``: `_Coefficients.packed`. Scalar code compiled by numba: the batches are small
+    (51 environments), where numpy's per-call overhead, not arithmetic, set the cost.
+    """
+    if k[0] == 1.0:
+        b, g1 = k[2], k[4]
+        out[0] = x[1]
+        out[1] = (tau[0] + g1 * math.sin(x[0])) * (1.0 / b)
+        return
+    a, b, h, g1, g2 = k[1], k[2], k[3], k[4], k[5]
+    q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
+    hc = h * math.cos(q2)
+    hs = h * math.sin(q2)
+    g2s12 = g2 * math.sin(q1 + q2)
+    m12 = b + hc
+    m11 = a + 2.0 * hc
+    r1 = tau[0] + g1 * math.sin(q1) + g2s12 + hs * dq2 * (2.0 * dq1 + dq2)  # tau - bias
+    r2 = tau[1] + g2s12 - hs * dq1 * dq1
+    inv_det = 1.0 / (m11 * b - m12 * m12)
+    out[0] = dq1
+    out[1] = dq2
+    out[2] = (b * r1 - m12 * r2) * inv_det
+    out[3] = (m11 * r2 - m12 * r1) * inv_det
 
-    a, b, h, g1, g2 = k.a, k.b, k.h, k.g1, k.g2
-    tau1, tau2 = torque[:, 0], torque[:, 1]
 
-    def f2(x):
-        q1, q2, dq1, dq2 = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-        hc = h * np.cos(q2)
-        hs = h * np.sin(q2)
-        g2s12 = g2 * np.sin(q1 + q2)
-        m12 = b + hc
-        m11 = a + 2.0 * hc
-        r1 = tau1 + g1 * np.sin(q1) + g2s12 + hs * dq2 * (2.0 * dq1 + dq2)  # tau - bias
-        r2 = tau2 + g2s12 - hs * dq1 * dq1
-        inv_det = 1.0 / (m11 * b - m12 * m12)
-        out = np.empty_like(x)
-        out[:, 0] = dq1
-        out[:, 1] = dq2
-        out[:, 2] = (b * r1 - m12 * r2) * inv_det
-        out[:, 3] = (m11 * r2 - m12 * r1) * inv_det
-        return out
-    return f2
+@numba.njit(cache=True)
+def _derivatives(k, state, torque):
+    out = np.empty_like(state)
+    for e in range(state.shape[0]):
+        _derivative(k, state[e], torque[e], out[e])
+    return out
+
+
+@numba.njit(cache=True)
+def _rk4_steps(k, state, torque, h, substeps):
+    """``substeps`` classical RK4 steps of length h [s] of every environment (a new array)."""
+    d = state.shape[1]
+    out = state.copy()
+    k1, k2, k3, k4, y = np.empty(d), np.empty(d), np.empty(d), np.empty(d), np.empty(d)
+    half = 0.5 * h
+    for e in range(state.shape[0]):
+        x, tau = out[e], torque[e]
+        for _ in range(substeps):
+            _derivative(k, x, tau, k1)
+            for i in range(d):
+                y[i] = x[i] + half * k1[i]
+            _derivative(k, y, tau, k2)
+            for i in range(d):
+                y[i] = x[i] + half * k2[i]
+            _derivative(k, y, tau, k3)
+            for i in range(d):
+                y[i] = x[i] + h * k3[i]
+            _derivative(k, y, tau, k4)
+            for i in range(d):
+                x[i] = x[i] + (2.0 * (k2[i] + k3[i]) + k1[i] + k4[i]) * (h / 6.0)
+    return out
 
 
 def accelerations(model: RobotModel, state, torque) -> np.ndarray:
     """(B, n) joint accelerations ddq = M^-1 (tau - bias) in rad/s^2 (torque not clipped)."""
     state = _check_state(model, state)
     torque = _check_torque(model, torque, state.shape[0])
-    return _derivative_fn(model, torque)(state)[:, model.num_joints:]
+    return _derivatives(_coefficients(model).packed, state, torque)[:, model.num_joints:]
 
 
 def state_derivative(model: RobotModel, state, torque) -> np.ndarray:
     """(B, 2n) d state / dt = [dq, ddq] (torque not clipped)."""
     state = _check_state(model, state)
-    return _derivative_fn(model, _check_torque(model, torque, state.shape[0]))(state)
+    torque = _check_torque(model, torque, state.shape[0])
+    return _derivatives(_coefficients(model).packed, state, torque)
 
 
 def clip_torque(model: RobotModel, torque) -> np.ndarray:
@@ -198,12 +232,10 @@ def step(model: RobotModel, state, torque, dt: float = CONTROL_PERIOD,
     substeps = int(substeps)
     if substeps < 1 or not dt > 0.0:
         raise ValueError(f'need dt > 0 s and substeps >= 1, got dt={dt}, substeps={substeps}')
-    applied = clip_torque(model, torque)
-    f = _derivative_fn(model, applied)
-    h = dt / substeps
-    for _ in range(substeps):
-        state = rk4(f, state, h)
-    return state, applied
+    applied = np.ascontiguousarray(clip_torque(model, torque))  # one compiled layout
+    new_state = _rk4_steps(_coefficients(model).packed, np.ascontiguousarray(state), applied,
+                           dt / substeps, substeps)
+    return new_state, applied
 
 
 def energy(model: RobotModel, state) -> np.ndarray:
