@@ -85,7 +85,7 @@ def test_tree_kernel_equals_naive_leaf_sharing_fraction(small_tree):
     np.testing.assert_allclose(_dense(est.weights(zq)), expected, atol=1e-12)
 
 
-def test_numpy_traversal_matches_sklearn_apply():
+def test_compiled_traversal_matches_sklearn_apply():
     from sklearn.ensemble import ExtraTreesRegressor
     rng = np.random.default_rng(2)
     Z = rng.normal(size=(400, 3))

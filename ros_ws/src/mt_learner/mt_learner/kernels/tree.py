@@ -37,6 +37,7 @@ Two details that keep the kernel well-behaved:
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -57,6 +58,24 @@ def _as_int_array(name, value, shape=None):
     if shape is not None and arr.shape != shape:
         raise ValueError(f'{name} has shape {arr.shape}, expected {shape}')
     return arr
+
+
+@numba.njit(cache=True)
+def _descend(x, roots, children, feat, thr, is_leaf):
+    """Global leaf ids (n, M) of the rows of ``x`` (n, d) in the trees rooted at ``roots``.
+
+    Compiled: a path is a few dozen dependent look-ups, which numpy could only run as
+    whole-array steps over every unfinished path (10 times slower at a policy's batches).
+    """
+    n, m = x.shape[0], roots.size
+    out = np.empty((n, m), dtype=np.int64)
+    for i in range(n):
+        for t in range(m):
+            node = roots[t]
+            while not is_leaf[node]:
+                node = children[2 * node + (1 if x[i, feat[node]] > thr[node] else 0)]
+            out[i, t] = node
+    return out
 
 
 class TreeEnsemble:
@@ -104,8 +123,7 @@ class TreeEnsemble:
         self.n_features = n_features
         self.offsets = offsets
         self.is_leaf = leaf
-        # Traversal arrays in global node ids (int32): a leaf points to itself and always
-        # "goes left" (threshold +inf), so any number of extra steps keeps it in its leaf.
+        # Traversal arrays in global node ids (int32); a leaf points to itself (threshold +inf).
         ids = np.arange(total)
         glob = offsets[tree_of]
         # (left, right) pairs: child of node i for "x > threshold" = _children[2 i + 1]
@@ -116,15 +134,6 @@ class TreeEnsemble:
         self._right = self._children[1::2]
         self._feat = np.where(leaf, 0, feat).astype(np.int32)
         self._thr = np.where(leaf, np.inf, thr)
-        depth = np.zeros(total, dtype=np.int32)
-        frontier = offsets.copy()
-        d = 0
-        while frontier.size:
-            depth[frontier] = d
-            frontier = frontier[~leaf[frontier]]
-            frontier = np.concatenate((self._left[frontier], self._right[frontier]))
-            d += 1
-        self.max_depth = int(depth.max())
 
     @staticmethod
     def _validate(counts, offsets, tree_of, left, right, feat, thr, leaf, n_features):
@@ -181,42 +190,9 @@ class TreeEnsemble:
         Z = np.asarray(Z, dtype=float)
         if Z.ndim != 2 or Z.shape[1] != self.n_features:
             raise ValueError(f'states must be (n, {self.n_features}), got {Z.shape}')
-        n, m = Z.shape[0], self.n_trees
         # sklearn compares float32 inputs with float64 thresholds; do the same.
-        x = Z.astype(np.float32).astype(np.float64).ravel()
-        out = np.empty((n, m), dtype=np.int64)
-        # Big batches go a few trees at a time so that their nodes stay in cache.
-        per_tree = max(1, self.n_nodes // m)
-        chunk = m if n * m <= 100_000 else max(1, min(m, 60_000 // per_tree))
-        for t0 in range(0, m, chunk):
-            t1 = min(m, t0 + chunk)
-            out[:, t0:t1] = self._descend(x, n, t0, t1)
-        return out
-
-    def _descend(self, x, n, t0, t1):
-        """Global leaf ids (n, t1 - t0) of trees t0..t1 for the flat float inputs x."""
-        k = t1 - t0
-        children, feat, thr, leaf = self._children, self._feat, self._thr, self.is_leaf
-        cur = np.tile(self.offsets[t0:t1].astype(np.int32), n)
-        base = np.repeat(np.arange(n, dtype=np.int32) * np.int32(self.n_features), k)
-        res = np.empty(n * k, dtype=np.int32)
-        active = np.arange(n * k)
-        step = 0
-        while True:
-            # a leaf is its own child, so finished paths may take extra steps harmlessly;
-            # every 4 steps the finished ones are dropped
-            cur = children[2 * cur + (x[base + feat[cur]] > thr[cur])]
-            step += 1
-            if step % 4:
-                continue
-            done = leaf[cur]
-            if done.all():
-                res[active] = cur
-                return res.reshape(n, k)
-            if done.any():
-                res[active[done]] = cur[done]
-                keep = ~done
-                active, cur, base = active[keep], cur[keep], base[keep]
+        x = Z.astype(np.float32).astype(np.float64)
+        return _descend(x, self.offsets, self._children, self._feat, self._thr, self.is_leaf)
 
     def to_local(self, leaves) -> np.ndarray:
         """Global node ids (n, M) -> node ids within each tree."""
