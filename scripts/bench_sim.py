@@ -7,8 +7,10 @@ For each batch size (default B = 1 and B = 51) it measures, in one run:
              effort-replying node (same PD) on one executor in this process;
 3. ros 2-proc the same with the simulator node in a child process (`python -m mt_sim.sim_node`);
 
-and the ratio ROS/core. Target of issue 2: at B = 51 the ROS loop keeps at least half the
-core's throughput. The default run takes well under a minute; `--seconds` sets the time
+and the ratio ROS/core; then the launcher's own loop (simulator and executor nodes running
+the task's template batches) against the same cores called directly, and the microseconds
+a control tick of the batch costs in the cores and in ROS on top. The ROS cost of a tick
+is about fixed (two messages), so the ratios fall as the cores get faster. The default run takes well under a minute; `--seconds` sets the time
 per measurement. A benchmark prints figures; no test asserts wall-clock times.
 """
 from __future__ import annotations
@@ -283,9 +285,13 @@ def main(argv=None) -> int:
         core = bench_template_core(args.task, args.seconds)
         graph = bench_template_graph(args.task, args.seconds, events)
         best, med = (max(core), max(graph)), (float(np.median(core)), float(np.median(graph)))
-        print(f'{"":>4} {"cores":>18} {"graph":>18} {"graph/cores":>12}')
+        from mt_executor.tasks import make_task
+        B = make_task(args.task).batch_size()
+        tick_us = [1e6 * B / r for r in best]  # [us] a control tick of the whole batch
+        print(f'{"":>4} {"cores":>18} {"graph":>18} {"graph/cores":>12}  us a tick: cores, ROS on top')
         print(f'{"":>4} {best[0]:>9,.0f} [{med[0]:>6,.0f}] {best[1]:>9,.0f} [{med[1]:>6,.0f}] '
-              f'{best[1] / best[0]:>5.2f} [{med[1] / med[0]:.2f}]', flush=True)
+              f'{best[1] / best[0]:>5.2f} [{med[1] / med[0]:.2f}]  {tick_us[0]:.0f} + '
+              f'{tick_us[1] - tick_us[0]:.0f}', flush=True)
     return 0
 
 
