@@ -163,7 +163,9 @@ def _derivative(k, x, tau, out):
     out[3] = (m11 * r2 - m12 * r1) * inv_det
 
 
-@numba.njit(cache=True)
+# Signatures given: compiled (or loaded from numba's cache) at import, so that the first
+# step of a real-time loop does not stall for it.
+@numba.njit('float64[:, ::1](float64[::1], float64[:, ::1], float64[:, ::1])', cache=True)
 def _derivatives(k, state, torque):
     out = np.empty_like(state)
     for e in range(state.shape[0]):
@@ -171,7 +173,8 @@ def _derivatives(k, state, torque):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit('float64[:, ::1](float64[::1], float64[:, ::1], float64[:, ::1], float64, int64)',
+            cache=True)
 def _rk4_steps(k, state, torque, h, substeps):
     """``substeps`` classical RK4 steps of length h [s] of every environment (a new array)."""
     d = state.shape[1]
@@ -200,14 +203,16 @@ def accelerations(model: RobotModel, state, torque) -> np.ndarray:
     """(B, n) joint accelerations ddq = M^-1 (tau - bias) in rad/s^2 (torque not clipped)."""
     state = _check_state(model, state)
     torque = _check_torque(model, torque, state.shape[0])
-    return _derivatives(_coefficients(model).packed, state, torque)[:, model.num_joints:]
+    return _derivatives(_coefficients(model).packed, np.ascontiguousarray(state),
+                        np.ascontiguousarray(torque))[:, model.num_joints:]
 
 
 def state_derivative(model: RobotModel, state, torque) -> np.ndarray:
     """(B, 2n) d state / dt = [dq, ddq] (torque not clipped)."""
     state = _check_state(model, state)
     torque = _check_torque(model, torque, state.shape[0])
-    return _derivatives(_coefficients(model).packed, state, torque)
+    return _derivatives(_coefficients(model).packed, np.ascontiguousarray(state),
+                        np.ascontiguousarray(torque))
 
 
 def clip_torque(model: RobotModel, torque) -> np.ndarray:

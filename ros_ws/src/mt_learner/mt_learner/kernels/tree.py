@@ -60,7 +60,8 @@ def _as_int_array(name, value, shape=None):
     return arr
 
 
-@numba.njit(cache=True)
+@numba.njit('int64[:, ::1](float64[:, ::1], int64[::1], int32[::1], int32[::1], float64[::1], '
+            'boolean[::1])', cache=True)  # typed: compiled at import, not at a first decision
 def _descend(x, roots, children, feat, thr, is_leaf):
     """Global leaf ids (n, M) of the rows of ``x`` (n, d) in the trees rooted at ``roots``.
 
@@ -191,7 +192,7 @@ class TreeEnsemble:
         if Z.ndim != 2 or Z.shape[1] != self.n_features:
             raise ValueError(f'states must be (n, {self.n_features}), got {Z.shape}')
         # sklearn compares float32 inputs with float64 thresholds; do the same.
-        x = Z.astype(np.float32).astype(np.float64)
+        x = np.ascontiguousarray(Z.astype(np.float32), dtype=np.float64)
         return _descend(x, self.offsets, self._children, self._feat, self._thr, self.is_leaf)
 
     def to_local(self, leaves) -> np.ndarray:
