@@ -167,6 +167,17 @@ def test_compiled_step_is_rk4_on_the_equations(name):
                                    rtol=1e-12, atol=1e-12)
 
 
+def test_kernels_are_compiled_at_import():
+    """A real-time loop must not stall at its first step while numba compiles (a fresh
+    process: nothing has called them yet)."""
+    code = ('from mt_sim import dynamics as d; from mt_learner.kernels import tree as t; '
+            'assert [len(k.overloads) for k in (d._rk4_steps, d._derivatives, t._descend)] '
+            '== [1, 1, 1]')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
 def test_step_is_fourth_order():
     """Halving the RK4 step cuts the error of a 0.4 s swing by about 16."""
     model = make_robot('pendulum2')
