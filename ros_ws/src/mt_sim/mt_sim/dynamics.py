@@ -22,8 +22,8 @@ from random states (speeds up to 28 rad/s) the relative energy drift is about 3e
 substeps (1e-4 with 2, 3e-3 with 1, 1e-7 with 8), so 4 substeps is the accuracy/speed knee.
 
 The step is compiled by numba (`_rk4_steps`). As numpy on arrays of 51 environments it cost
-about 500 us a control tick, nearly all of it the overhead of some 640 small array
-operations; compiled, about 20 us. The arithmetic is numpy's, in the same order: the same
+about 480 us a control tick, nearly all of it the overhead of some 640 small array
+operations; compiled, about 60 us. The arithmetic is numpy's, in the same order: the same
 bits wherever numpy's sin and cos are the C library's (x86-64 without AVX-512, as here).
 """
 from __future__ import annotations
@@ -137,11 +137,8 @@ def bias_forces(model: RobotModel, q, dq) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _derivative(k, x, tau, out):
-    """d x / dt of one environment into ``out``: x = [q, dq], torque ``tau`` held constant.
-
-    ``k``: `_Coefficients.packed`. Scalar code compiled by numba: the batches are small
-    (51 environments), where numpy's per-call overhead, not arithmetic, set the cost.
-    """
+    """d x / dt of one environment into ``out``: x = [q, dq], torque ``tau`` held constant,
+    ``k`` = `_Coefficients.packed`; the closed form of `mass_matrix` and `bias_forces`."""
     if k[0] == 1.0:
         b, g1 = k[2], k[4]
         out[0] = x[1]

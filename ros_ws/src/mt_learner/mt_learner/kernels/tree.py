@@ -66,7 +66,8 @@ def _descend(x, roots, children, feat, thr, is_leaf):
     """Global leaf ids (n, M) of the rows of ``x`` (n, d) in the trees rooted at ``roots``.
 
     Compiled: a path is a few dozen dependent look-ups, which numpy could only run as
-    whole-array steps over every unfinished path (10 times slower at a policy's batches).
+    whole-array steps over every unfinished path: 13 times slower for the 3 states of a
+    decision, 1.5 times for 2,500 support states (80 trees).
     """
     n, m = x.shape[0], roots.size
     out = np.empty((n, m), dtype=np.int64)
