@@ -11,7 +11,8 @@ and the ratio ROS/core; then the launcher's own loop (simulator and executor nod
 the task's template batches) against the same cores called directly, and the microseconds
 a control tick of the batch costs in the cores and in ROS on top. The ROS cost of a tick
 is about fixed (two messages), so the ratios fall as the cores get faster. The default run
-takes well under a minute; `--seconds` sets the time per measurement. A benchmark prints figures; no test asserts wall-clock times.
+takes well under a minute; `--seconds` sets the time per measurement. A benchmark prints
+figures; no test asserts wall-clock times.
 """
 from __future__ import annotations
 
