@@ -198,10 +198,7 @@ def _rk4_steps(k, state, torque, h, substeps):
 
 def accelerations(model: RobotModel, state, torque) -> np.ndarray:
     """(B, n) joint accelerations ddq = M^-1 (tau - bias) in rad/s^2 (torque not clipped)."""
-    state = _check_state(model, state)
-    torque = _check_torque(model, torque, state.shape[0])
-    return _derivatives(_coefficients(model).packed, np.ascontiguousarray(state),
-                        np.ascontiguousarray(torque))[:, model.num_joints:]
+    return state_derivative(model, state, torque)[:, model.num_joints:]
 
 
 def state_derivative(model: RobotModel, state, torque) -> np.ndarray:
