@@ -171,8 +171,10 @@ def test_kernels_are_compiled_at_import():
     """A real-time loop must not stall at its first step while numba compiles (a fresh
     process: nothing has called them yet)."""
     code = ('from mt_sim import dynamics as d; from mt_learner.kernels import tree as t; '
-            'assert [len(k.overloads) for k in (d._rk4_steps, d._derivatives, t._descend)] '
-            '== [1, 1, 1]')
+            'from mt_executor import accounting as a; '
+            'kernels = (d._rk4_steps, d._derivatives, t._descend, a.close_tick, '
+            'a.finish_torques); '
+            'assert [len(k.overloads) for k in kernels] == [1] * 5')
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -23,7 +23,9 @@ greedy or not) as a sequence of templates (paper section 2):
 
 Envs are grouped by their current template, so each template's policy and termination are
 evaluated once per tick for all envs running it; the per-tick path has no Python loop over
-environments (only over the few templates). Loops over envs happen only at template ends.
+environments (only over the few templates). The rest of a tick, the rewards, returns,
+divergence checks and torque limits of all envs, is one compiled call each way
+(`mt_executor.accounting`). Loops over envs happen only at template ends.
 
 Timing (lockstep, zero-order hold): observation x_k arrives, the torque a_k is returned and
 applied during [t_k, t_k + dt); the next call brings x_{k+1} and the torque that was really
@@ -42,7 +44,7 @@ from typing import Sequence
 
 import numpy as np
 
-from mt_executor import smdp
+from mt_executor import accounting, smdp
 from mt_executor.smdp import EpisodeRecord, TransitionRecord
 from mt_executor.tasks.task import EpisodeSpec, Task
 from mt_executor.templates import TIME_EPS
@@ -182,6 +184,7 @@ class BatchRollout:
         self.policy_version = int(getattr(policy, 'version', 0) if policy_version is None
                                   else policy_version)
         self.dt = float(task.control_period if control_period is None else control_period)
+        self._tick_weight = smdp.tick_weight(self.dt, task.beta)
         self.record_greedy = bool(record_greedy)
         self._fallback = InitialPolicy(task)
         #: how many choices of the policy were invalid and replaced by the initial policy
@@ -189,6 +192,8 @@ class BatchRollout:
 
         B, n = len(self.specs), task.num_joints
         self.num_envs, self.num_joints = B, n
+        self._torque_limit = np.broadcast_to(np.asarray(task.torque_limit, dtype=float),
+                                             (n,)).copy()
         self.greedy = np.array([s.greedy for s in self.specs], dtype=bool)
         self._template = np.full(B, -1, dtype=np.int64)    # running template, -1: none
         self._theta = np.zeros((B, task.max_params))        # its parameters (padded)
@@ -241,12 +246,13 @@ class BatchRollout:
         the torque this object commanded). Finished environments get zero torque.
         """
         B, n = self.num_envs, self.num_joints
-        q = np.asarray(q, dtype=float).reshape(B, n)
-        dq = np.asarray(dq, dtype=float).reshape(B, n)
+        # copies, contiguous and writable, as the compiled accounting takes them
+        q = np.array(q, dtype=float).reshape(B, n)
+        dq = np.array(dq, dtype=float).reshape(B, n)
         fallen = (np.zeros(B, dtype=bool) if fallen is None
-                  else np.asarray(fallen, dtype=bool).reshape(B))
+                  else np.array(fallen, dtype=bool).reshape(B))
         applied = (self._commanded if applied_effort is None
-                   else np.asarray(applied_effort, dtype=float).reshape(B, n))
+                   else np.array(applied_effort, dtype=float).reshape(B, n))
         if not self._started:
             self._started = True
             self._decide(np.arange(B), q, dq, np.zeros((B, n)), self.task.start_allowed(B))
@@ -274,30 +280,17 @@ class BatchRollout:
     # -- one tick --------------------------------------------------------------------------
     def _after_tick(self, q, dq, fallen, applied) -> None:
         task, dt = self.task, self.dt
-        run = self._active  # every active env runs a template after the first call
-        # a non-finite applied torque (a broken driver) ends the episode as diverged; its cost
-        # is counted as the commanded torque's, so rewards and returns stay finite
-        applied_ok = np.isfinite(applied).all(axis=1)
-        if not applied_ok.all():
-            applied = np.where(applied_ok[:, None], applied, self._commanded)
         # The tick just finished: rate at its start (state cost stored when it was
         # commanded, torque cost of what was applied), integrated exactly against the
-        # discount over the tick (smdp module doc).
-        rate = self._state_cost + smdp.torque_rate(applied, task.c2)
-        weight = smdp.tick_discount(self._ticks, dt, task.beta)
-        self._reward = np.where(run, self._reward + rate * weight, self._reward)
-        # the episode's return: the same tick, discounted from the episode start, up to H
-        counted = run & (self._episode_ticks * dt < task.eval_horizon - TIME_EPS)
-        self._return += np.where(
-            counted, rate * smdp.tick_discount(self._episode_ticks, dt, task.beta), 0.0)
-        self._ticks += run
-        self._episode_ticks += run
-
-        finite = np.isfinite(q).all(axis=1) & np.isfinite(dq).all(axis=1) & applied_ok
-        with np.errstate(invalid='ignore'):
-            finite &= (np.abs(dq) <= task.divergence_velocity).all(axis=1)
-        diverged = run & ~finite
-        fell = run & finite & fallen
+        # discount over the tick (smdp module doc), into the template's reward and, up to
+        # the horizon, the episode's return. A non-finite applied torque (a broken driver)
+        # ends the episode as diverged; it is priced as the commanded torque, so rewards and
+        # returns stay finite.
+        applied, finite, fell, diverged = accounting.close_tick(
+            self._active, q, dq, applied, self._commanded, fallen, self._state_cost,
+            self._reward, self._return, self._ticks, self._episode_ticks, task.c2,
+            task.beta, dt, self._tick_weight, task.eval_horizon - TIME_EPS,
+            task.divergence_velocity)
         ended = diverged | fell
         elapsed = self._ticks * dt
         for p, rows in self._running_groups():
@@ -325,11 +318,8 @@ class BatchRollout:
             tmpl = task.templates[p]
             u[rows] = tmpl.torque(q[rows], dq[rows], elapsed[rows],
                                   self._theta[rows, :tmpl.num_params], self._u_start[rows])
-        u = task.clip_torque(np.where(np.isfinite(u), u, 0.0))
-        u[~run] = 0.0
         # (a non-finite state costs nothing: its episode ends as diverged after this tick)
-        self._state_cost = smdp.state_rate(np.where(run[:, None] & np.isfinite(q), q, 0.0),
-                                           task.c1)
+        self._state_cost = accounting.finish_torques(u, run, q, self._torque_limit, task.c1)
         if self._greedy_idx.size:
             g = self._greedy_idx[run[self._greedy_idx]]
             if g.size:
