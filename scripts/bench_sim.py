@@ -46,6 +46,7 @@ from mt_msgs.msg import EffortBatch, StateBatch  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.sim_node import SimNode  # noqa: E402
+from mt_sim.local_topics import connect  # noqa: E402
 from mt_sim.spin import make_ros_executor  # noqa: E402
 from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS  # noqa: E402
 
@@ -57,6 +58,7 @@ def pd_torque(state: np.ndarray, n: int) -> np.ndarray:
 
 
 WINDOW = 0.5  #: [s] length of one timing window
+ROUNDS = 3  #: the launcher's loop: cores and both graphs measured in turns, this many times
 
 
 def _rates(count, advance, batch: int, seconds: float) -> list[float]:
@@ -214,9 +216,12 @@ def bench_template_core(task_name: str, seconds: float) -> list[float]:
     return _rates(lambda: box['ticks'], advance, task.batch_size(), seconds)
 
 
-def bench_template_graph(task_name: str, seconds: float, events: bool) -> list[float]:
+def bench_template_graph(task_name: str, seconds: float, events: bool,
+                         local: bool = True) -> list[float]:
     """The same batches through the launcher's default layout: the simulator node and the
-    executor node on one executor in one process (`mt_executor.composed`). env-steps/s."""
+    executor node on one executor in one process (`mt_executor.composed`), the lockstep
+    topics delivered within the process (``local``, `mt_sim.local_topics`) or over DDS.
+    env-steps/s."""
     from mt_executor.executor_node import ExecutorNode
     from mt_executor.tasks import make_task
     task = make_task(task_name)
@@ -232,6 +237,8 @@ def bench_template_graph(task_name: str, seconds: float, events: bool) -> list[f
         executor = make_ros_executor(context=context, events=events)
         executor.add_node(sim)
         executor.add_node(node)
+        if local:
+            connect(executor, [sim, node], (STATE_BATCH, EFFORT_BATCH))
         states = lambda: node.diagnostics.counts['state']  # noqa: E731
         try:
             deadline = time.monotonic() + 20.0
@@ -283,16 +290,24 @@ def main(argv=None) -> int:
         print(f'\nthe launcher\'s default loop on {args.task} (B = batch of the task, initial '
               'policy): simulator + executor nodes in one process against the same cores '
               'called directly')
-        core = bench_template_core(args.task, args.seconds)
-        graph = bench_template_graph(args.task, args.seconds, events)
-        best, med = (max(core), max(graph)), (float(np.median(core)), float(np.median(graph)))
+        # in turns, so that a change of the machine's speed (it may be shared) hits all three
+        runs = {'core': [], True: [], False: []}
+        for _ in range(ROUNDS):
+            runs['core'] += bench_template_core(args.task, args.seconds / ROUNDS)
+            for local in (True, False):
+                runs[local] += bench_template_graph(args.task, args.seconds / ROUNDS, events, local)
         from mt_executor.tasks import make_task
         B = make_task(args.task).batch_size()
-        tick_us = [1e6 * B / r for r in best]  # [us] a control tick of the whole batch
         print(f'{"":>4} {"cores":>18} {"graph":>18} {"graph/cores":>12}  us a tick: cores, ROS on top')
-        print(f'{"":>4} {best[0]:>9,.0f} [{med[0]:>6,.0f}] {best[1]:>9,.0f} [{med[1]:>6,.0f}] '
-              f'{best[1] / best[0]:>5.2f} [{med[1] / med[0]:.2f}]  {tick_us[0]:.0f} + '
-              f'{tick_us[1] - tick_us[0]:.0f}', flush=True)
+        core = runs['core']
+        for local, label in ((True, 'the default: lockstep topics within the process'),
+                             (False, 'the same over DDS (MT_LOCAL_TOPICS=off)')):
+            graph = runs[local]
+            best, med = (max(core), max(graph)), (float(np.median(core)), float(np.median(graph)))
+            tick_us = [1e6 * B / r for r in best]  # [us] a control tick of the whole batch
+            print(f'{"":>4} {best[0]:>9,.0f} [{med[0]:>6,.0f}] {best[1]:>9,.0f} [{med[1]:>6,.0f}] '
+                  f'{best[1] / best[0]:>5.2f} [{med[1] / med[0]:.2f}]  {tick_us[0]:.0f} + '
+                  f'{tick_us[1] - tick_us[0]:.0f}   {label}', flush=True)
     return 0
 
 

@@ -15,6 +15,8 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from mt_sim.local_topics import connect
+
 
 def make_ros_executor(context=None, events: bool = True):
     """EventsExecutor (about 5x faster round trips) when this rclpy has it, else single-threaded.
@@ -63,9 +65,11 @@ def run_node(make_node, name: str, args=None) -> int:
     return run_nodes([(name, make_node)], args)
 
 
-def run_nodes(makers, args=None) -> int:
+def run_nodes(makers, args=None, local_topics=()) -> int:
     """`run_node` for several nodes in one process, on one rclpy executor: ``makers`` is a
     list of (name, make_node); the last node with a ``finished`` future ends the spin.
+    ``local_topics`` are delivered within the process (`mt_sim.local_topics`) unless the
+    environment variable ``MT_LOCAL_TOPICS=off`` says otherwise.
 
     SIGINT and SIGTERM end the spin loop between callbacks (`_stop_on_signal`; rclpy's own
     handler is off). rclpy's handler shuts the context down from the signal and raises
@@ -89,6 +93,8 @@ def run_nodes(makers, args=None) -> int:
         executor = make_ros_executor()
         for node in nodes:
             executor.add_node(node)
+        if os.environ.get('MT_LOCAL_TOPICS', 'on') != 'off':
+            connect(executor, nodes, local_topics)
         finished = next((n.finished for n in reversed(nodes) if hasattr(n, 'finished')), None)
         spin(executor, finished=finished)
         if finished is not None and finished.done() and finished.result() != 0:

@@ -1,0 +1,124 @@
+"""In-process delivery of the lockstep topics (mt_sim.local_topics), as the launcher's
+composed simulator + executor process uses it.
+
+The real simulator and executor nodes on one rclpy executor, with a stand-in learner; one
+batch with the lockstep topics linked within the process, against the same batch over DDS.
+Needs the built workspace: `python scripts/run_tests.py tests/test_local_topics.py`.
+"""
+import time
+
+import numpy as np
+import pytest
+
+import rclpy  # noqa: F401  (the node tests need the built workspace)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from mt_msgs.msg import EffortBatch, StateBatch, Transition
+from mt_executor.executor_node import ExecutorNode
+from mt_executor.tasks import make_task
+from mt_sim import topics
+from mt_sim.local_topics import connect
+from mt_sim.sim_node import SimNode
+from mt_sim.spin import make_ros_executor
+
+TIMEOUT = 20.0  #: [s] cap of every wait
+LOCKSTEP = (topics.STATE_BATCH, topics.EFFORT_BATCH)
+
+
+def run_batch(context, local, outsider=False, events=True):
+    """One swingup1 batch (3 episodes, seed 4); returns (transitions, links, nodes)."""
+    task = make_task('swingup1', episodes=2, balance_duration=0.3)
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter('robot', value=task.robot), Parameter('num_envs', value=task.batch_size()),
+        Parameter('torque_limit', value=[float(v) for v in task.torque_limit])])
+    node = ExecutorNode(context=context, parameter_overrides=[
+        Parameter('task', value='swingup1'), Parameter('episodes', value=2),
+        Parameter('balance_duration', value=0.3), Parameter('seed', value=4),
+        Parameter('wait_for_policy', value=False), Parameter('max_batches', value=1)])
+    learner = Node('stand_in_learner', context=context)
+    transitions, states = [], []
+    learner.create_subscription(Transition, '/mt/transitions', transitions.append,
+                                topics.DATA_QOS)
+    if outsider:  # someone else listening to the lockstep (ros2 topic echo, a bag recorder)
+        learner.create_subscription(StateBatch, '/mt/state_batch', states.append,
+                                    topics.TICK_QOS)
+    executor = make_ros_executor(context=context, events=events)
+    for n in (sim, node, learner):
+        executor.add_node(n)
+    links = connect(executor, [sim, node], LOCKSTEP) if local else []
+    try:
+        deadline = time.monotonic() + TIMEOUT
+        while not node.finished.done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        assert node.finished.done() and node.finished.result() == 0
+        end = time.monotonic() + 0.5  # the last transitions, and the outsider's states
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        return transitions, links, dict(sim=sim, executor=node, states=states)
+    finally:
+        executor.shutdown()
+        for n in (sim, node, learner):
+            n.destroy_node()
+
+
+def as_rows(transitions):
+    return sorted((t.episode_id, t.decision_index, t.template_id, t.reward, t.duration,
+                   tuple(t.state), tuple(t.params), tuple(t.next_position))
+                  for t in transitions)
+
+
+@pytest.mark.parametrize('events', [True, False], ids=['events', 'single-threaded'])
+def test_a_batch_over_local_topics_is_the_batch_over_dds(context, events):
+    over_dds, _, _ = run_batch(context, local=False, events=events)
+    local, links, nodes = run_batch(context, local=True, events=events)
+    assert len(over_dds) > 3 and as_rows(local) == as_rows(over_dds)  # exactly
+    assert sorted(link.topic_name for link in links) == \
+        ['/mt/effort_batch', '/mt/state_batch']
+    state_link, effort_link = sorted(links, key=lambda link: link.topic_name != '/mt/state_batch')
+    ticks = nodes['executor'].diagnostics.counts['state']
+    assert state_link.local_count >= ticks > 100
+    assert effort_link.local_count == nodes['sim'].counts['applied'] >= ticks - 2
+    assert [link.dds_count for link in links] == [0, 0]  # nobody else listened
+    assert nodes['sim'].counts['stale'] == 0
+
+
+def test_someone_else_listening_gets_every_state_and_each_is_handled_once(context):
+    over_dds, _, _ = run_batch(context, local=False)
+    local, links, nodes = run_batch(context, local=True, outsider=True)
+    assert as_rows(local) == as_rows(over_dds)
+    [state_link] = [link for link in links if link.topic_name == '/mt/state_batch']
+    assert state_link.dds_count == state_link.local_count  # every state went out as well
+    steps = [m.step for m in nodes['states']]
+    assert steps == sorted(set(steps)) and len(steps) >= state_link.local_count - 1
+    # the executor answered each state once, though its subscription got it both ways
+    assert nodes['executor'].diagnostics.counts['state'] <= len(set(steps)) + 1
+    assert nodes['sim'].counts['stale'] == 0
+
+
+def test_a_message_from_outside_the_link_still_arrives(context):
+    """A linked subscription still takes what others publish on its topic over DDS: here a
+    malformed torque batch, which the simulator rejects and counts."""
+    task = make_task('swingup1')
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter('robot', value=task.robot), Parameter('num_envs', value=3)])
+    node = ExecutorNode(context=context, parameter_overrides=[
+        Parameter('task', value='swingup1'), Parameter('max_batches', value=1)])
+    other = Node('someone_else', context=context)
+    pub = other.create_publisher(EffortBatch, '/mt/effort_batch', topics.TICK_QOS)
+    executor = make_ros_executor(context=context)
+    for n in (sim, node, other):
+        executor.add_node(n)
+    connect(executor, [sim, node], LOCKSTEP)
+    try:
+        deadline = time.monotonic() + TIMEOUT
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        pub.publish(EffortBatch(step=0, num_envs=3, num_joints=1, effort=[np.nan] * 2))
+        while sim.counts['malformed'] < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+        assert sim.counts['malformed'] == 1
+    finally:
+        executor.shutdown()
+        for n in (sim, node, other):
+            n.destroy_node()
