@@ -95,6 +95,8 @@ SETTINGS = {
     'cov_floor': Setting('floor of the exploration standard deviation, a fraction of each '
                          'parameter range', 0, 1),
     'max_samples': Setting('keep at most this many most recent rows per template', 1, 10**9),
+    'u_trust': Setting('trust region: the weight u of a row the previous policy knew moves at '
+                       'most this far in one update (0: no bound)', 0, 1),
     'warm_start': Setting('start each update from the previous policy (V, u, u_exp, trees)'),
     'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
                                  'only evaluate the policy)'),
@@ -190,6 +192,10 @@ class LearnerConfig:
         cov_floor: the exploration covariance gets (cov_floor * (upper - lower))^2 added on
             its diagonal so it stays positive definite with few neighbours.
         warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
+        u_trust: a trust region between successive policies: with a warm start, the goodness
+            weight u_i of a row the previous policy knew stays within +-u_trust of its
+            previous value during the update (0: only the box [0, 1]). The policy's mean and
+            V are u-weighted averages, so they move less from one policy to the next.
         learn_from_greedy: True (default): the greedy episodes of each batch are data like the
             exploration episodes. False: they only evaluate the policy. Where every episode
             starts in the same state this changes little; with a distribution of starts
@@ -230,6 +236,7 @@ class LearnerConfig:
     tau: float = 4.0
     max_samples: int = 50_000
     cov_floor: float = 0.01
+    u_trust: float = 0.0
     warm_start: bool = True
     learn_from_greedy: bool = True
     tree_target: str = 'value'
