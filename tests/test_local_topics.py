@@ -122,3 +122,32 @@ def test_a_message_from_outside_the_link_still_arrives(context):
         executor.shutdown()
         for n in (sim, node, other):
             n.destroy_node()
+
+
+def test_an_exception_in_a_callback_run_locally_leaves_the_spin_loop(context):
+    """Raised inside an executor task, an exception crashes the EventsExecutor (a segfault);
+    the link keeps it and the spin loop raises it, as for a callback that DDS ran."""
+    from rclpy.task import Future
+    from std_msgs.msg import Int32
+    from mt_sim.spin import spin
+
+    def broken(msg):
+        raise RuntimeError(f'broken callback got {msg.data}')
+    a, b = Node('a', context=context), Node('b', context=context)
+    pub = a.create_publisher(Int32, 'mt/state_batch', topics.TICK_QOS)
+    b.create_subscription(Int32, 'mt/state_batch', broken, topics.TICK_QOS)
+    executor = make_ros_executor(context=context)
+    for n in (a, b):
+        executor.add_node(n)
+    links = connect(executor, [a, b], LOCKSTEP)
+    try:
+        assert len(links) == 1
+        pub.publish(Int32(data=7))
+        give_up = Future()  # ends the spin if nothing is raised
+        a.create_timer(5.0, lambda: give_up.set_result(None))
+        with pytest.raises(RuntimeError, match='broken callback got 7'):
+            spin(executor, context, finished=give_up, links=links)
+    finally:
+        executor.shutdown()
+        a.destroy_node()
+        b.destroy_node()

@@ -2,9 +2,9 @@
 
 rclcpp hands a message to the subscribers in its own process without DDS (intra-process
 communication); rclpy has nothing of the kind, so two rclpy nodes in one process still pay
-DDS's publish and take on every message: about 45 us each way for the lockstep loop's
-state and torque batches, twice a control tick, more than the simulation and the templates
-of the tick together.
+DDS's publish and take on every message. For the lockstep loop's state and torque batches
+that is about 90 us a control tick more than handing them over in the process (a bare
+ping-pong of the two: 135 us a round trip through DDS, 45 us this way).
 
 `connect` links the named topics among the given nodes the way rclcpp's intra-process
 communication does. A publish on a linked topic reaches each subscription of the same
@@ -15,12 +15,17 @@ a bag recorder). The publishers and subscriptions stay as they are, so the ros2 
 the same graph, and a message from outside the process arrives through DDS as before.
 A message that reaches a subscription both ways (while someone else subscribes) is handled
 once.
+
+An exception in a callback run this way is kept and raised by `raise_failure`, which the
+spin loop calls after every callback (`mt_sim.spin.spin`): raised inside a task, it crashes
+the EventsExecutor of the Jazzy wheels (a segfault, no traceback), where one raised by a
+DDS subscription's callback leaves spin_once as usual.
 """
 from __future__ import annotations
 
 import collections
 
-__all__ = ['LocalTopic', 'connect']
+__all__ = ['LocalTopic', 'connect', 'raise_failure']
 
 #: How many messages that went both ways a subscription remembers, to handle each once.
 RECENT = 8
@@ -58,16 +63,21 @@ class _Twin:
 class _Receiver:
     """One subscription of a linked topic."""
 
-    def __init__(self, callback):
+    def __init__(self, callback, failures):
         self.callback = callback
+        self.failures = failures
         self.twins = collections.deque(maxlen=RECENT)  # empty while nobody else listens
 
     def local(self, msg, twin) -> None:
-        if twin is None:
-            self.callback(msg)
-        elif not twin.handled:
+        """The task that hands ``msg`` over (see the module doc for the exceptions)."""
+        if twin is not None:
+            if twin.handled:
+                return
             twin.handled = True
+        try:
             self.callback(msg)
+        except BaseException as error:  # noqa: BLE001 -- raised by raise_failure instead
+            self.failures.append(error)
 
     def dds(self, msg) -> None:
         """What DDS brings: from outside the process, or the copy of a twin."""
@@ -84,14 +94,16 @@ class _Receiver:
 class LocalTopic:
     """A publisher linked to subscriptions on the same executor (see the module doc)."""
 
-    def __init__(self, executor, publisher, subscriptions):
+    def __init__(self, executor, publisher, subscriptions, failures=None):
         self.executor = executor
         self.publisher = publisher
         self.topic_name = publisher.topic_name
+        #: exceptions of the callbacks run in the process, for `raise_failure`
+        self.failures = [] if failures is None else failures
         self._publish_dds = publisher.publish
         self._receivers = []
         for subscription in subscriptions:
-            receiver = _Receiver(subscription.callback)
+            receiver = _Receiver(subscription.callback, self.failures)
             subscription.callback = receiver.dds
             self._receivers.append(receiver)
         publisher.publish = self.publish
@@ -133,3 +145,10 @@ def connect(executor, nodes, topics) -> list[LocalTopic]:
             if relative in wanted and ends:
                 links.append(LocalTopic(executor, publisher, ends))
     return links
+
+
+def raise_failure(links) -> None:
+    """Raise the first exception a callback of ``links`` raised in the process, if any."""
+    for link in links:
+        if link.failures:
+            raise link.failures.pop(0)

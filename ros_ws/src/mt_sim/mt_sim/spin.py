@@ -15,7 +15,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from mt_sim.local_topics import connect
+from mt_sim.local_topics import connect, raise_failure
 
 
 def make_ros_executor(context=None, events: bool = True):
@@ -32,9 +32,10 @@ def make_ros_executor(context=None, events: bool = True):
     return SingleThreadedExecutor(context=context)
 
 
-def spin(executor, context=None, finished=None) -> None:
+def spin(executor, context=None, finished=None, links=()) -> None:
     """``executor.spin()`` as a ``spin_once`` loop until the context shuts down, a signal
-    asks to stop (`run_nodes`) or the future ``finished`` is done.
+    asks to stop (`run_nodes`) or the future ``finished`` is done. An exception of a
+    callback that ``links`` (`mt_sim.local_topics`) ran is raised here.
 
     The EventsExecutor of the Jazzy wheels (rclpy 7.1) fires no timers in ``spin()`` and
     burns a core; its ``spin_once`` works and sleeps while idle.
@@ -42,6 +43,7 @@ def spin(executor, context=None, finished=None) -> None:
     context = context or rclpy.get_default_context()
     while context.ok() and not _STOP and not (finished is not None and finished.done()):
         executor.spin_once(timeout_sec=0.25)
+        raise_failure(links)
 
 
 _STOP = []  #: the SIGINT / SIGTERM received: the spin loop ends after the current callback
@@ -93,10 +95,10 @@ def run_nodes(makers, args=None, local_topics=()) -> int:
         executor = make_ros_executor()
         for node in nodes:
             executor.add_node(node)
-        if os.environ.get('MT_LOCAL_TOPICS', 'on') != 'off':
-            connect(executor, nodes, local_topics)
+        links = (connect(executor, nodes, local_topics)
+                 if os.environ.get('MT_LOCAL_TOPICS', 'on') != 'off' else [])
         finished = next((n.finished for n in reversed(nodes) if hasattr(n, 'finished')), None)
-        spin(executor, finished=finished)
+        spin(executor, finished=finished, links=links)
         if finished is not None and finished.done() and finished.result() != 0:
             code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
