@@ -151,3 +151,21 @@ def test_an_exception_in_a_callback_run_locally_leaves_the_spin_loop(context):
         executor.shutdown()
         a.destroy_node()
         b.destroy_node()
+
+
+def test_topics_are_linked_within_a_namespace_and_only_those_named(context):
+    """run_graph.py --namespace a: /a/mt/state_batch is linked; a topic not named is not."""
+    from std_msgs.msg import Int32
+    a = Node('a', namespace='a', context=context)
+    b = Node('b', namespace='a', context=context)
+    for name in ('mt/state_batch', 'mt/other'):
+        a.create_publisher(Int32, name, topics.TICK_QOS)
+        b.create_subscription(Int32, name, lambda msg: None, topics.TICK_QOS)
+    executor = make_ros_executor(context=context)
+    try:
+        links = connect(executor, [a, b], LOCKSTEP)
+        assert [link.topic_name for link in links] == ['/a/mt/state_batch']
+    finally:
+        executor.shutdown()
+        a.destroy_node()
+        b.destroy_node()

@@ -4,9 +4,10 @@ What `BatchRollout` does for every environment on every control tick, apart from
 templates themselves: integrate the tick's reward (`mt_executor.smdp`), count the ticks,
 check the state for divergence, and clip the next torques and price the next state. As
 numpy on arrays of 51 environments this was some 40 small array operations, 100-125 us a
-tick, nearly all of it the operations' overhead; the two compiled calls cost about 10 us. The arithmetic is numpy's, in numpy's order (``exp`` and ``mod`` give
-numpy's bits here), so the rewards and returns are the same to the last bit; a test compares
-both functions with the `mt_executor.smdp` functions they replace.
+tick, nearly all of it the operations' overhead; the two compiled calls cost about 10 us.
+The arithmetic is numpy's, in numpy's order (``exp`` and ``mod`` give numpy's bits here),
+so the rewards and returns are the same to the last bit; a test compares both functions
+with the `mt_executor.smdp` functions they replace.
 
 The templates' ``torque`` and ``done`` stay numpy: that is where a new template is written.
 """
