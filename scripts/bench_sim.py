@@ -8,9 +8,11 @@ For each batch size (default B = 1 and B = 51) it measures, in one run:
 3. ros 2-proc the same with the simulator node in a child process (`python -m mt_sim.sim_node`);
 
 and the ratio ROS/core; then the launcher's own loop (simulator and executor nodes running
-the task's template batches) against the same cores called directly, and the microseconds
-a control tick of the batch costs in the cores and in ROS on top. The ROS cost of a tick
-is about fixed (two messages), so the ratios fall as the cores get faster. The default run
+the task's template batches in one process) against the same cores called directly, with
+the lockstep topics handed over within the process (the default, `mt_sim.local_topics`)
+and over DDS, all three measured in turns, and the microseconds a control tick of the batch
+costs in the cores and in ROS on top. The ROS cost of a tick is about fixed (two messages),
+so the ratios fall as the cores get faster. The default run
 takes well under a minute; `--seconds` sets the time per measurement. A benchmark prints
 figures; no test asserts wall-clock times.
 """

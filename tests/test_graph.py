@@ -141,9 +141,13 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
 
     runs = {'a': ['--episodes', '2', '--separate'],
             'b': ['--episodes', '3', '--set', 'link_mass=[1.5]']}
+    # b (composed) runs 4 batches: a few seconds in all, long enough for topics.py (a few
+    # seconds a query) to see its nodes while they run
+    iterations = {'a': 2, 'b': 4}
     procs = {ns: subprocess.Popen(
         [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), 'swingup1', '--iterations',
-         '2', '--seed', '1', '--namespace', ns, '--out', str(tmp_path / ns), *extra],
+         str(iterations[ns]), '--seed', '1', '--namespace', ns, '--out', str(tmp_path / ns),
+         *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
         for ns, extra in runs.items()}
     nodes = {ns: set() for ns in runs}  # what the ROS graph showed of each, while it ran
@@ -181,9 +185,9 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
         assert f'under namespace /{ns}' in err and f'/{ns}/mt/state_batch' in err
         out = tmp_path / ns
         summary = json.loads((out / 'summary.json').read_text())
-        assert summary['namespace'] == f'/{ns}' and summary['iterations'] == 2
-        episodes = 2 * (int(runs[ns][1]) + 1)
-        assert summary['episodes'] == episodes, f'/{ns}: 2 batches x (L + 1) episodes'
+        assert summary['namespace'] == f'/{ns}' and summary['iterations'] == iterations[ns]
+        episodes = iterations[ns] * (int(runs[ns][1]) + 1)
+        assert summary['episodes'] == episodes, f'/{ns}: batches x (L + 1) episodes'
         for name, (graph, pure) in pure_loop_files(out, tmp_path / f'pure-{ns}').items():
             assert graph == pure, f'/{ns}: {name} differs from its own in-process run'
     assert summary['parameters']['link_mass'] == [1.5] and summary['optimal_return'] is None
