@@ -48,7 +48,7 @@ from mt_msgs.msg import EffortBatch, StateBatch  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.sim_node import SimNode  # noqa: E402
-from mt_sim.local_topics import connect  # noqa: E402
+from mt_sim.local_topics import connect, raise_failure  # noqa: E402
 from mt_sim.spin import make_ros_executor  # noqa: E402
 from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS  # noqa: E402
 
@@ -239,17 +239,19 @@ def bench_template_graph(task_name: str, seconds: float, events: bool,
         executor = make_ros_executor(context=context, events=events)
         executor.add_node(sim)
         executor.add_node(node)
-        if local:
-            connect(executor, [sim, node], (STATE_BATCH, EFFORT_BATCH))
+        links = connect(executor, [sim, node], (STATE_BATCH, EFFORT_BATCH)) if local else []
+
+        def spin_once():
+            executor.spin_once(timeout_sec=0.05)
+            raise_failure(links)  # as the launcher's spin loop does
         states = lambda: node.diagnostics.counts['state']  # noqa: E731
         try:
             deadline = time.monotonic() + 20.0
             while states() < 20:
                 if time.monotonic() > deadline:
                     raise SystemExit('graph loop: the first batch did not start within 20 s')
-                executor.spin_once(timeout_sec=0.05)
-            return _rates(states, lambda: executor.spin_once(timeout_sec=0.05),
-                          task.batch_size(), seconds)
+                spin_once()
+            return _rates(states, spin_once, task.batch_size(), seconds)
         finally:
             executor.shutdown()
             node.destroy_node()
