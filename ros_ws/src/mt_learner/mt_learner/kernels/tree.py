@@ -125,14 +125,15 @@ class TreeEnsemble:
         self.n_features = n_features
         self.offsets = offsets
         self.is_leaf = leaf
-        # Traversal arrays in global node ids (int32); a leaf points to itself (threshold +inf).
+        # Traversal arrays in global node ids (int32); `_descend` stops at a leaf, whose
+        # entries (itself, threshold +inf) are never followed.
         ids = np.arange(total)
         glob = offsets[tree_of]
         # (left, right) pairs: child of node i for "x > threshold" = _children[2 i + 1]
         self._children = np.stack([np.where(leaf, ids, left + glob),
                                    np.where(leaf, ids, right + glob)], axis=1).astype(
                                        np.int32).ravel()
-        self._left = self._children[0::2]    # views, no copies
+        self._left = self._children[0::2]    # views, no copies (for to_arrays)
         self._right = self._children[1::2]
         self._feat = np.where(leaf, 0, feat).astype(np.int32)
         self._thr = np.where(leaf, np.inf, thr)
