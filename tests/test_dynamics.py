@@ -172,9 +172,9 @@ def test_kernels_are_compiled_at_import():
     process: nothing has called them yet)."""
     code = ('from mt_sim import dynamics as d; from mt_learner.kernels import tree as t; '
             'from mt_executor import accounting as a; '
-            'kernels = (d._rk4_steps, d._derivatives, t._descend, a.close_tick, '
-            'a.finish_torques); '
-            'assert [len(k.overloads) for k in kernels] == [1] * 5')
+            'kernels = (d._rk4_steps, d._derivatives, d.all_finite, t._descend, '
+            'a.close_tick, a.finish_torques); '
+            'assert [len(k.overloads) for k in kernels] == [1] * 6')
     result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]

@@ -169,3 +169,42 @@ def test_topics_are_linked_within_a_namespace_and_only_those_named(context):
         executor.shutdown()
         a.destroy_node()
         b.destroy_node()
+
+
+def test_other_callbacks_run_while_the_lockstep_runs_in_the_process(context):
+    """A ping-pong that never waits (the lockstep) runs in one executor task for at most
+    DRAIN_SECONDS at a time: a timer of the same executor still fires at its rate."""
+    from std_msgs.msg import Int32
+    from mt_sim import local_topics
+    a, b = Node('a', context=context), Node('b', context=context)
+    ping = a.create_publisher(Int32, 'mt/state_batch', topics.TICK_QOS)
+    pong = b.create_publisher(Int32, 'mt/effort_batch', topics.TICK_QOS)
+    b.create_subscription(Int32, 'mt/state_batch', lambda msg: pong.publish(Int32(data=msg.data + 1)),
+                          topics.TICK_QOS)
+    end = time.monotonic() + 1.0
+
+    def answer(msg):  # until `end`, so that a delivery that never yields fails, not hangs
+        if time.monotonic() < end:
+            ping.publish(Int32(data=msg.data + 1))
+    a.create_subscription(Int32, 'mt/effort_batch', answer, topics.TICK_QOS)
+    fired = []
+    timer_period = 0.01
+    a.create_timer(timer_period, lambda: fired.append(time.monotonic()))
+    executor = make_ros_executor(context=context)
+    for n in (a, b):
+        executor.add_node(n)
+    links = connect(executor, [a, b], LOCKSTEP)
+    try:
+        assert len(links) == 2
+        ping.publish(Int32(data=0))
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        hand_overs = sum(link.local_count for link in links)
+        assert hand_overs > 2000  # the ping-pong ran on ...
+        # ... and the timer got its turns: every one or two runs of DRAIN_SECONDS (the
+        # EventsExecutor: two), a quarter of that as the bound
+        assert len(fired) >= 0.25 / max(timer_period, local_topics.DRAIN_SECONDS)
+    finally:
+        executor.shutdown()
+        a.destroy_node()
+        b.destroy_node()

@@ -359,24 +359,25 @@ class ExecutorNode(Node):
         self._expected_step = None  # answered; a repeat of this step is ignored
         self.diagnostics.counts['state'] += 1
         started = time.perf_counter()
-        u = rollout.act(pos.reshape(E, n)[:B], vel.reshape(E, n)[:B],
-                        np.asarray(msg.fallen, dtype=bool)[:B], eff.reshape(E, n)[:B])
+        # the batch's envs come first (act copies and reshapes them)
+        u = rollout.act(pos[:B * n], vel[:B * n], msg.fallen[:B], eff[:B * n])
         self.diagnostics.seconds['templates'] += time.perf_counter() - started
         self._publish_records()
         if rollout.done:
             self._finish_batch()
             return
-        effort = np.zeros((E, n))
-        effort[:B] = u
+        if E > B:  # the simulator's extra envs get zero torque
+            u = np.concatenate((u, np.zeros((E - B, n))))
         out = self._effort_msg
-        out.header.stamp = self.get_clock().now().to_msg()
+        out.header.stamp = msg.header.stamp  # the simulated time of the state it answers
         out.step, out.num_envs, out.num_joints = msg.step, E, n
-        out.effort = doubles(effort.ravel())
+        out.effort = doubles(u)
         self._expected_step = msg.step + 1
         self.effort_pub.publish(out)
 
     def _publish_records(self) -> None:
-        if self.schedule.evaluating:  # evaluation data is not training data
+        # evaluation data is not training data
+        if self.schedule.evaluating or not self.rollout.has_records:
             return
         for t in self.rollout.pop_transitions():
             self.transition_pub.publish(transition_to_msg(t))

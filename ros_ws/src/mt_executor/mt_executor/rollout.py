@@ -207,6 +207,7 @@ class BatchRollout:
         self._return = np.zeros(B)                          # discounted reward up to H
         self._time_limit = task.time_limit(self.greedy)     # [s] episodes stop here
         self._active = np.ones(B, dtype=bool)               # episode still running
+        self._unfinished = B                                # how many are (done, cheaply)
         self._commanded = np.zeros((B, n))
         self._decision_state: list = [None] * B
         self._sequence: list[list[int]] = [[] for _ in range(B)]
@@ -227,7 +228,7 @@ class BatchRollout:
     @property
     def done(self) -> bool:
         """True when every episode of the batch has ended."""
-        return self._started and not self._active.any()
+        return self._started and self._unfinished == 0
 
     @property
     def episodes_in_batch(self) -> int:
@@ -261,6 +262,11 @@ class BatchRollout:
         u = self._torques(q, dq)
         self.ticks += 1
         return u
+
+    @property
+    def has_records(self) -> bool:
+        """True when `pop_transitions` or `pop_episodes` has something (cheap, every tick)."""
+        return bool(self._transitions or self._episodes)
 
     def pop_transitions(self) -> list[TransitionRecord]:
         """Transitions recorded since the last call, in completion order."""
@@ -436,6 +442,7 @@ class BatchRollout:
 
     def _finish(self, e: int) -> None:
         self._active[e] = False
+        self._unfinished -= 1
         spec = self.specs[e]
         self._episodes.append(EpisodeRecord(
             batch_id=self.batch_id, episodes_in_batch=self.num_envs,

@@ -78,11 +78,11 @@ class BatchSim:
         if num_envs != self.num_envs or num_joints != self.num_joints:
             return None, (MALFORMED, f'num_envs={num_envs}, num_joints={num_joints}; this simulator '
                                      f'has num_envs={self.num_envs}, num_joints={self.num_joints}')
-        effort = np.asarray(effort, dtype=float)
+        effort = np.ascontiguousarray(effort, dtype=float).reshape(-1)
         if effort.size != self.num_envs * self.num_joints:
             return None, (MALFORMED, f'{effort.size} efforts, expected num_envs * num_joints = '
                                      f'{self.num_envs * self.num_joints}')
-        if not np.isfinite(effort).all():
+        if not dyn.all_finite(effort):
             bad = np.flatnonzero(~np.isfinite(effort))
             return None, (MALFORMED, f'non-finite effort at flat index {bad[:5].tolist()}')
         return effort.reshape(self.num_envs, self.num_joints), None

@@ -196,6 +196,16 @@ def _rk4_steps(k, state, torque, h, substeps):
     return out
 
 
+@numba.njit('boolean(float64[::1])', cache=True)
+def all_finite(values):
+    """``np.isfinite(values).all()`` for a flat array, in a tenth of the time: the simulator
+    checks every torque command with it."""
+    for v in values:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
 def accelerations(model: RobotModel, state, torque) -> np.ndarray:
     """(B, n) joint accelerations ddq = M^-1 (tau - bias) in rad/s^2 (torque not clipped)."""
     return state_derivative(model, state, torque)[:, model.num_joints:]

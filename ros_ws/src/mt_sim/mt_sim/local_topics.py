@@ -3,42 +3,61 @@
 rclcpp hands a message to the subscribers in its own process without DDS (intra-process
 communication); rclpy has nothing of the kind, so two rclpy nodes in one process still pay
 DDS's publish and take on every message. For the lockstep loop's state and torque batches
-that is about 90 us a control tick more than handing them over in the process (a bare
-ping-pong of the two: 135 us a round trip through DDS, 45 us this way).
+that cost about 240 us a control tick of the launcher's loop on top of the simulation and
+the templates; handed over this way, 40-55 us (`scripts/bench_sim.py`).
 
 `connect` links the named topics among the given nodes the way rclcpp's intra-process
-communication does. A publish on a linked topic reaches each subscription of the same
-executor as a task of that executor (a shallow copy of the message, so the publisher may
-reuse its object; the executor's queue keeps the other callbacks interleaved, as with
-DDS). It also goes over DDS, but only while someone else subscribes (``ros2 topic echo``,
-a bag recorder). The publishers and subscriptions stay as they are, so the ros2 CLI sees
-the same graph, and a message from outside the process arrives through DDS as before.
-A message that reaches a subscription both ways (while someone else subscribes) is handled
-once.
+communication does. A publish on a linked topic puts a shallow copy of the message (so the
+publisher may reuse its object) in one queue for all the links, and one executor task
+hands the queue's messages to their subscriptions' callbacks in the order published
+(`_Courier`): a lockstep ping-pong of state, torques, next state... runs without a trip
+through the executor per message. After ``DRAIN_SECONDS`` the task leaves the rest to a new
+task, so that the executor's other callbacks (timers, services, other topics) get their
+turn: they wait at most that long, twice that with the EventsExecutor, whose timers come
+after the next task. A message also goes over DDS, but only while someone else subscribes
+(``ros2 topic echo``, a bag recorder); then the task ends after it, so that a subscriber of
+this process that is not linked gets it too. The publishers and subscriptions stay as they
+are, so the ros2 CLI sees the same graph, and a message from outside the process arrives
+through DDS as before. A message that reaches a subscription both ways (while someone else
+subscribes) is handled once.
 
-An exception in a callback run this way is kept and raised by `raise_failure`, which the
-spin loop calls after every callback (`mt_sim.spin.spin`): raised inside a task, it crashes
-the EventsExecutor of the Jazzy wheels (a segfault, no traceback), where one raised by a
-DDS subscription's callback leaves spin_once as usual.
+An exception in a callback run this way stops the delivery; it is kept and raised by
+`raise_failure`, which the spin loop calls after every callback (`mt_sim.spin.spin`):
+raised inside a task, it crashes the EventsExecutor of the Jazzy wheels (a segfault, no
+traceback), where one raised by a DDS subscription's callback leaves spin_once as usual.
 """
 from __future__ import annotations
 
 import collections
+import math
+import time
 
 __all__ = ['LocalTopic', 'connect', 'raise_failure']
 
 #: How many messages that went both ways a subscription remembers, to handle each once.
 RECENT = 8
+#: [s] longest run of local deliveries before the executor's other callbacks get a turn
+DRAIN_SECONDS = 0.01
+#: [s] how often a publish looks whether someone else subscribes (a look costs a few us, as
+#: much as the rest of the hand-over; a new subscriber waits for discovery anyway)
+LISTENERS_CHECK = 0.05
 
 
-def _shallow_copy(msg, _get=object.__getattribute__, _set=object.__setattr__):
-    """A new message with the same field objects (rclpy messages keep their fields in
-    __slots__; copy.copy takes twice as long)."""
+_COPIERS = {}  #: message class -> its shallow copy function
+
+
+def _shallow_copy(msg):
+    """A new message with the same field objects. rclpy messages keep their fields in
+    ``__slots__``; a function that sets each slot by name, made once per class, takes a tenth
+    of a loop over the slots (copy.copy: twice the loop)."""
     cls = type(msg)
-    out = cls.__new__(cls)
-    for slot in cls.__slots__:
-        _set(out, slot, _get(msg, slot))
-    return out
+    copier = _COPIERS.get(cls)
+    if copier is None:
+        body = ''.join(f'    out.{slot} = msg.{slot}\n' for slot in cls.__slots__)
+        namespace = {'cls': cls}
+        exec(f'def copy(msg):\n    out = cls.__new__(cls)\n{body}    return out\n', namespace)
+        copier = _COPIERS[cls] = namespace['copy']
+    return copier(msg)
 
 
 def _snapshot(msg):
@@ -63,21 +82,9 @@ class _Twin:
 class _Receiver:
     """One subscription of a linked topic."""
 
-    def __init__(self, callback, failures):
+    def __init__(self, callback):
         self.callback = callback
-        self.failures = failures
         self.twins = collections.deque(maxlen=RECENT)  # empty while nobody else listens
-
-    def local(self, msg, twin) -> None:
-        """The task that hands ``msg`` over (see the module doc for the exceptions)."""
-        if twin is not None:
-            if twin.handled:
-                return
-            twin.handled = True
-        try:
-            self.callback(msg)
-        except BaseException as error:  # noqa: BLE001 -- raised by raise_failure instead
-            self.failures.append(error)
 
     def dds(self, msg) -> None:
         """What DDS brings: from outside the process, or the copy of a twin."""
@@ -91,35 +98,83 @@ class _Receiver:
         self.callback(msg)
 
 
+class _Courier:
+    """The queue of the messages handed over among the nodes of one `connect`, and the
+    executor task that delivers them (see the module doc)."""
+
+    def __init__(self, executor, failures):
+        self.executor = executor
+        self.failures = failures
+        self.queue = collections.deque()
+        self.scheduled = False
+
+    def post(self, receiver, msg, twin) -> None:
+        self.queue.append((receiver.callback, msg, twin))
+        if not self.scheduled:
+            self.scheduled = True
+            self.executor.create_task(self.deliver)
+
+    def deliver(self) -> None:
+        """The task that hands the queued messages over (see the module doc for the
+        exceptions: the first one stops the delivery and is kept for `raise_failure`)."""
+        queue = self.queue
+        end = time.perf_counter() + DRAIN_SECONDS
+        try:
+            while queue:
+                callback, msg, twin = queue.popleft()
+                if twin is not None:
+                    if twin.handled:
+                        continue
+                    twin.handled = True
+                callback(msg)
+                # a message that also went over DDS: a subscriber of this process that is not
+                # linked (a monitor node) gets it from the executor, and must get a turn
+                if twin is not None or time.perf_counter() > end:
+                    break
+        except BaseException as error:  # noqa: BLE001 -- raised by raise_failure instead
+            self.failures.append(error)
+        finally:
+            self.scheduled = False
+            if queue and not self.failures:
+                self.scheduled = True
+                self.executor.create_task(self.deliver)
+
+
 class LocalTopic:
     """A publisher linked to subscriptions on the same executor (see the module doc)."""
 
-    def __init__(self, executor, publisher, subscriptions, failures=None):
-        self.executor = executor
+    def __init__(self, courier, publisher, subscriptions):
+        self.courier = courier
         self.publisher = publisher
         self.topic_name = publisher.topic_name
         #: exceptions of the callbacks run in the process, for `raise_failure`
-        self.failures = [] if failures is None else failures
+        self.failures = courier.failures
         self._publish_dds = publisher.publish
         self._receivers = []
         for subscription in subscriptions:
-            receiver = _Receiver(subscription.callback, self.failures)
+            receiver = _Receiver(subscription.callback)
             subscription.callback = receiver.dds
             self._receivers.append(receiver)
         publisher.publish = self.publish
         #: messages handed over in the process, and those that also went over DDS
         self.local_count = self.dds_count = 0
+        self._someone_else = False
+        self._listeners_checked = -math.inf  # [s] time.monotonic() of the last look
 
     def publish(self, msg) -> None:
         local = _snapshot(msg)
-        # our own subscriptions are DDS subscribers too: anyone beyond them is someone else
-        both = self.publisher.get_subscription_count() > len(self._receivers)
+        now = time.monotonic()
+        if now >= self._listeners_checked + LISTENERS_CHECK:
+            # our own subscriptions are DDS subscribers too: anyone beyond them is someone else
+            self._someone_else = self.publisher.get_subscription_count() > len(self._receivers)
+            self._listeners_checked = now
+        both = self._someone_else
         for receiver in self._receivers:
             twin = None
             if both:
                 twin = _Twin(local)
                 receiver.twins.append(twin)
-            self.executor.create_task(receiver.local, local, twin)
+            self.courier.post(receiver, local, twin)
         self.local_count += 1
         if both:
             self._publish_dds(msg)
@@ -137,13 +192,14 @@ def connect(executor, nodes, topics) -> list[LocalTopic]:
         for subscription in node.subscriptions:
             subscriptions[(subscription.topic_name, subscription.msg_type)].append(subscription)
     links = []
+    courier = _Courier(executor, [])
     for node in nodes:
         for publisher in node.publishers:
             name = publisher.topic_name
             relative = name[len(node.get_namespace()):].strip('/')
             ends = subscriptions.get((name, publisher.msg_type))
             if relative in wanted and ends:
-                links.append(LocalTopic(executor, publisher, ends))
+                links.append(LocalTopic(courier, publisher, ends))
     return links
 
 

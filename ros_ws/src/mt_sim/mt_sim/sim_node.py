@@ -8,7 +8,7 @@ namespace NS):
 - service ``/mt/reset_envs`` (mt_msgs/ResetEnvs): set states, then push (N s);
 - publishes ``/joint_states`` (sensor_msgs/JointState, env ``joint_state_env``, names from
   the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state, each
-  while someone subscribes;
+  while someone subscribes (a new subscriber gets the current one at once);
 - publishes ``/mt/markers`` (visualization_msgs/MarkerArray: the links of env
   ``joint_state_env`` in frame ``world``) at ``marker_rate`` Hz, only while subscribed;
 - publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) once a second.
@@ -66,7 +66,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
-from builtin_interfaces.msg import Time
 from mt_msgs.msg import EffortBatch, StateBatch
 from mt_msgs.srv import ResetEnvs
 from rosgraph_msgs.msg import Clock
@@ -84,10 +83,6 @@ from mt_sim.spin import run_node
 NODE_NAME = 'mt_sim'
 MODES = ('lockstep', 'free_running')
 MAX_ENVS = 100000  #: [-] upper end of the num_envs range
-
-
-def _stamp(nanoseconds: int) -> Time:
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
 class SimNode(Node):
@@ -115,8 +110,13 @@ class SimNode(Node):
         self.state_pub = self.create_publisher(
             StateBatch, topics.STATE_BATCH, topics.TICK_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
-        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, 10)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, QoSProfile(depth=1))
+        self._listening = set()  # of the views /joint_states and /clock (`_count_listeners`)
+        self.joint_pub = self.create_publisher(
+            JointState, topics.JOINT_STATES, 10,
+            event_callbacks=self._count_listeners(topics.JOINT_STATES))
+        self.clock_pub = self.create_publisher(
+            Clock, topics.CLOCK, QoSProfile(depth=1),
+            event_callbacks=self._count_listeners(topics.CLOCK))
         self.effort_sub = self.create_subscription(EffortBatch, topics.EFFORT_BATCH, self._on_effort, topics.TICK_QOS)
         self.reset_srv = self.create_service(ResetEnvs, topics.RESET_ENVS, self._on_reset)
         if self._command_topic:
@@ -221,7 +221,7 @@ class SimNode(Node):
     def publish_state(self) -> None:
         """Publish the current batch on /mt/state_batch, one env on /joint_states, and /clock."""
         sim, n = self.sim, self.sim.num_joints
-        stamp = _stamp(sim.sim_time_ns)
+        stamp = topics.stamp(sim.sim_time_ns)
         msg = self._state_msg
         msg.header.stamp = stamp
         msg.step = sim.step
@@ -231,8 +231,14 @@ class SimNode(Node):
         msg.fallen = sim.fallen.tolist()
         self.state_pub.publish(msg)
 
-        # the views for people and tools cost a conversion each: only when someone listens
-        if self.joint_pub.get_subscription_count():
+        for view in self._listening:
+            self._publish_view(view, stamp)
+        self._last_publish = time.monotonic()
+
+    def _publish_view(self, topic: str, stamp) -> None:
+        """/joint_states (env ``joint_state_env``) or /clock at the current state."""
+        sim, n = self.sim, self.sim.num_joints
+        if topic == topics.JOINT_STATES:
             e = self._joint_state_env
             joint = self._joint_msg
             joint.header.stamp = stamp
@@ -240,10 +246,22 @@ class SimNode(Node):
             joint.velocity = sim.state[e, n:].tolist()
             joint.effort = sim.applied[e].tolist()
             self.joint_pub.publish(joint)
-        if self.clock_pub.get_subscription_count():
+        else:
             self._clock_msg.clock = stamp
             self.clock_pub.publish(self._clock_msg)
-        self._last_publish = time.monotonic()
+
+    def _count_listeners(self, topic: str) -> PublisherEventCallbacks:
+        """The views for people and tools cost a conversion each: they are published only
+        while someone listens, which these matched events keep track of (asking on every
+        tick costs a call into rcl each). A new listener gets the current state at once."""
+        def matched(status) -> None:
+            if status.current_count:
+                self._listening.add(topic)
+                if status.current_count_change > 0:
+                    self._publish_view(topic, topics.stamp(self.sim.sim_time_ns))
+            else:
+                self._listening.discard(topic)
+        return PublisherEventCallbacks(matched=matched)
 
     def _on_state_matched(self, status) -> None:
         count = self.state_pub.get_subscription_count()
@@ -327,7 +345,7 @@ class SimNode(Node):
             angle += float(qj)  # q2 is relative to link 1
             x, z = x + length * math.sin(angle), z + length * math.cos(angle)
             points.append(Point(x=x, y=0.0, z=z))
-        stamp = _stamp(self.sim.sim_time_ns)
+        stamp = topics.stamp(self.sim.sim_time_ns)
         links = Marker(ns='mt_links', id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
                        points=points)
         joints = Marker(ns='mt_joints', id=1, type=Marker.SPHERE_LIST, action=Marker.ADD,
