@@ -15,8 +15,8 @@ through the executor per message. After ``DRAIN_SECONDS`` the task leaves the re
 task, so that the executor's other callbacks (timers, services, other topics) get their
 turn: they wait at most that long, twice that with the EventsExecutor, whose timers come
 after the next task. A message also goes over DDS, but only while someone else subscribes
-(``ros2 topic echo``, a bag recorder); then the task ends after it, so that a subscriber of
-this process that is not linked gets it too. The publishers and subscriptions stay as they
+(``ros2 topic echo``, a bag recorder); if one of them is a node of this process's executor,
+the task ends after such a message, so that the executor gives that node its turn. The publishers and subscriptions stay as they
 are, so the ros2 CLI sees the same graph, and a message from outside the process arrives
 through DDS as before. A message that reaches a subscription both ways (while someone else
 subscribes) is handled once.
@@ -108,8 +108,9 @@ class _Courier:
         self.queue = collections.deque()
         self.scheduled = False
 
-    def post(self, receiver, msg, twin) -> None:
-        self.queue.append((receiver.callback, msg, twin))
+    def post(self, receiver, msg, twin, pause: bool) -> None:
+        """Queue ``msg`` for ``receiver``; ``pause``: end the task after it."""
+        self.queue.append((receiver.callback, msg, twin, pause))
         if not self.scheduled:
             self.scheduled = True
             self.executor.create_task(self.deliver)
@@ -121,15 +122,13 @@ class _Courier:
         end = time.perf_counter() + DRAIN_SECONDS
         try:
             while queue:
-                callback, msg, twin = queue.popleft()
+                callback, msg, twin, pause = queue.popleft()
                 if twin is not None:
                     if twin.handled:
                         continue
                     twin.handled = True
                 callback(msg)
-                # a message that also went over DDS: a subscriber of this process that is not
-                # linked (a monitor node) gets it from the executor, and must get a turn
-                if twin is not None or time.perf_counter() > end:
+                if pause or time.perf_counter() > end:
                     break
         except BaseException as error:  # noqa: BLE001 -- raised by raise_failure instead
             self.failures.append(error)
@@ -143,7 +142,7 @@ class _Courier:
 class LocalTopic:
     """A publisher linked to subscriptions on the same executor (see the module doc)."""
 
-    def __init__(self, courier, publisher, subscriptions):
+    def __init__(self, courier, publisher, subscriptions, listener_here: bool = False):
         self.courier = courier
         self.publisher = publisher
         self.topic_name = publisher.topic_name
@@ -160,6 +159,9 @@ class LocalTopic:
         self.local_count = self.dds_count = 0
         self._someone_else = False
         self._listeners_checked = -math.inf  # [s] time.monotonic() of the last look
+        #: a subscription of this process that is not linked (a monitor node) takes what goes
+        #: over DDS from the executor: the delivery pauses after such a message for its turn
+        self._listener_here = listener_here
 
     def publish(self, msg) -> None:
         local = _snapshot(msg)
@@ -174,7 +176,7 @@ class LocalTopic:
             if both:
                 twin = _Twin(local)
                 receiver.twins.append(twin)
-            self.courier.post(receiver, local, twin)
+            self.courier.post(receiver, local, twin, both and self._listener_here)
         self.local_count += 1
         if both:
             self._publish_dds(msg)
@@ -185,8 +187,11 @@ def connect(executor, nodes, topics) -> list[LocalTopic]:
     """Link each of ``topics`` (names relative to the nodes' namespace, e.g.
     ``'mt/state_batch'``) between its publisher and the subscriptions with the same resolved
     name and type among ``nodes``, which ``executor`` spins. Returns the links made (none for
-    a topic without both ends here)."""
+    a topic without both ends here). Other nodes of ``executor`` that subscribe to a linked
+    topic (when `connect` is called) get its messages over DDS, and their turn to take each."""
     wanted = {name.strip('/') for name in topics}
+    elsewhere = {subscription.topic_name for node in executor.get_nodes() if node not in nodes
+                 for subscription in node.subscriptions}
     subscriptions = collections.defaultdict(list)
     for node in nodes:
         for subscription in node.subscriptions:
@@ -199,7 +204,7 @@ def connect(executor, nodes, topics) -> list[LocalTopic]:
             relative = name[len(node.get_namespace()):].strip('/')
             ends = subscriptions.get((name, publisher.msg_type))
             if relative in wanted and ends:
-                links.append(LocalTopic(courier, publisher, ends))
+                links.append(LocalTopic(courier, publisher, ends, name in elsewhere))
     return links
 
 
