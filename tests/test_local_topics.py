@@ -62,6 +62,14 @@ def run_batch(context, local, outsider=False, events=True):
             n.destroy_node()
 
 
+def linked_on_one_executor(context, nodes):
+    """An executor spinning ``nodes``, with the lockstep topics linked among them."""
+    executor = make_ros_executor(context=context)
+    for n in nodes:
+        executor.add_node(n)
+    return executor, connect(executor, nodes, LOCKSTEP)
+
+
 def as_rows(transitions):
     return sorted((t.episode_id, t.decision_index, t.template_id, t.reward, t.duration,
                    tuple(t.state), tuple(t.params), tuple(t.next_position))
@@ -136,10 +144,7 @@ def test_an_exception_in_a_callback_run_locally_leaves_the_spin_loop(context):
     a, b = Node('a', context=context), Node('b', context=context)
     pub = a.create_publisher(Int32, 'mt/state_batch', topics.TICK_QOS)
     b.create_subscription(Int32, 'mt/state_batch', broken, topics.TICK_QOS)
-    executor = make_ros_executor(context=context)
-    for n in (a, b):
-        executor.add_node(n)
-    links = connect(executor, [a, b], LOCKSTEP)
+    executor, links = linked_on_one_executor(context, [a, b])
     try:
         assert len(links) == 1
         pub.publish(Int32(data=7))
@@ -173,14 +178,14 @@ def test_topics_are_linked_within_a_namespace_and_only_those_named(context):
 
 def test_other_callbacks_run_while_the_lockstep_runs_in_the_process(context):
     """A ping-pong that never waits (the lockstep) runs in one executor task for at most
-    DRAIN_SECONDS at a time: a timer of the same executor still fires at its rate."""
+    DRAIN_SECONDS at a time: a timer of the same executor still fires."""
     from std_msgs.msg import Int32
     from mt_sim import local_topics
     a, b = Node('a', context=context), Node('b', context=context)
     ping = a.create_publisher(Int32, 'mt/state_batch', topics.TICK_QOS)
     pong = b.create_publisher(Int32, 'mt/effort_batch', topics.TICK_QOS)
-    b.create_subscription(Int32, 'mt/state_batch', lambda msg: pong.publish(Int32(data=msg.data + 1)),
-                          topics.TICK_QOS)
+    b.create_subscription(Int32, 'mt/state_batch',
+                          lambda msg: pong.publish(Int32(data=msg.data + 1)), topics.TICK_QOS)
     end = time.monotonic() + 1.0
 
     def answer(msg):  # until `end`, so that a delivery that never yields fails, not hangs
@@ -190,10 +195,7 @@ def test_other_callbacks_run_while_the_lockstep_runs_in_the_process(context):
     fired = []
     timer_period = 0.01
     a.create_timer(timer_period, lambda: fired.append(time.monotonic()))
-    executor = make_ros_executor(context=context)
-    for n in (a, b):
-        executor.add_node(n)
-    links = connect(executor, [a, b], LOCKSTEP)
+    executor, links = linked_on_one_executor(context, [a, b])
     try:
         assert len(links) == 2
         ping.publish(Int32(data=0))

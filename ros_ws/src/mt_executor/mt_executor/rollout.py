@@ -207,7 +207,7 @@ class BatchRollout:
         self._return = np.zeros(B)                          # discounted reward up to H
         self._time_limit = task.time_limit(self.greedy)     # [s] episodes stop here
         self._active = np.ones(B, dtype=bool)               # episode still running
-        self._unfinished = B                                # how many are (done, cheaply)
+        self._unfinished = B                                # episodes running (`done`)
         self._commanded = np.zeros((B, n))
         self._decision_state: list = [None] * B
         self._sequence: list[list[int]] = [[] for _ in range(B)]

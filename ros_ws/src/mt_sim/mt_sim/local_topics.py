@@ -16,10 +16,10 @@ task, so that the executor's other callbacks (timers, services, other topics) ge
 turn: they wait at most that long, twice that with the EventsExecutor, whose timers come
 after the next task. A message also goes over DDS, but only while someone else subscribes
 (``ros2 topic echo``, a bag recorder); if one of them is a node of this process's executor,
-the task ends after such a message, so that the executor gives that node its turn. The publishers and subscriptions stay as they
-are, so the ros2 CLI sees the same graph, and a message from outside the process arrives
-through DDS as before. A message that reaches a subscription both ways (while someone else
-subscribes) is handled once.
+the task ends after such a message, so that the executor gives that node its turn. The
+publishers and subscriptions stay as they are, so the ros2 CLI sees the same graph, and a
+message from outside the process arrives through DDS as before. A message that reaches a
+subscription both ways (while someone else subscribes) is handled once.
 
 An exception in a callback run this way stops the delivery; it is kept and raised by
 `raise_failure`, which the spin loop calls after every callback (`mt_sim.spin.spin`):

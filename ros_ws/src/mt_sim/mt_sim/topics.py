@@ -93,4 +93,3 @@ def doubles(values) -> array.array:
 def stamp(nanoseconds: int) -> Time:
     """A header stamp from nanoseconds."""
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
-
