@@ -50,3 +50,4 @@ mt_learner:
     tree_target: target          # fit the Extra-Trees to the FQI targets, not to V (README, "A learner that keeps its policy")
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)
     interpolate: true            # cap local estimates to their neighbours' targets (mt_learner/config.py): 3/3 seeds here, worse on swingup2
+    double_estimator: true       # the max of Eq. 4 by a double estimator (not in the paper; README, "A learner that keeps its policy")

@@ -149,3 +149,33 @@ def test_a_long_wind_up_is_not_worth_it():
     assert np.all(t == 2)
     expected = -0.5 + 1.5 * np.exp(-BETA * 8.0)
     assert np.all(np.abs(policy.values(0, x) - expected) < 0.15)
+
+
+def test_double_estimator_picks_with_one_estimate_and_values_with_the_other():
+    """Two estimates per template (``double_estimator``): row 0 allows both templates, so
+    estimate A picks template 0 (10 > 2) and B gives it 1, B picks template 1 (20 > 1) and
+    A gives it 2: V = 1.5, where a single estimate's max would be 10 or 20. Row 1 allows
+    template 1 alone: (2 + 20) / 2."""
+    allowed = np.array([[1, 1], [0, 1]], bool)
+    data = [TemplateData(np.zeros((2, 1)), np.zeros((2, 1)), np.zeros(2), np.ones(2),
+                         np.zeros(2, bool), allowed,
+                         {0: np.zeros((2, 1)), 1: np.zeros((2, 1))}),
+            TemplateData.empty(_spec('b', 1), 2)]
+    data = validate_datasets(data, [_spec('a', 1), _spec('b', 1)])
+    pairs = {0: (10.0, 1.0), 1: (2.0, 20.0)}
+    fns = [lambda q, s: np.outer(pairs[q], np.ones(len(s)))] * 2
+    v = NextStateQueries(data).max_over_templates(fns, unexplored=-7.0)[0]
+    np.testing.assert_allclose(v, [1.5, 11.0])
+
+
+def test_the_value_halves_are_each_half_of_the_rows_alone():
+    """predict_values(halves=True): V from the even rows (targets 1) and from the odd rows
+    (targets 3) alone; with both, V lies between."""
+    x = np.linspace(-1, 1, 40)[:, None]
+    q = np.where(np.arange(40) % 2 == 0, 1.0, 3.0)
+    model = TemplateLAWER(kernel='gauss', n_opt=0, n_opt_exp=0).fit(x, q)
+    zq = np.array([[-0.5], [0.0], [0.5]])
+    halves = model.predict_values(zq, halves=True)
+    np.testing.assert_allclose(halves, [[1.0] * 3, [3.0] * 3], atol=1e-9)
+    both = model.predict_values(zq)
+    assert np.all((both > 1.0) & (both < 3.0))

@@ -98,6 +98,9 @@ SETTINGS = {
     'u_trust': Setting('trust region: the weight u of a row the previous policy knew moves at '
                        'most this far in one update (0: no bound)', 0, 1),
     'warm_start': Setting('start each update from the previous policy (V, u, u_exp, trees)'),
+    'double_estimator': Setting('the max of Eq. 4 by a double estimator: V from each half of '
+                                'a template\'s rows, one half picks the next template, the '
+                                'other gives its value'),
     'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
                                  'only evaluate the policy)'),
 }
@@ -196,6 +199,13 @@ class LearnerConfig:
             weight u_i of a row the previous policy knew stays within +-u_trust of its
             previous value during the update (0: only the box [0, 1]). The policy's mean and
             V are u-weighted averages, so they move less from one policy to the next.
+        double_estimator: the max over the next templates in Eq. 4 by a double estimator
+            (van Hasselt 2010; not in the paper): each template's V from its even and from its
+            odd rows alone (the same u and kernel), one estimate picks the template, the other
+            gives its value, and V(s') is the mean of the two ways. A single estimate's max
+            picks whichever template it happens to overestimate (swingup1: the greedy plan
+            switched to a longer pumping plan for one update now and then); on by swingup1's
+            task file (README).
         learn_from_greedy: True (default): the greedy episodes of each batch are data like the
             exploration episodes. False: they only evaluate the policy. Where every episode
             starts in the same state this changes little; with a distribution of starts
@@ -238,6 +248,7 @@ class LearnerConfig:
     cov_floor: float = 0.01
     u_trust: float = 0.0
     warm_start: bool = True
+    double_estimator: bool = False
     learn_from_greedy: bool = True
     tree_target: str = 'value'
 

@@ -61,24 +61,33 @@ class NextStateQueries:
     def max_over_templates(self, value_fns, unexplored: float, map_fn=map) -> list[np.ndarray]:
         """V(sigma'_i) for every row: max over allowed q with a value function.
 
-        ``value_fns[q]`` is None (no data) or a callable (q, raw states) -> values; ``map_fn``
-        evaluates them (a thread pool's ``map`` evaluates several templates at once).
-        Terminal rows get 0.
+        ``value_fns[q]`` is None (no data) or a callable (q, raw states) -> values (n,), or
+        two independent estimates (2, n) (the double estimator, van Hasselt 2010: each
+        estimate picks the template, the other one gives its value, V is the mean of the
+        two); ``map_fn`` evaluates them (a thread pool's ``map`` evaluates several templates
+        at once). Terminal rows get 0.
         """
-        out = [np.full(n, -np.inf) for n in self.sizes]
+        best = [np.full((2, n), -np.inf) for n in self.sizes]   # the picking estimates
+        given = [np.full((2, n), np.nan) for n in self.sizes]   # the other at the pick
         live = [q for q in self.rows if value_fns[q] is not None]
-        values = map_fn(lambda q: np.asarray(value_fns[q](q, self.states[q]), dtype=float),
-                        live)
+        values = map_fn(lambda q: np.atleast_2d(np.asarray(value_fns[q](q, self.states[q]),
+                                                           dtype=float)), live)
         for q, v in zip(live, values):
             rows = self.rows[q]
             start = 0
             for p, r in enumerate(rows):
                 if r.size:
-                    out[p][r] = np.maximum(out[p][r], v[start:start + r.size])
+                    pick = v[:, start:start + r.size]
+                    better = pick > best[p][:, r]
+                    best[p][:, r] = np.where(better, pick, best[p][:, r])
+                    given[p][:, r] = np.where(better, pick[::-1], given[p][:, r])
                     start += r.size
-        for p in range(len(out)):
-            out[p][np.isinf(out[p])] = unexplored
-            out[p][self.terminal[p]] = 0.0
+        out = []
+        for p in range(len(best)):
+            v = given[p].mean(axis=0)
+            v[np.isinf(best[p][0])] = unexplored
+            v[self.terminal[p]] = 0.0
+            out.append(v)
         return out
 
 
@@ -107,7 +116,8 @@ def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_tar
     z_next = {q: queries.states[q] / scales[q] for q in queries.states}
 
     def value_fn(q, _states):
-        return models[q].predict_values(z_next[q], cache_key=('next', q))
+        return models[q].predict_values(z_next[q], cache_key=('next', q),
+                                        halves=models[q].config.double_estimator)
 
     fns = [value_fn if m is not None else None for m in models]
     targets = [None] * len(datasets)

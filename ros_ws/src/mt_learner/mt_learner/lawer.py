@@ -63,10 +63,11 @@ class LocalLAWER:
         Z: (N, d) scaled support states; q: (N,) Q-values (FQI targets); u: (N,) goodness.
         theta: optional (N, k) parameters (for mu); u_exp: optional (N,) weights for Sigma.
         ridge, min_activation, interpolate: see :class:`mt_learner.config.LearnerConfig`.
+        sample_mask: optional (N,) bool, the rows to use (the others count as absent).
     """
 
     def __init__(self, kernel, Z, q, u, theta=None, u_exp=None, ridge=1.0,
-                 min_activation=1e-2, interpolate=False):
+                 min_activation=1e-2, interpolate=False, sample_mask=None):
         self.kernel = kernel
         self.Z = np.asarray(Z, dtype=float)
         self.min_activation = float(min_activation)
@@ -74,7 +75,9 @@ class LocalLAWER:
         self.n_params = 0 if theta is None else np.shape(theta)[1]
         Y = q if theta is None else np.concatenate([q, np.asarray(theta, dtype=float)], axis=1)
         self._reg = LocallyWeightedLinearRegression(ridge, interpolate).fit(self.Z, Y, u)
-        self._reg1 = LocallyWeightedLinearRegression(ridge, interpolate).fit(self.Z, Y)
+        # the low-activation fallback: the kernel weights alone, on the rows in use
+        self._reg1 = LocallyWeightedLinearRegression(ridge, interpolate).fit(
+            self.Z, Y, None if sample_mask is None else np.asarray(sample_mask, float))
         self._cov = self._cov1 = None
         if theta is not None:
             self._cov = LocalCovariance().fit(theta, u if u_exp is None else u_exp)
@@ -306,13 +309,29 @@ class TemplateLAWER:
         """The current estimate in evaluation form (with ``theta`` for mu and Sigma)."""
         return self._local(self.u_, theta, self.u_exp_)
 
-    def predict_values(self, Zq, cache_key=None) -> np.ndarray:
-        """V^p at scaled states ``Zq``; ``cache_key`` reuses the kernel weights of the same
-        query set while the kernel does not change."""
+    def predict_values(self, Zq, cache_key=None, halves: bool = False) -> np.ndarray:
+        """V^p at scaled states ``Zq`` (n,); ``cache_key`` reuses the kernel weights of the
+        same query set while the kernel does not change. ``halves``: (2, n), V from the rows
+        of even and of odd index alone (two independent estimates, for a double estimator)."""
         W = self._query_cache.get(cache_key) if cache_key is not None else None
         if W is None:
             W = self.kernel_.weights(Zq)
             if cache_key is not None:
                 self._query_cache[cache_key] = W
-        return self._local(self.u_).values(Zq, W)
+        if not halves:
+            return self._local(self.u_).values(Zq, W)
+        even = np.arange(self.support_.shape[0]) % 2 == 0
+        v = np.stack([LocalLAWER(self.kernel_, self.support_, self.targets_, self.u_ * half,
+                                 ridge=self.config.ridge,
+                                 min_activation=self.config.min_activation,
+                                 interpolate=self.config.interpolate,
+                                 sample_mask=half).values(Zq, W)
+                      for half in (even, ~even)])
+        # a query whose neighbours are all in one half: both estimates are that half's
+        for a, b in ((0, 1), (1, 0)):
+            v[a] = np.where(np.isnan(v[a]), v[b], v[a])
+        lost = np.isnan(v[0])
+        if np.any(lost):
+            v[:, lost] = self._local(self.u_).values(Zq[lost], W[np.nonzero(lost)[0]])
+        return v
 
