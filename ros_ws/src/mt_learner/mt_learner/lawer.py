@@ -297,10 +297,10 @@ class TemplateLAWER:
         self.rowsum_ = np.asarray(self.W_.sum(axis=1)).ravel()
         self._query_cache = {}
 
-    def _local(self, u, theta=None, u_exp=None):
+    def _local(self, u, theta=None, u_exp=None, sample_mask=None):
         return LocalLAWER(self.kernel_, self.support_, self.targets_, u, theta, u_exp,
                           self.config.ridge, self.config.min_activation,
-                          self.config.interpolate)
+                          self.config.interpolate, sample_mask)
 
     def _recompute_values(self):
         self.values_ = self._local(self.u_).values(self.support_, self.W_)
@@ -321,11 +321,7 @@ class TemplateLAWER:
         if not halves:
             return self._local(self.u_).values(Zq, W)
         even = np.arange(self.support_.shape[0]) % 2 == 0
-        v = np.stack([LocalLAWER(self.kernel_, self.support_, self.targets_, self.u_ * half,
-                                 ridge=self.config.ridge,
-                                 min_activation=self.config.min_activation,
-                                 interpolate=self.config.interpolate,
-                                 sample_mask=half).values(Zq, W)
+        v = np.stack([self._local(self.u_ * half, sample_mask=half).values(Zq, W)
                       for half in (even, ~even)])
         # a query whose neighbours are all in one half: both estimates are that half's
         for a, b in ((0, 1), (1, 0)):
