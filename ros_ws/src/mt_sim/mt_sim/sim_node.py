@@ -66,6 +66,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
+from builtin_interfaces.msg import Time
 from mt_msgs.msg import EffortBatch, StateBatch
 from mt_msgs.srv import ResetEnvs
 from rosgraph_msgs.msg import Clock
@@ -83,6 +84,10 @@ from mt_sim.spin import run_node
 NODE_NAME = 'mt_sim'
 MODES = ('lockstep', 'free_running')
 MAX_ENVS = 100000  #: [-] upper end of the num_envs range
+
+
+def _stamp(nanoseconds: int) -> Time:
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
 class SimNode(Node):
@@ -221,7 +226,7 @@ class SimNode(Node):
     def publish_state(self) -> None:
         """Publish the current batch on /mt/state_batch, one env on /joint_states, and /clock."""
         sim, n = self.sim, self.sim.num_joints
-        stamp = topics.stamp(sim.sim_time_ns)
+        stamp = _stamp(sim.sim_time_ns)
         msg = self._state_msg
         msg.header.stamp = stamp
         msg.step = sim.step
@@ -258,7 +263,7 @@ class SimNode(Node):
             if status.current_count:
                 self._listening.add(topic)
                 if status.current_count_change > 0:
-                    self._publish_view(topic, topics.stamp(self.sim.sim_time_ns))
+                    self._publish_view(topic, _stamp(self.sim.sim_time_ns))
             else:
                 self._listening.discard(topic)
         return PublisherEventCallbacks(matched=matched)
@@ -345,7 +350,7 @@ class SimNode(Node):
             angle += float(qj)  # q2 is relative to link 1
             x, z = x + length * math.sin(angle), z + length * math.cos(angle)
             points.append(Point(x=x, y=0.0, z=z))
-        stamp = topics.stamp(self.sim.sim_time_ns)
+        stamp = _stamp(self.sim.sim_time_ns)
         links = Marker(ns='mt_links', id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
                        points=points)
         joints = Marker(ns='mt_joints', id=1, type=Marker.SPHERE_LIST, action=Marker.ADD,

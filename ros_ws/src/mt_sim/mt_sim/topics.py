@@ -11,8 +11,7 @@ without crosstalk). Compare or print the resolved name: ``node.resolve_topic_nam
 The simulated clock is namespaced too (``/a/clock``): a ``use_sim_time`` node outside the
 graph listens on ``/clock`` and needs ``-r /clock:=/a/clock``.
 
-How arrays and times travel on them: `doubles` fills a float64[] field, `stamp` a header's
-stamp.
+How arrays travel on them: `doubles` fills a float64[] field.
 """
 from __future__ import annotations
 
@@ -20,7 +19,6 @@ import array
 
 import numpy as np
 
-from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 # simulator <-> executor, one message per control tick
@@ -88,8 +86,3 @@ def doubles(values) -> array.array:
     so no element is converted or checked on its own (a list of a policy's 3.5 million
     floats took 0.5 s)."""
     return array.array('d', np.asarray(values, dtype=np.float64).tobytes())  # C order
-
-
-def stamp(nanoseconds: int) -> Time:
-    """A header stamp from nanoseconds."""
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
