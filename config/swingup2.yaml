@@ -19,7 +19,7 @@
     eval_horizon: 20.0             # [s] H: returns are the discounted reward of an episode's first H seconds (templates and flat alike)
     divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
     balance_duration: 20.0         # [s] how long the balancer m5 runs before the episode ends
-    max_peaks: 2                   # [-] torque peaks allowed after m0; then only m5 (swingup1: 5; see mt_executor/tasks/swingup.py)
+    max_peaks: 1                   # [-] torque peaks allowed after m0; then only m5 (the optimum reverses once; swingup1: 5; see mt_executor/tasks/swingup.py)
     angle_features: wrap           # how joint angles enter the learner's state: wrap (to [-pi, pi)) or sincos (sine and cosine, continuous at the bottom)
 
 mt_sim:
@@ -37,7 +37,7 @@ mt_sim:
 
 mt_executor:
   ros__parameters:
-    max_batches: 50              # [-] learning iterations: batches of L exploration + 1 greedy episode
+    max_batches: 80              # [-] learning iterations: batches of L exploration + 1 greedy episode (80, not 50: runs still improve at 50; README)
 
 mt_learner:
   ros__parameters:
@@ -49,4 +49,5 @@ mt_learner:
     n_min: 8                     # [-] fewest samples a tree node needs to be split (paper, 2-link tasks)
     eta: 3.0                     # [-] target summed activation of Eq. 8 for u (paper: 1): V and mu average the best few neighbours, no flipping greedy policy (README, "A learner that keeps its policy")
     tree_target: target          # fit the Extra-Trees to the FQI targets, not to V (README, "A learner that keeps its policy")
+    double_estimator: true       # the max of Eq. 4 by a double estimator (not in the paper): fewer over-optimistic values at the edge of the balancer's basin (README)
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

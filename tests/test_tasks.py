@@ -126,20 +126,25 @@ def test_swingup2_initial_peaks_last_half_the_slow_period_elbow_against_shoulder
     assert abs(peak - period / 2) < 0.1 * period / 2
     mid = m3.torque(zero, zero, np.array([m3.init_mean[-1] / 2]), m3.init_mean[None], zero)[0]
     assert mid[0] < -0.8 * limit[0] and mid[1] > 0.3 * limit[1], 'elbow against shoulder'
-    # m0 is a kick at nearly full torque, much shorter than a peak, elbow against it
-    kick = m0.torque(zero, zero, np.array([0.0]), m0.init_mean[None], zero)[0]
-    assert m0.init_mean[-1] < 0.1 * period
-    assert kick[0] > 0.9 * limit[0] and kick[1] < -0.3 * limit[1]
+    # bang-bang, as the optimum: the shoulder is near its limit a third into the rise
+    early = m3.torque(zero, zero, np.array([m3.init_mean[-1] / 3]), m3.init_mean[None], zero)[0]
+    assert early[0] < -0.9 * limit[0]
+    # m0 is the first push, about a fifth of the slow period at nearly full torque
+    assert 0.15 * period < m0.init_mean[-1] < 0.25 * period
+    for t in (0.0, m0.init_mean[-1]):
+        push = m0.torque(zero, zero, np.array([t]), m0.init_mean[None], zero)[0]
+        assert push[0] > 0.85 * limit[0] and push[1] < -0.2 * limit[1], t
     # the 1-link task keeps its means (its own half period, 0.82 s)
     np.testing.assert_allclose(make_task('swingup1').templates[M0].init_mean, [2.7, 0.9, 0.45])
     np.testing.assert_allclose(make_task('swingup1').templates[M3].init_mean, [2.4, 0.5, 0.4])
 
 
-def test_swingup2_allows_two_peaks_after_m0_by_default():
+def test_swingup2_allows_one_peak_after_m0_by_default():
     task = make_task('swingup2')
-    assert task.max_peaks == 2 and make_task('swingup1').max_peaks == 5
-    assert allowed(task, M4, 3) == {'m1', 'm5'}
-    assert allowed(task, M2, 5) == {'m5'}
+    assert task.max_peaks == 1 and make_task('swingup1').max_peaks == 5
+    assert allowed(task, M0, 1) == {'m3', 'm5'}
+    assert allowed(task, M4, 3) == {'m5'}
+    assert allowed(make_task('swingup2', max_peaks=2), M4, 3) == {'m1', 'm5'}
     assert allowed(make_task('swingup2', max_peaks=5), M2, 5) == {'m3', 'm5'}
 
 

@@ -34,11 +34,14 @@ templates", so the balancer only ever takes over from a finished peak, and an un
 swing-ups reachable for the initial exploration. m5 is terminal: it runs
 ``balance_duration`` = 20 s (paper), then the episode ends. To bound episodes, after m0 and
 ``max_peaks`` further peaks only m5 is allowed: swingup1 5 (at most 11 peak templates),
-swingup2 2 (at most 5). For swingup2 `scripts/optimal_reference.py` finds at most one
-shoulder reversal from (10, 5) down to (5, 2) N m (two at (4, 2)), which m0 and two peaks
-cover; with 5 peaks the greedy policies of (6, 3) N m chained up to 5 peaks, each a
-precise step whose small changes from one update to the next made the greedy return jump
-between -21 and -50 (README, "A learner that keeps its policy").
+swingup2 1 (m0, a negative peak, m5: at most 3 peak templates). For swingup2
+`scripts/optimal_reference.py` finds at most one shoulder reversal from (10, 5) down to
+(5, 2) N m (two at (4, 2)), which m0 and one peak cover. With more peaks allowed the learner
+settles on longer plans that the optimum does not need: with 5 the greedy policies of
+(6, 3) N m chained up to 5 peaks, each a precise step whose small changes from one update
+to the next made the greedy return jump between -21 and -50; with 2 every run learned a
+short kick, a negative and a positive peak (0.70-0.80 of the optimum; README, "A learner
+that keeps its policy").
 
 Random starts (``swingup1_random``, ``swingup2_random``; beyond the paper): the exploration
 episodes start uniformly within +-``start_angle_spread`` of hanging and
@@ -91,24 +94,31 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   double pendulum has a slow mode (both links swinging together, q2/q1 = 0.43) of period
   2.34 s and a fast one (the elbow against the shoulder) of 0.87 s. So each peak lasts
   about half the slow period, as the 1-link peaks last half the 1-link period: m1/m3
-  a_1 = 0.95 U_1, o_1 = 1.0 (the rise is done after a third of d), d = 0.8 s, then m2/m4
-  (o = d = 0.3 s): 1.1 s of torque against the half period 1.17 s. m0 only starts the
-  swing: a kick at full torque, a_1 = 0.95 U_1, o_1 = 0.7 s, d = 0.1 s (m0 runs d seconds;
-  0.95 U_1 tanh((0.7 - t) / 0.2) stays above 0.94 U_1), after which the first negative
-  peak goes with the slow swing it started. The elbow pushes against the shoulder in every
-  template (a_2 = -0.5 U_2, o_2 = 0.3 s in m0 and 0.5 in m1/m3; the sign of m1/m3 applies
-  to both channels), as the optimum of `scripts/optimal_reference.py` does at (6, 3) N m
-  (+6/-3 N m for 0.5 s, then -6/+3). Table 1's forms and bounds are unchanged; only where
-  the exploration starts moves. Measured with `scripts/initial_success.py` (1,200 initial
-  episodes each, (6, 3) N m, 5 peaks allowed unless said): the 1-link means balanced
-  0.17 % (best -35.0); these peaks with the elbow at 0 on average 0.5 %, with the elbow
-  against the shoulder 0.8-1.7 % (two seeds of the episodes; best -16.5), with
-  ``max_peaks`` 2 0.6 % (the episodes that balanced only after three or more peaks are
-  gone). Alternatives measured: m0 as a push of a quarter slow period (o_1 = 1.5 s,
-  d = 0.55 s; 0.7 %, ``max_peaks`` 2); m1/m3 of the whole half period (d = 1.2 s,
-  o_1 = 1.5, m2/m4 o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse, README).
-  At (10, 5) N m (the earlier default): 16.5 % against 7.7 % with the 1-link means (600 episodes,
-  best -11.7 against -14.0, optimum -9.26).
+  a_1 = 0.95 U_1, o_1 = 3 (bang-bang: the rise reaches tanh(3) = 99.5 % of a_1 after a
+  third of d, where o_1 = 1 takes all of d), d = 0.8 s, then m2/m4 (o = d = 0.3 s): 1.1 s
+  of torque against the half period 1.17 s. m0 is the first push: a_1 = 0.95 U_1, o_1 = 2.0 s, d = 0.5 s (m0 runs d
+  seconds; 0.95 U_1 tanh((2 - t) / 1) stays above 0.86 U_1), about a fifth of the slow
+  period, after which the negative peak goes with the swing it started. The elbow pushes
+  against the shoulder in every template (a_2 = -0.5 U_2, o_2 = 1.0 s in m0 and 0.5 in
+  m1/m3; the sign of m1/m3 applies to both channels). This is the shape of the optimum of
+  `scripts/optimal_reference.py` at (6, 3) N m (+6/-3 N m for 0.5 s, then -6/+3 for
+  1.6 s), and its bang-bang form: with c2 = 0.025 the optimal torques sit at the limits
+  until the balancer takes over. Table 1's forms and bounds are unchanged; only where the
+  exploration starts moves. Why these means and not the earlier ones (m0 a kick of 0.1 s,
+  o_1 = 0.7 s; peaks rising over a third of d, o_1 = 1.0): from the kick, the learner found
+  the mirror image of the optimum's plan (a negative peak first, then a positive one), with
+  peaks that rise slowly and stop short of the limit, at 0.70-0.80 of the optimum on every
+  seed, and Eq. 8's weighted means move towards a parameter bound only slowly. From these
+  means, with ``max_peaks`` 1 and the double estimator (swingup2's task file), the learned
+  plans keep the optimum's shape (README, "A learner that keeps its policy"). Measured with
+  `scripts/initial_success.py` (1,200 initial episodes each, (6, 3) N m): INITIAL_SUCCESS.
+  The earlier means, with 5 peaks allowed unless said: the 1-link means balanced
+  0.17 % (best -35.0); the kick and slow peaks with the elbow at 0 on average 0.5 %, with
+  the elbow against the shoulder 0.8-1.7 % (two seeds of the episodes; best -16.5), with
+  ``max_peaks`` 2 0.6 %; m1/m3 of the whole half period (d = 1.2 s, o_1 = 1.5, m2/m4
+  o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse, README). At (10, 5) N m (the
+  earlier default): 16.5 % against 7.7 % with the 1-link means (600 episodes, best -11.7
+  against -14.0, optimum -9.26).
   m5: the rounded LQR gain of the linearised
   upright pendulum (Q = diag(1, 0.1), R = 0.025: k = (12.9, 3.5)), mean (13, 3.5) with
   std (3, 1). 2-link m5: rounded LQR gains of the linearised double pendulum
@@ -139,8 +149,8 @@ ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
 #: [-] peaks allowed after m0 (module docstring, "Ordering"): swingup2's optimum reverses
-#: the shoulder torque at most once, swingup1's twice
-MAX_PEAKS = {1: 5, 2: 2}
+#: the shoulder torque once, swingup1's twice
+MAX_PEAKS = {1: 5, 2: 1}
 BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
 #: ``*_random`` (module docstring, "Random starts"): half-widths of the start box per joint
 START_ANGLE_SPREAD = {1: 0.3, 2: 0.2}  #: [rad] around hanging
@@ -163,10 +173,10 @@ LQR_2_K2 = ((15.0, 4.0), (4.0, 3.5))
 INITIAL_1 = {'m0_a': np.array([0.9]), 'm0_o': 0.9, 'm0_d': 0.45,
              'rise_a': np.array([0.8]), 'rise_o': 0.5, 'rise_d': 0.4}
 #: 2-link: from the slow mode of the hanging double pendulum (period 2.34 s): m0 pushes
-#: for about a quarter of it, the next peak for about half of it, the elbow against the
-#: shoulder.
-INITIAL_2 = {'m0_a': np.array([0.95, -0.5]), 'm0_o': np.array([0.7, 0.3]), 'm0_d': 0.1,
-             'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([1.0, 0.5]), 'rise_d': 0.8}
+#: for about a fifth of it, the next peak for about half of it, both at nearly full torque
+#: from the start (bang-bang, as the optimum), the elbow against the shoulder.
+INITIAL_2 = {'m0_a': np.array([0.95, -0.5]), 'm0_o': np.array([2.0, 1.0]), 'm0_d': 0.5,
+             'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([3.0, 0.5]), 'rise_d': 0.8}
 
 
 def random_parameters(num_joints: int) -> list[TaskParameter]:
