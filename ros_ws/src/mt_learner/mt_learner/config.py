@@ -205,7 +205,7 @@ class LearnerConfig:
             gives its value, and V(s') is the mean of the two ways. A single estimate's max
             picks whichever template it happens to overestimate (swingup1: the greedy plan
             switched to a longer pumping plan for one update now and then); on by swingup1's
-            task file (README).
+            and swingup2's task files (README).
         learn_from_greedy: True (default): the greedy episodes of each batch are data like the
             exploration episodes. False: they only evaluate the policy. Where every episode
             starts in the same state this changes little; with a distribution of starts

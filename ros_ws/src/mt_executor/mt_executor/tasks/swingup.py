@@ -105,13 +105,14 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   1.6 s), and its bang-bang form: with c2 = 0.025 the optimal torques sit at the limits
   until the balancer takes over. Table 1's forms and bounds are unchanged; only where the
   exploration starts moves. Why these means and not the earlier ones (m0 a kick of 0.1 s,
-  o_1 = 0.7 s; peaks rising over a third of d, o_1 = 1.0): from the kick, the learner found
+  o_1 = 0.7 s; peaks rising over all of d, o_1 = 1.0): from the kick, the learner found
   the mirror image of the optimum's plan (a negative peak first, then a positive one), with
   peaks that rise slowly and stop short of the limit, at 0.70-0.80 of the optimum on every
   seed, and Eq. 8's weighted means move towards a parameter bound only slowly. From these
   means, with ``max_peaks`` 1 and the double estimator (swingup2's task file), the learned
   plans keep the optimum's shape (README, "A learner that keeps its policy"). Measured with
-  `scripts/initial_success.py` (1,200 initial episodes each, (6, 3) N m): INITIAL_SUCCESS.
+  `scripts/initial_success.py` (1,200 initial episodes each, (6, 3) N m): 0.67 % balance
+  (8 episodes; best -13.85, as m0 m3 m4 m5), with ``max_peaks`` 1.
   The earlier means, with 5 peaks allowed unless said: the 1-link means balanced
   0.17 % (best -35.0); the kick and slow peaks with the elbow at 0 on average 0.5 %, with
   the elbow against the shoulder 0.8-1.7 % (two seeds of the episodes; best -16.5), with
