@@ -24,7 +24,7 @@
     eval_horizon: 20.0             # [s] H: returns are the discounted reward of an episode's first H seconds (templates and flat alike)
     divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
     balance_duration: 20.0         # [s] how long the balancer m5 runs before the episode ends
-    max_peaks: 2                   # [-] torque peaks allowed after m0; then only m5 (swingup1: 5; see mt_executor/tasks/swingup.py); 2 and no double estimator as before swingup2 moved to 1 with its bang-bang initial means (shared with this task): not re-tuned for random starts
+    max_peaks: 2                   # [-] torque peaks allowed after m0; then only m5 (swingup1: 5; see mt_executor/tasks/swingup.py); 2 and no double estimator: not re-tuned since swingup2, whose initial means this task shares, moved to 1
     angle_features: sincos         # random starts: sin/cos keep starts either side of the bottom close (wrap would put them 2 pi apart); how joint angles enter the learner's state: wrap (to [-pi, pi)) or sincos (sine and cosine, continuous at the bottom)
 
 mt_sim:

@@ -96,9 +96,10 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   about half the slow period, as the 1-link peaks last half the 1-link period: m1/m3
   a_1 = 0.95 U_1, o_1 = 3 (bang-bang: the rise reaches tanh(3) = 99.5 % of a_1 after a
   third of d, where o_1 = 1 takes all of d), d = 0.8 s, then m2/m4 (o = d = 0.3 s): 1.1 s
-  of torque against the half period 1.17 s. m0 is the first push: a_1 = 0.95 U_1, o_1 = 2.0 s, d = 0.5 s (m0 runs d
-  seconds; 0.95 U_1 tanh((2 - t) / 1) stays above 0.86 U_1), about a fifth of the slow
-  period, after which the negative peak goes with the swing it started. The elbow pushes
+  of torque against the half period 1.17 s. m0 is the first push: a_1 = 0.95 U_1,
+  o_1 = 2.0 s, d = 0.5 s (m0 runs d seconds; 0.95 U_1 tanh((2 - t) / 1) stays above
+  0.86 U_1), about a fifth of the slow period, after which the negative peak goes with the
+  swing it started. The elbow pushes
   against the shoulder in every template (a_2 = -0.5 U_2, o_2 = 1.0 s in m0 and 0.5 in
   m1/m3; the sign of m1/m3 applies to both channels). This is the shape of the optimum of
   `scripts/optimal_reference.py` at (6, 3) N m (+6/-3 N m for 0.5 s, then -6/+3 for
