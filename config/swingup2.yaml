@@ -37,7 +37,7 @@ mt_sim:
 
 mt_executor:
   ros__parameters:
-    max_batches: 80              # [-] learning iterations: batches of L exploration + 1 greedy episode (80, not 50: runs still improve at 50; README)
+    max_batches: 70              # [-] learning iterations: batches of L exploration + 1 greedy episode (70, not 50: runs still improve at 50; README)
 
 mt_learner:
   ros__parameters:
