@@ -101,6 +101,10 @@ SETTINGS = {
     'double_estimator': Setting('the max of Eq. 4 by a double estimator: V from each half of '
                                 'a template\'s rows, one half picks the next template, the '
                                 'other gives its value'),
+    'mc_lambda': Setting('weight of the episode\'s own continuation in every FQI target (a '
+                         'lambda-return; 0: Eq. 4, the paper)', 0, 1),
+    'mc_optimistic': Setting('with mc_lambda: the continuation counts only where it beats '
+                             'the estimate V(s\')'),
     'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
                                  'only evaluate the policy)'),
 }
@@ -206,6 +210,12 @@ class LearnerConfig:
             picks whichever template it happens to overestimate (swingup1: the greedy plan
             switched to a longer pumping plan for one update now and then); on by swingup1's
             and swingup2's task files (README).
+        mc_lambda: 0 (default): the FQI targets of Eq. 4. Above 0 (not in the paper): a
+            lambda-return over the decisions that followed in the same episode, so that one
+            good episode credits its first decisions at once (:mod:`mt_learner.fqi`).
+        mc_optimistic: with ``mc_lambda``, the continuation is max(V(s'), the episode's own
+            return from s'), a lower bound of the optimum for deterministic dynamics, instead
+            of the episode's return alone (Peng's Q(lambda)).
         learn_from_greedy: True (default): the greedy episodes of each batch are data like the
             exploration episodes. False: they only evaluate the policy. Where every episode
             starts in the same state this changes little; with a distribution of starts
@@ -249,6 +259,8 @@ class LearnerConfig:
     u_trust: float = 0.0
     warm_start: bool = True
     double_estimator: bool = False
+    mc_lambda: float = 0.0
+    mc_optimistic: bool = False
     learn_from_greedy: bool = True
     tree_target: str = 'value'
 

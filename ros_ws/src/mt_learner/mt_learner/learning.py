@@ -50,8 +50,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .config import LearnerConfig
-from .data import TemplateData, TemplateSpec, validate_datasets
-from .fqi import NextStateQueries, fitted_q_iteration, smdp_targets
+from .data import TemplateData, TemplateSpec, keep_recent, validate_datasets
+from .fqi import NextStateQueries, episode_targets, fitted_q_iteration
 from .kernels.tree import TreeKernel
 from .lawer import TemplateLAWER
 from .policy import Policy, TemplateModel
@@ -105,9 +105,8 @@ def _warm_start(previous, datasets, scales, config, map_fn=map):
            for q in range(len(datasets))]
     vnext = NextStateQueries(datasets).max_over_templates(fns, previous.value_unexplored,
                                                            map_fn)
-    initial = [smdp_targets(d.rewards, d.durations, d.terminal, v, config.beta)
-               for d, v in zip(datasets, vnext)]
-    return warm, initial
+    return warm, episode_targets(datasets, vnext, config.beta, config.mc_lambda,
+                                 config.mc_optimistic)
 
 
 def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: LearnerConfig,
@@ -134,7 +133,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f'seed must be a non-negative int, got {seed!r}')
     specs = list(specs)
-    datasets = [d.tail(config.max_samples) for d in validate_datasets(datasets, specs)]
+    datasets = keep_recent(validate_datasets(datasets, specs), config.max_samples)
     n_t = len(specs)
     if config.gauss_bandwidth is not None and len(config.gauss_bandwidth) != n_t:
         raise ValueError(f'gauss_bandwidth has {len(config.gauss_bandwidth)} entries for '
@@ -156,7 +155,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
             warm, initial = _warm_start(previous, datasets, scales, config, map_fn)
         models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
                                              config.fqi_iterations, initial, warm, progress,
-                                             map_fn)
+                                             map_fn, config.mc_lambda, config.mc_optimistic)
         list(map_fn(lambda m: m.fit_exploration(), [m for m in models if m is not None]))
     entries = []
     for p, (d, spec, model) in enumerate(zip(datasets, specs, models)):
