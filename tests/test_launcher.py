@@ -68,7 +68,33 @@ def refused(argv, cwd=ROOT):
     return result.returncode, result.stderr.strip().splitlines()[-1]
 
 
-def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_path):
+def refused_in_process(argv, capsys, monkeypatch):
+    """As `refused`, without a process start per case: the launcher's own main, with the
+    graph of nodes replaced by a failure (a refusal must come before it) and no DDS listen
+    for a running graph (its refusal has its own test)."""
+    def no_graph(*args, **kwargs):
+        raise AssertionError(f'{argv}: nodes would start')
+    monkeypatch.setattr(run_graph, 'Graph', no_graph)
+    monkeypatch.setattr(run_graph, 'nodes_already_running', lambda *args, **kwargs: [])
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(1 + (os.getpid() + 29) % 100))
+    capsys.readouterr()
+    try:
+        code = run_graph.refusing_main('run_graph.py', run_graph.run,
+                                       lambda: run_graph.parse_args(argv))
+    except SystemExit as stop:   # argparse's own refusals
+        code = stop.code
+    return code, capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_a_refusal_is_one_line_and_exit_status_2_from_the_command_line():
+    for argv, text in [(['swingup1', '--seed', '-1'], '--seed must be in 0'),
+                       (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam')]:
+        code, line = refused(argv)
+        assert code == 2 and line.startswith('run_graph.py: error:') and text in line, line
+
+
+def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(
+        tmp_path, capsys, monkeypatch):
     bad_npz = tmp_path / 'bad.npz'
     bad_npz.write_bytes(b'not a policy')
     old = tmp_path / 'old'
@@ -94,19 +120,20 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
              (['swingup1', '--set', 'policy_lag=-1'], 'policy_lag must be an integer >= 0'),
              (['swingup1', '--namespace', '2a'], '--namespace must be a ROS name')]
     for argv, text in cases:
-        code, line = refused(argv)
+        code, line = refused_in_process(argv, capsys, monkeypatch)
         assert code == 2, (argv, code, line)
         assert text in line, (argv, line)
 
 
-def test_the_robot_is_set_from_the_command_line_and_listed_when_a_name_is_unknown(tmp_path):
+def test_the_robot_is_set_from_the_command_line_and_listed_when_a_name_is_unknown(
+        tmp_path, capsys, monkeypatch):
     params = run_graph.build_parameters(
         run_graph.parse_args(['swingup2', '--set', 'link_mass=[1.5,1]', '--set', 'link_com=0.3']),
         tmp_path)
     sim = params['mt_sim']['ros__parameters']
     assert sim['link_mass'] == [1.5, 1.0] and sim['link_com'] == [0.3, 0.3]
     assert 'link_inertia' not in sim, 'left to the simulator: the rods of the given masses'
-    code, line = refused(['swingup1', '--set', 'mass=2'])
+    code, line = refused_in_process(['swingup1', '--set', 'mass=2'], capsys, monkeypatch)
     assert code == 2 and all(name in line for name in ('link_mass', 'link_inertia', 'link_com'))
 
 
