@@ -138,7 +138,8 @@ def run(params: dict, run_dir, progress=None) -> dict:
             held = {v: p for v, p in held.items() if v >= acting}
             _store(store, rollout)
             t1 = time.monotonic()
-            datasets = build_datasets(store, specs, config.learn_from_greedy)
+            datasets = build_datasets(store, specs, config.learn_from_greedy,
+                                      successors=config.mc_lambda > 0)
             learned = learn(datasets, specs, config, seed=seed + k, previous=learned)
             t2 = time.monotonic()
             version = k + 1

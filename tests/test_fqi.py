@@ -261,3 +261,6 @@ def test_one_update_credits_a_whole_episode_with_mc_lambda_1():
     want = episode_targets(data, [np.zeros(3), np.zeros(2)], BETA, mc_lambda=1.0)
     np.testing.assert_allclose(mc.support(1)['q'], want[1])
     np.testing.assert_allclose(plain.support(1)['q'], data[1].rewards)
+    data[0].successor = None
+    with pytest.raises(ValueError, match='successor links'):
+        learn(data, specs, base.replace(mc_lambda=1.0), seed=0)

@@ -26,11 +26,11 @@ TIMEOUT = 60.0  #: [s] cap of every wait
 TASK = dict(task='swingup1', episodes=2, balance_duration=0.5)
 
 
-def learner(context, run_dir):
+def learner(context, run_dir, settings=()):
     return LearnerNode(context=context, parameter_overrides=[
         Parameter('task', value=TASK['task']), Parameter('episodes', value=TASK['episodes']),
         Parameter('balance_duration', value=TASK['balance_duration']),
-        Parameter('run_dir', value=str(run_dir))])
+        Parameter('run_dir', value=str(run_dir)), *settings])
 
 
 class Watcher:
@@ -54,7 +54,7 @@ def spin_until(executor, predicate, timeout=TIMEOUT):
     return predicate()
 
 
-def graph(context, run_dir, max_batches):
+def graph(context, run_dir, max_batches, settings=()):
     """Simulator, executor, learner and a watcher on one single-threaded executor."""
     task = make_task(TASK['task'], episodes=TASK['episodes'],
                      balance_duration=TASK['balance_duration'])
@@ -65,7 +65,7 @@ def graph(context, run_dir, max_batches):
         Parameter(k, value=v) for k, v in {**TASK, 'max_batches': max_batches,
                                            'wait_for_policy': True,
                                            'rollout_dir': str(run_dir)}.items()])
-    node = learner(context, run_dir)
+    node = learner(context, run_dir, settings)
     watcher = Watcher(context)
     executor = SingleThreadedExecutor(context=context)
     for n in (sim, executor_node, node, watcher.node):
@@ -93,6 +93,27 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
         versions = {r['policy_version'] for r in node.store.transitions.values()
                     if r['batch_id'] == 1}
         assert versions == {1}, 'batch 1 ran with the policy learned from batch 0'
+    finally:
+        executor.shutdown()
+        for n in (sim, executor_node, node, watcher.node):
+            n.destroy_node()
+
+
+def test_episode_returns_in_the_targets_reach_the_node_s_learner(context, tmp_path):
+    """mc_lambda needs the rows' successor links: the node builds them and its policy's Q
+    differs from Eq. 4's on the same data."""
+    from mt_learner import learn
+    from mt_learner.run_store import build_datasets
+    executor, (sim, executor_node, node, watcher) = graph(
+        context, tmp_path, max_batches=1, settings=[Parameter('mc_lambda', value=1.0)])
+    try:
+        assert spin_until(executor, lambda: len(watcher.policies) >= 1), 'no policy'
+        assert node.config.mc_lambda == 1.0
+        data = build_datasets(node.store, node.specs, successors=True)
+        plain = learn(data, node.specs, node.config.replace(mc_lambda=0.0), seed=node.seed)
+        live = [p for p, d in enumerate(data) if len(d)]
+        assert any(not np.allclose(node.policy.support(p)['q'], plain.support(p)['q'])
+                   for p in live)
     finally:
         executor.shutdown()
         for n in (sim, executor_node, node, watcher.node):

@@ -86,7 +86,8 @@ def test_every_row_is_linked_to_the_next_decision_of_its_episode(tmp_path):
                                         next_states=[0.1, 0.2, 0.3, 0.4], **extra))
     spec = TemplateSpec('m', 2, np.zeros(1), np.ones(1), np.full(1, 0.5), np.full(1, 0.1),
                         np.ones(2))
-    data = validate_datasets(build_datasets(store, [spec, spec]), [spec, spec])
+    assert build_datasets(store, [spec, spec])[0].successor is None, 'only when asked'
+    data = validate_datasets(build_datasets(store, [spec, spec], successors=True), [spec, spec])
     # rows in (episode, decision) order: m0 = [e0k0, e0k2, e1k1], m1 = [e0k1, e1k0]
     assert data[0].successor.tolist() == [[1, 0], [-1, -1], [-1, -1]]
     assert data[1].successor.tolist() == [[0, 1], [0, 2]]

@@ -239,8 +239,8 @@ class LearnerNode(Node):
                                       'never was; learning from what is there')
         started = time.monotonic()
         try:
-            datasets = build_datasets(self.store, self.specs,
-                                      self.config.learn_from_greedy)
+            datasets = build_datasets(self.store, self.specs, self.config.learn_from_greedy,
+                                      successors=self.config.mc_lambda > 0)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
                                 previous=self.policy)
         except ValueError as error:  # bad data must not kill the node; the data stay logged

@@ -134,6 +134,10 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
         raise ValueError(f'seed must be a non-negative int, got {seed!r}')
     specs = list(specs)
     datasets = keep_recent(validate_datasets(datasets, specs), config.max_samples)
+    if config.mc_lambda > 0 and any(d.successor is None for d in datasets if len(d)):
+        raise ValueError('mc_lambda > 0 needs the successor links of every data set (the next '
+                         'decision of each row\'s episode): build them with '
+                         'build_datasets(..., successors=True), or set mc_lambda=0')
     n_t = len(specs)
     if config.gauss_bandwidth is not None and len(config.gauss_bandwidth) != n_t:
         raise ValueError(f'gauss_bandwidth has {len(config.gauss_bandwidth)} entries for '

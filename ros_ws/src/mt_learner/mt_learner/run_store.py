@@ -208,21 +208,23 @@ class RunStore:
             f.close()
 
 
-def build_datasets(store: RunStore, specs, greedy: bool = True) -> list:
+def build_datasets(store: RunStore, specs, greedy: bool = True,
+                   successors: bool = False) -> list:
     """One `TemplateData` per template from the logged transitions (``greedy`` False: without
     those of greedy episodes, `LearnerConfig.learn_from_greedy`).
 
     ``specs`` are the task's `TemplateSpec` (from the executor's /mt/templates): a record's
     ``next_states`` holds its end state in each ``next_allowed`` template's state space, in
     that order, so ``spec.state_dim`` splits it and the learner needs nothing of the task.
-    Every row is linked to the next decision of its episode (``TemplateData.successor``).
+    ``successors``: link every row to the next decision of its episode
+    (``TemplateData.successor``; only ``LearnerConfig.mc_lambda`` > 0 needs them).
     """
     from mt_learner.data import TemplateData
 
     datasets = []
     by_template = store.records_by_template(greedy)
     place = {(r['episode_id'], r['decision_index']): (p, i)
-             for p, rows in by_template.items() for i, r in enumerate(rows)}
+             for p, rows in by_template.items() for i, r in enumerate(rows)} if successors else {}
     for p, spec in enumerate(specs):
         rows = by_template.get(p, [])
         if not rows:
@@ -240,9 +242,11 @@ def build_datasets(store: RunStore, specs, greedy: bool = True) -> list:
             [r[name] for r in rows], dtype=float).reshape(len(rows), width)
         terminal = np.array([r['terminal'] for r in rows], dtype=bool)
         allowed[terminal] = False
-        successor = np.array([place.get((r['episode_id'], r['decision_index'] + 1), (-1, -1))
-                              for r in rows], dtype=np.int64)
-        successor[terminal] = -1
+        successor = None
+        if successors:
+            successor = np.array([place.get((r['episode_id'], r['decision_index'] + 1),
+                                            (-1, -1)) for r in rows], dtype=np.int64)
+            successor[terminal] = -1
         datasets.append(TemplateData(
             column('state', spec.state_dim), column('params', spec.param_dim),
             column('reward', 1)[:, 0], column('duration', 1)[:, 0], terminal, allowed,
