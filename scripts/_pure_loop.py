@@ -139,7 +139,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
             _store(store, rollout)
             t1 = time.monotonic()
             datasets = build_datasets(store, specs, config.learn_from_greedy,
-                                      successors=config.mc_lambda > 0)
+                                      successors=config.needs_successors)
             learned = learn(datasets, specs, config, seed=seed + k, previous=learned)
             t2 = time.monotonic()
             version = k + 1

@@ -91,6 +91,7 @@ def test_every_row_is_linked_to_the_next_decision_of_its_episode(tmp_path):
     # rows in (episode, decision) order: m0 = [e0k0, e0k2, e1k1], m1 = [e0k1, e1k0]
     assert data[0].successor.tolist() == [[1, 0], [-1, -1], [-1, -1]]
     assert data[1].successor.tolist() == [[0, 1], [0, 2]]
+    store.close()
 
 
 def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path):

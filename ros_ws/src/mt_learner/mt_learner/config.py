@@ -305,6 +305,12 @@ class LearnerConfig:
         base.update(overrides)
         return cls(**base)
 
+    @property
+    def needs_successors(self) -> bool:
+        """Whether the data must link each row to its episode's next decision
+        (``build_datasets(..., successors=True)``): only the episode returns need them."""
+        return self.mc_lambda > 0
+
     def replace(self, **changes) -> 'LearnerConfig':
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)

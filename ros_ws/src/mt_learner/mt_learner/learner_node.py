@@ -240,7 +240,7 @@ class LearnerNode(Node):
         started = time.monotonic()
         try:
             datasets = build_datasets(self.store, self.specs, self.config.learn_from_greedy,
-                                      successors=self.config.mc_lambda > 0)
+                                      successors=self.config.needs_successors)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
                                 previous=self.policy)
         except ValueError as error:  # bad data must not kill the node; the data stay logged

@@ -134,7 +134,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
         raise ValueError(f'seed must be a non-negative int, got {seed!r}')
     specs = list(specs)
     datasets = keep_recent(validate_datasets(datasets, specs), config.max_samples)
-    if config.mc_lambda > 0 and any(d.successor is None for d in datasets if len(d)):
+    if config.needs_successors and any(d.successor is None for d in datasets if len(d)):
         raise ValueError('mc_lambda > 0 needs the successor links of every data set (the next '
                          'decision of each row\'s episode): build them with '
                          'build_datasets(..., successors=True), or set mc_lambda=0')

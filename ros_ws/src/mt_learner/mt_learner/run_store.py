@@ -223,8 +223,10 @@ def build_datasets(store: RunStore, specs, greedy: bool = True,
 
     datasets = []
     by_template = store.records_by_template(greedy)
-    place = {(r['episode_id'], r['decision_index']): (p, i)
-             for p, rows in by_template.items() for i, r in enumerate(rows)} if successors else {}
+    place = {}  # (episode, decision) -> (template, row), for the successor links
+    if successors:
+        place = {(r['episode_id'], r['decision_index']): (p, i)
+                 for p, rows in by_template.items() for i, r in enumerate(rows)}
     for p, spec in enumerate(specs):
         rows = by_template.get(p, [])
         if not rows:
@@ -242,11 +244,10 @@ def build_datasets(store: RunStore, specs, greedy: bool = True,
             [r[name] for r in rows], dtype=float).reshape(len(rows), width)
         terminal = np.array([r['terminal'] for r in rows], dtype=bool)
         allowed[terminal] = False
-        successor = None
+        successor = None   # terminal rows: validate_datasets cuts their links
         if successors:
             successor = np.array([place.get((r['episode_id'], r['decision_index'] + 1),
                                             (-1, -1)) for r in rows], dtype=np.int64)
-            successor[terminal] = -1
         datasets.append(TemplateData(
             column('state', spec.state_dim), column('params', spec.param_dim),
             column('reward', 1)[:, 0], column('duration', 1)[:, 0], terminal, allowed,
