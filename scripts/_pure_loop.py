@@ -140,7 +140,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
             t1 = time.monotonic()
             datasets = build_datasets(store, specs, config.learn_from_greedy,
                                       successors=config.needs_successors)
-            learned = learn(datasets, specs, config, seed=seed + k, previous=learned)
+            learned = learn(datasets, specs, config, seed=seed + k, previous=learned, update=k)
             t2 = time.monotonic()
             version = k + 1
             greedy, mean = store.batch_returns(k)

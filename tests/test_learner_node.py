@@ -19,6 +19,7 @@ from mt_executor.executor_node import ExecutorNode
 from mt_executor.tasks import make_task
 from mt_learner import spec_msg
 from mt_learner.learner_node import LearnerNode
+from mt_learner.policy import Policy
 from mt_sim.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
 from mt_sim.sim_node import SimNode
 
@@ -74,7 +75,10 @@ def graph(context, run_dir, max_batches, settings=()):
 
 
 def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, tmp_path):
-    executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=2)
+    schedule = [Parameter('eta_exp', value=8.0), Parameter('eta_exp_final', value=2.0),
+                Parameter('eta_exp_updates', value=2)]
+    executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=2,
+                                                          settings=schedule)
     try:
         assert spin_until(executor, lambda: len(watcher.policies) >= 2), \
             f'policies seen: {[p.version for p in watcher.policies]}'
@@ -88,6 +92,9 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
             rows = list(csv.DictReader(f))
         assert [r['iteration'] for r in rows] == ['1', '2']
         assert (tmp_path / 'policy' / 'policy_0002.npz').exists()
+        used = [Policy.load(tmp_path / 'policy' / f'policy_000{v}.npz').info['config']['eta_exp']
+                for v in (1, 2)]
+        assert used == [8.0, 2.0], 'the update of batch k is update k of the eta_exp schedule'
         logged = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
         assert len(logged) == len(node.store.transitions) > 0
         versions = {r['policy_version'] for r in node.store.transitions.values()

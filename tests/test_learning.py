@@ -57,6 +57,26 @@ def test_tree_bandit_improves_in_closed_loop():
     assert errors[-1][1] < 0.5 * errors[0][1] and errors[-1][1] < 0.05, errors
 
 
+def test_update_index_applies_the_exploration_schedule():
+    """learn(update=k) learns with the k-th eta_exp of the schedule: at its end exactly as a
+    constant eta_exp_final would, at its start as the constant eta_exp."""
+    rng = np.random.default_rng(3)
+    s, a = rng.uniform(-1, 1, (300, 1)), rng.uniform(-1, 1, (300, 1))
+    base = LearnerConfig(n_trees=20, fqi_iterations=1, n_opt=50, eta_exp=12.0)
+    scheduled = base.replace(eta_exp_final=2.0, eta_exp_updates=3)
+    data = [bandit_data(s, a)]
+
+    def u_exp(config, update=0):
+        policy = learn(data, [SPEC], config, seed=0, update=update)
+        return policy.support(0)['u_exp'], policy.info['config']['eta_exp']
+
+    start, end = u_exp(scheduled, 0), u_exp(scheduled, 2)
+    assert start[1] == 12.0 and end[1] == 2.0
+    np.testing.assert_array_equal(start[0], u_exp(base)[0])
+    np.testing.assert_array_equal(end[0], u_exp(base.replace(eta_exp=2.0))[0])
+    assert end[0].sum() < start[0].sum(), 'a smaller eta_exp keeps fewer rows for Sigma'
+
+
 def test_same_seed_identical_policy_other_seed_other_trees():
     rng = np.random.default_rng(2)
     s, a = rng.uniform(-1, 1, (300, 1)), rng.uniform(-1, 1, (300, 1))

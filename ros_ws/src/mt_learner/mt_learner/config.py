@@ -68,6 +68,11 @@ SETTINGS = {
     'eta': Setting('target summed activation of Eq. 8 for u (paper: 1)', 0, 1e6, above=True),
     'eta_exp': Setting('target summed activation for u_exp, the weights of the exploration '
                        'covariance (paper: 20; 25 for the 2-link tasks)', 0, 1e6, above=True),
+    'eta_exp_final': Setting('0: eta_exp in every update; above 0: eta_exp moves geometrically '
+                             'from eta_exp (first update) to this (update eta_exp_updates) and '
+                             'stays there', 0, 1e6),
+    'eta_exp_updates': Setting('the update (counted from 1) that reaches eta_exp_final', 1,
+                               10**6),
     'n_opt': Setting('projected gradient steps on Eq. 8 per FQI iteration', 0, 10**6),
     'm_opt': Setting('V is re-estimated (and the trees refitted) every m_opt steps', 1, 10**6),
     'n_opt_exp': Setting('gradient steps for u_exp per update', 0, 10**6),
@@ -157,6 +162,11 @@ class LearnerConfig:
             is the spread of all neighbouring parameters, which narrows as the data
             concentrate around the learned means. A smaller eta_exp (between eta and
             ~n_min/2) makes the covariance use only the better neighbours.
+        eta_exp_final, eta_exp_updates: an exploration schedule (not in the paper; 0, the
+            default: none). Update k (0 = the run's first) uses eta_exp *
+            (eta_exp_final / eta_exp) ** min(k / (eta_exp_updates - 1), 1): broad exploration
+            while the plan is still open, then exploration that stays near the learned
+            means. See :meth:`at_update`.
         n_opt: projected gradient steps on Eq. 8 per FQI iteration (paper total: 1000).
         m_opt: V(s_i) is re-estimated (and the tree kernel refitted to it) every m_opt steps,
             counted over the whole update (paper: 100; here 150, see above).
@@ -234,6 +244,8 @@ class LearnerConfig:
     lam: float = 0.025
     eta: float = 1.0
     eta_exp: float = 20.0
+    eta_exp_final: float = 0.0
+    eta_exp_updates: int = 50
     n_opt: int = 100
     m_opt: int = 150
     n_opt_exp: int = 100
@@ -323,6 +335,17 @@ class LearnerConfig:
             out[f.name] = [list(x) if x is not None else None for x in v] \
                 if f.name == 'gauss_bandwidth' and v is not None else v
         return out
+
+    def at_update(self, update: int) -> 'LearnerConfig':
+        """The settings of the run's update ``update`` (0 = the first): ``eta_exp`` on its
+        schedule (``eta_exp_final``), the rest unchanged."""
+        if isinstance(update, bool) or not isinstance(update, (int, np.integer)) or update < 0:
+            raise ValueError(f'update must be a non-negative int, got {update!r}')
+        if self.eta_exp_final == 0:
+            return self
+        progress = min(update / max(self.eta_exp_updates - 1, 1), 1.0)
+        eta_exp = self.eta_exp * (self.eta_exp_final / self.eta_exp) ** progress
+        return self.replace(eta_exp=float(eta_exp))
 
     def for_template(self, p: int) -> 'LearnerConfig':
         """The settings template ``p`` is learned with (its ``template_n_min`` entry)."""

@@ -242,7 +242,7 @@ class LearnerNode(Node):
             datasets = build_datasets(self.store, self.specs, self.config.learn_from_greedy,
                                       successors=self.config.needs_successors)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
-                                previous=self.policy)
+                                previous=self.policy, update=batch_id)
         except ValueError as error:  # bad data must not kill the node; the data stay logged
             self.get_logger().error(f'update for batch {batch_id} failed: {error}; keeping '
                                     f'policy version {self.version}')

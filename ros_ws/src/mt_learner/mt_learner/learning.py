@@ -110,7 +110,8 @@ def _warm_start(previous, datasets, scales, config, map_fn=map):
 
 
 def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: LearnerConfig,
-          seed: int, previous: Policy | None = None, progress=None) -> Policy:
+          seed: int, previous: Policy | None = None, progress=None,
+          update: int = 0) -> Policy:
     """One learner update.
 
     Args:
@@ -122,6 +123,8 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
             ``config.warm_start`` is False).
         progress: optional callable, called with a dict (``stage``, ``iteration``,
             ``iterations``, ``elapsed_s``) after every FQI iteration and at the end.
+        update: which update of the run this is (0 = the first), for the schedules of
+            ``config`` (:meth:`LearnerConfig.at_update`).
 
     Returns:
         The new policy; ``policy.info`` records sizes and work done,
@@ -130,6 +133,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     t0 = time.perf_counter()
     if not isinstance(config, LearnerConfig):
         raise ValueError(f'config must be a LearnerConfig, got {type(config).__name__}')
+    config = config.at_update(update)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f'seed must be a non-negative int, got {seed!r}')
     specs = list(specs)
