@@ -2,7 +2,7 @@
 
 What each node does per batch, called directly: the simulator's `mt_sim.batch.BatchSim`, the
 executor's `mt_executor.schedule.BatchSchedule` and `mt_executor.rollout.BatchRollout`, the
-learner's `RunStore` + `build_datasets` + `mt_learner.learn` (seed + k, warm-started from the
+learner's `RunStore` + `datasets_for` + `mt_learner.learn` (seed + k, warm-started from the
 previous policy), and the executor's final evaluation (`mt_executor.evaluation`). The
 executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
 and a parameter file this gives the same transitions, learning curve and final rollout as
@@ -33,7 +33,7 @@ from mt_learner.curve import append_row, start_curve
 from mt_learner.learning import learn
 from mt_learner.policy import Policy
 from mt_learner.policy_folder import PolicyFolder
-from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
+from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, datasets_for,
                                   message_to_record)
 from mt_sim.batch import BatchSim
 from mt_sim.robots import robot_from_parameters
@@ -138,8 +138,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
             held = {v: p for v, p in held.items() if v >= acting}
             _store(store, rollout)
             t1 = time.monotonic()
-            datasets = build_datasets(store, specs, config.learn_from_greedy,
-                                      successors=config.needs_successors)
+            datasets = datasets_for(store, specs, config)
             learned = learn(datasets, specs, config, seed=seed + k, previous=learned, update=k)
             t2 = time.monotonic()
             version = k + 1

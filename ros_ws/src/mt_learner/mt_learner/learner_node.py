@@ -37,7 +37,7 @@ from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_para
 from mt_learner.learning import learn
 from mt_learner.policy import Policy, read_policy_file
 from mt_learner.policy_folder import PolicyFolder
-from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, build_datasets,
+from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, datasets_for,
                                   message_to_record)
 
 
@@ -239,8 +239,7 @@ class LearnerNode(Node):
                                       'never was; learning from what is there')
         started = time.monotonic()
         try:
-            datasets = build_datasets(self.store, self.specs, self.config.learn_from_greedy,
-                                      successors=self.config.needs_successors)
+            datasets = datasets_for(self.store, self.specs, self.config)
             self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
                                 previous=self.policy, update=batch_id)
         except ValueError as error:  # bad data must not kill the node; the data stay logged

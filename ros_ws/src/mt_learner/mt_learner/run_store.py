@@ -253,3 +253,10 @@ def build_datasets(store: RunStore, specs, greedy: bool = True,
             column('reward', 1)[:, 0], column('duration', 1)[:, 0], terminal, allowed,
             {k: v for k, v in next_states.items() if allowed[:, k].any()}, successor))
     return datasets
+
+
+def datasets_for(store: RunStore, specs, config) -> list:
+    """The data sets a `LearnerConfig` learns from: `build_datasets` with its
+    ``learn_from_greedy`` and the successor links where it needs them."""
+    return build_datasets(store, specs, config.learn_from_greedy,
+                          successors=config.needs_successors)
