@@ -119,6 +119,23 @@ def test_warm_start_continues_fitted_q_iteration_across_updates():
     assert second.info['warm_start'] and not third.info['warm_start']
 
 
+def test_cold_start_iterates_until_the_chain_end_reaches_the_first_template():
+    """One iteration from V = 0 leaves m0's value at its own reward (-1); the cold start's
+    extra iteration adds m1's value, and a warm-started update keeps fqi_iterations."""
+    data, specs = _chain()
+    config = LearnerConfig(kernel='gauss', fqi_iterations=1, n_opt=300)
+    x = np.array([[0.5]])
+    short = learn(data, specs, config, seed=0)
+    cold = learn(data, specs, config.replace(cold_fqi_iterations=2), seed=0)
+    v1 = cold.values(1, x)[0]
+    assert v1 == pytest.approx(1.0, abs=0.05)
+    assert short.values(0, x)[0] == pytest.approx(-1.0, abs=1e-6)
+    assert cold.values(0, x)[0] == pytest.approx(-1 + np.exp(-0.4) * v1, abs=0.05)
+    assert (short.info['fqi_iterations'], cold.info['fqi_iterations']) == (1, 2)
+    warm = learn(data, specs, config.replace(cold_fqi_iterations=2), seed=0, previous=cold)
+    assert warm.info['fqi_iterations'] == 1
+
+
 def test_templates_on_threads_give_the_same_policy():
     data, specs = _chain(300)
     config = LearnerConfig(n_trees=10, fqi_iterations=2, n_opt=40, m_opt=30, n_opt_exp=20)

@@ -77,6 +77,9 @@ SETTINGS = {
     'm_opt': Setting('V is re-estimated (and the trees refitted) every m_opt steps', 1, 10**6),
     'n_opt_exp': Setting('gradient steps for u_exp per update', 0, 10**6),
     'fqi_iterations': Setting('SMDP fitted Q-iterations (Eq. 4) per update', 1, 10**4),
+    'cold_fqi_iterations': Setting('FQI iterations of an update without a warm start (the run\'s '
+                                   'first), at least fqi_iterations (0: fqi_iterations)', 0,
+                                   10**4),
     'n_trees': Setting('M: Extra-Trees of the tree kernel', 1, 10**4),
     'k_splits': Setting('K: candidate splits per tree node', 1, 10**4),
     'n_min': Setting('n_min: fewest samples a tree node needs to be split', 2, 10**6),
@@ -172,6 +175,16 @@ class LearnerConfig:
             counted over the whole update (paper: 100; here 150, see above).
         n_opt_exp: gradient steps for u_exp, once per update after the FQI loop.
         fqi_iterations: SMDP fitted Q-iterations (Eq. 4) per learner update.
+        cold_fqi_iterations: the FQI iterations of an update without a warm start (the run's
+            first), if more than ``fqi_iterations`` (0, the default: ``fqi_iterations``). A
+            cold start begins with V = 0, and k iterations carry an episode's later rewards
+            back only k decisions: an episode of templates m0 m3 m4 m5 needs 4 before m0's
+            targets hold the balancer's cost. With 3, swingup2's first policy valued the
+            start at -11.7 where its episodes had returned -40 to -48, so m0's rows were ranked
+            by the reward spent in m0 alone and its mean moved to the shortest pushes. Later
+            updates start from the previous V and are not affected. Off by default: with
+            the first values right, swingup2's tuning seeds did worse (README, "A learner
+            that keeps its policy").
         n_trees, k_splits, n_min, exact_k: tree kernel M, K, n_min (see module docstring).
         template_n_min: n_min per template id where an entry is not 0 (the others, and
             templates beyond the list, use n_min). Why: a template whose states lie on a line
@@ -250,6 +263,7 @@ class LearnerConfig:
     m_opt: int = 150
     n_opt_exp: int = 100
     fqi_iterations: int = 3
+    cold_fqi_iterations: int = 0
     n_trees: int = 80
     k_splits: int = 20
     n_min: int = 7

@@ -17,7 +17,8 @@ Number of iterations: ``LearnerConfig.fqi_iterations`` (3) per learner update. O
 start the first targets use the previous policy's V (r + exp(-beta d) V_prev(s')), so
 values keep propagating across updates (3 more decisions per update) instead of being
 recomputed from zero every time. A cold start begins with V = 0 (Q~ = r, the one-template
-return).
+return); ``LearnerConfig.cold_fqi_iterations`` gives it enough iterations to reach the end of
+the longest template chain.
 
 Episode returns in the target (``LearnerConfig.mc_lambda``, not in the paper; 0 by default,
 which is Eq. 4 exactly). With the successor links of the data (the next decision of the same

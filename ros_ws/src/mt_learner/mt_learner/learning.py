@@ -161,8 +161,10 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
         if previous is not None and config.warm_start:
             _check_previous(previous, specs)
             warm, initial = _warm_start(previous, datasets, scales, config, map_fn)
+        iterations = config.fqi_iterations if warm is not None else \
+            max(config.fqi_iterations, config.cold_fqi_iterations)
         models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
-                                             config.fqi_iterations, initial, warm, progress,
+                                             iterations, initial, warm, progress,
                                              map_fn, config.mc_lambda, config.mc_optimistic)
         list(map_fn(lambda m: m.fit_exploration(), [m for m in models if m is not None]))
     entries = []
@@ -183,7 +185,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
             'n_support': [len(d) for d in datasets],
             'kernel_fits': [0 if m is None else m.n_kernel_fits_ for m in models],
             'gradient_steps': [0 if m is None else m.n_gradient_steps_ for m in models],
-            'fqi_iterations': config.fqi_iterations, 'config': config.to_dict()}
+            'fqi_iterations': iterations, 'config': config.to_dict()}
     policy = Policy(entries, kernel=config.kernel, weighting=config.weighting,
                     temperature=temperature, value_unexplored=value_unexplored,
                     ridge=config.ridge, min_activation=config.min_activation,
@@ -192,6 +194,6 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
                     max_neighbors=config.max_neighbors, info=info)
     policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
     if progress is not None:
-        progress({'stage': 'done', 'iteration': config.fqi_iterations,
-                  'iterations': config.fqi_iterations, 'elapsed_s': seconds})
+        progress({'stage': 'done', 'iteration': iterations, 'iterations': iterations,
+                  'elapsed_s': seconds})
     return policy
