@@ -2,8 +2,8 @@
 
 What each node does per batch, called directly: the simulator's `mt_sim.batch.BatchSim`, the
 executor's `mt_executor.schedule.BatchSchedule` and `mt_executor.rollout.BatchRollout`, the
-learner's `RunStore` + `datasets_for` + `mt_learner.learn` (seed + k, warm-started from the
-previous policy), and the executor's final evaluation (`mt_executor.evaluation`). The
+learner's `RunStore` + `mt_learner.starts.learn_batch` (`mt_learner.learn`, seed + k,
+warm-started from the previous policy), and the executor's final evaluation (`mt_executor.evaluation`). The
 executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
 and a parameter file this gives the same transitions, learning curve and final rollout as
 `run_graph.py` (tests/test_graph.py checks it against the real graph), without the
@@ -30,11 +30,10 @@ from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import config_from_parameters
 from mt_learner.curve import append_row, start_curve
-from mt_learner.learning import learn
 from mt_learner.policy import Policy
 from mt_learner.policy_folder import PolicyFolder
-from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, datasets_for,
-                                  message_to_record)
+from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, message_to_record
+from mt_learner.starts import learn_batch
 from mt_sim.batch import BatchSim
 from mt_sim.robots import robot_from_parameters
 
@@ -138,8 +137,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
             held = {v: p for v, p in held.items() if v >= acting}
             _store(store, rollout)
             t1 = time.monotonic()
-            datasets = datasets_for(store, specs, config)
-            learned = learn(datasets, specs, config, seed=seed + k, previous=learned, update=k)
+            learned = learn_batch(store, specs, config, seed, k, learned, policies)
             t2 = time.monotonic()
             version = k + 1
             greedy, mean = store.batch_returns(k)

@@ -105,12 +105,12 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         write_evaluation(run_dir, evaluation)
     final = evaluation.get('mean_return', greedy[-1] if greedy else None)
     optimum = known_optimum(task, parameters)
-    best_policy = None
+    best_policy = starts = None
     if replay is None and (run_dir / 'policy').is_dir():
         policies = PolicyFolder(run_dir, task)
         if final is not None and 'policy_version' in evaluation:
             policies.record(int(evaluation['policy_version']), float(final))
-        best_policy = policies.best()
+        best_policy, starts = policies.best(), policies.starts()
     summary = {
         'task': task,
         'seed': parameters.get('seed'),
@@ -127,6 +127,7 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'best_greedy_return': max(policy_returns(greedy, final), default=None),
         f'worst_of_last_{LAST}': min(policy_returns(greedy, final)[-LAST:], default=None),
         'best_policy': best_policy,
+        'independent_starts': starts,
         'optimal_return': None if optimum is None else optimum['return'],
         'optimum': None if optimum is None else optimum['folder'],
         'final_fraction_of_optimum': None if optimum is None or final is None
@@ -183,6 +184,16 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         ax.plot(episodes, [float(r['mean_return']) for r in curve], '.--', alpha=0.7,
                 label='exploration mean')
         summary = _summary(run_dir)
+        starts = summary.get('independent_starts')
+        if starts:  # each start's first iteration, and which start the run went on with
+            n = int(starts['start_batches'])
+            for k in range(len(starts['scores'])):
+                if k * n < len(episodes):
+                    ax.axvline(episodes[k * n] - episodes[0] / 2, color='grey', lw=0.8,
+                               ls='--' if k else ':')
+                    ax.text(episodes[k * n], 1.0, f' start {k}' + (' (kept)' if k ==
+                            starts['chosen'] else ''), fontsize=7, va='top',
+                            transform=ax.get_xaxis_transform())
         optimal = summary.get('optimal_return')
         if optimal is not None:
             ax.axhline(optimal, color='k', lw=1, ls=':',

@@ -42,6 +42,7 @@ from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
                                config_from_parameters)
 from mt_learner.policy import read_policy_file  # noqa: E402
+from mt_learner.starts import Starts  # noqa: E402
 from mt_sim.diagnostics import read_exit_lines  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
@@ -199,9 +200,19 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
         sim[name] = list(getattr(model, name))
     learner = {**common, **nodes['mt_learner']}
     try:
-        config_from_parameters(learner, bool(common.get('flat', False)), common['beta'])
+        config = config_from_parameters(learner, bool(common.get('flat', False)), common['beta'])
     except (ValueError, TypeError) as error:
         raise SystemExit(f'bad learner parameter: {error}') from None
+    starts = Starts.of(config)
+    executor = nodes['mt_executor']
+    if starts.choosing_batches and 0 <= executor['max_batches'] <= starts.choosing_batches:
+        raise SystemExit(f'max_batches {executor["max_batches"]} ends the run before it chooses '
+                         f'among its {starts.count} independent starts of {starts.batches} '
+                         f'batches: give max_batches > {starts.choosing_batches}, or fewer '
+                         'independent_starts / start_batches')
+    if starts.choosing_batches and executor.get('policy_lag', 0):
+        raise SystemExit('independent_starts > 1 needs each batch to run with the policy '
+                         'learned just before it: drop --overlap (policy_lag)')
     nodes['mt_sim']['num_envs'] = task.num_envs()
     # /joint_states and /mt/markers show the greedy episode of the first start condition
     shown = nodes['mt_sim'].setdefault('joint_state_env', task.episodes)

@@ -1,6 +1,7 @@
 """Node-level tests of mt_learner.learner_node: the real simulator, executor and learner nodes
 in one process (a Context per test, bounded waits)."""
 import csv
+import json
 import time
 
 import numpy as np
@@ -100,6 +101,55 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
         versions = {r['policy_version'] for r in node.store.transitions.values()
                     if r['batch_id'] == 1}
         assert versions == {1}, 'batch 1 ran with the policy learned from batch 0'
+    finally:
+        executor.shutdown()
+        for n in (sim, executor_node, node, watcher.node):
+            n.destroy_node()
+
+
+def test_independent_starts_learn_apart_and_the_best_one_goes_on(context, tmp_path):
+    """Two starts of two batches: the second begins from the initial distributions and its
+    own data, after batch 3 the start with the better greedy returns is published, and the
+    run goes on from it; a learner started again in the folder makes the same choice."""
+    from mt_learner.policy_folder import PolicyFolder
+    from mt_learner.run_store import RunStore
+    from mt_learner.starts import learn_batch
+    settings = [Parameter('independent_starts', value=2), Parameter('start_batches', value=2),
+                Parameter('keep_policy_every', value=0)]
+    executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=5,
+                                                          settings=settings)
+    try:
+        assert spin_until(executor, lambda: len(watcher.policies) >= 5), \
+            f'policies seen: {[p.version for p in watcher.policies]}'
+        folder = tmp_path / 'policy'
+        published = {v: Policy.load(folder / f'policy_000{v}.npz') for v in range(1, 6)}
+        assert not published[2].has_data.any(), 'start 1 begins from the initial Gaussians'
+        assert published[1].has_data.any() and published[3].has_data.any()
+
+        rows = {b: sum(not r['diverged'] for r in node.store.transitions.values()
+                       if r['batch_id'] in b) for b in ((0,), (2,), (0, 1), (2, 3))}
+        assert sum(published[3].info['n_support']) == rows[(2,)], 'start 1 forgets start 0'
+        greedy = [node.store.batch_returns(b)[0] for b in range(4)]
+        scores = [sum(greedy[0:2]) / 2, sum(greedy[2:4]) / 2]   # JUDGED 3 > 2 batches
+        chosen = int(scores[1] > scores[0])
+        kept = json.loads((folder / 'starts.json').read_text())
+        assert kept['chosen'] == chosen and kept['scores'] == pytest.approx(scores)
+        start = Policy.load(folder / f'start_{chosen}.npz')
+        for p in range(start.n_templates):
+            assert (published[4].support(p) is None) == (start.support(p) is None)
+            if start.support(p) is not None:
+                np.testing.assert_array_equal(published[4].support(p)['q'],
+                                              start.support(p)['q'])
+        mine = (0, 1) if chosen == 0 else (2, 3)
+        four = sum(not r['diverged'] for r in node.store.transitions.values()
+                   if r['batch_id'] == 4)
+        assert sum(published[5].info['n_support']) == rows[mine] + four, \
+            'after the choice: the kept start\'s batches and the later ones'
+
+        again = learn_batch(RunStore(tmp_path), node.specs, node.config, node.seed, 3,
+                            published[3], PolicyFolder(tmp_path, TASK['task']))
+        np.testing.assert_array_equal(again.to_arrays()[1]['t0/q'],
+                                      published[4].to_arrays()[1]['t0/q'])
     finally:
         executor.shutdown()
         for n in (sim, executor_node, node, watcher.node):

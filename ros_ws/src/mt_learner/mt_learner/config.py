@@ -115,6 +115,11 @@ SETTINGS = {
                              'the estimate V(s\')'),
     'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
                                  'only evaluate the policy)'),
+    'independent_starts': Setting('S: the run begins S times from the initial distributions, '
+                                  'start_batches batches each, and goes on with the start of '
+                                  'the best greedy returns (1: one start, the paper)', 1, 1000),
+    'start_batches': Setting('batches of each independent start before the choice', 1,
+                             10**6),
 }
 PARAMETER_FIELDS = tuple(SETTINGS)
 
@@ -250,6 +255,11 @@ class LearnerConfig:
             ``template_n_min`` for m1 dissolves those leaves instead.
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
+        independent_starts, start_batches: S starts of a run from the initial
+            distributions, N batches each, then the run goes on with the start whose last
+            greedy returns were best (not in the paper; 1, the default: one start). They
+            decide which batches an update learns from (:mod:`mt_learner.starts`);
+            :func:`~mt_learner.learning.learn` itself does not read them.
     """
 
     kernel: str = 'tree'
@@ -289,6 +299,8 @@ class LearnerConfig:
     mc_optimistic: bool = False
     learn_from_greedy: bool = True
     tree_target: str = 'value'
+    independent_starts: int = 1
+    start_batches: int = 10
 
     def __post_init__(self):
         for name in SETTINGS:

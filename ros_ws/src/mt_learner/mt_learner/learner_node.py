@@ -34,11 +34,10 @@ from mt_sim.spin import run_node
 from mt_learner import policy_msg, spec_msg
 from mt_learner.curve import append_row, read_curve, start_curve
 from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_parameters
-from mt_learner.learning import learn
 from mt_learner.policy import Policy, read_policy_file
 from mt_learner.policy_folder import PolicyFolder
-from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, datasets_for,
-                                  message_to_record)
+from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, message_to_record
+from mt_learner.starts import learn_batch
 
 
 
@@ -239,9 +238,8 @@ class LearnerNode(Node):
                                       'never was; learning from what is there')
         started = time.monotonic()
         try:
-            datasets = datasets_for(self.store, self.specs, self.config)
-            self.policy = learn(datasets, self.specs, self.config, seed=self.seed + batch_id,
-                                previous=self.policy, update=batch_id)
+            self.policy = learn_batch(self.store, self.specs, self.config, self.seed, batch_id,
+                                      self.policy, self.policies)
         except ValueError as error:  # bad data must not kill the node; the data stay logged
             self.get_logger().error(f'update for batch {batch_id} failed: {error}; keeping '
                                     f'policy version {self.version}')
@@ -264,7 +262,7 @@ class LearnerNode(Node):
 
         wall = self.wall_offset + time.monotonic() - self.started
         append_row(self.run_dir, self.version, self.store.num_episodes(), greedy, mean, wall)
-        sizes = [len(d.rewards) for d in datasets]
+        sizes = self.policy.info.get('n_support', [])
         progress = LearnerProgress(iteration=self.version, episodes=self.store.num_episodes(),
                                    dataset_sizes=sizes, greedy_return=greedy,
                                    mean_return=mean, update_seconds=seconds)

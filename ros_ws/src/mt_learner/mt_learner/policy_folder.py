@@ -5,7 +5,9 @@ ones the first, the newest and every ``keep_every``-th are kept (a late swingup2
 ~8 MB; all 50 would be ~200 MB). ``policy/best.npz`` is a copy of the policy whose greedy
 evaluation scored best so far, and ``policy/best.json`` says which version that is and its
 greedy return: what a user takes home even when learning ends on a worse update. Replay it
-with ``run_graph.py TASK --policy RUN/policy/best.npz``. No rclpy here.
+with ``run_graph.py TASK --policy RUN/policy/best.npz``. With independent starts
+(`mt_learner.starts`) ``policy/start_K.npz`` holds start K's last policy and
+``policy/starts.json`` which start was kept and why. No rclpy here.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import math
 import pathlib
 import shutil
 
-from .policy import write_policy_file
+from .policy import Policy, read_policy_file, write_policy_file
 
 __all__ = ['PolicyFolder']
 
@@ -72,3 +74,33 @@ class PolicyFolder:
              'file': 'policy/best.npz'}))
         (self.dir / 'best.json.tmp').replace(self.dir / 'best.json')
         return True
+
+    def start_path(self, start: int) -> pathlib.Path:
+        return self.dir / f'start_{int(start)}.npz'
+
+    def save_start(self, meta: dict, arrays: dict, start: int) -> None:
+        """Keep the last policy of independent start ``start``."""
+        write_policy_file(self.start_path(start), meta, arrays, start=int(start),
+                          task=self.task)
+
+    def load_start(self, start: int) -> Policy:
+        """The last policy of independent start ``start`` (ValueError if it was not kept)."""
+        meta, arrays, _ = read_policy_file(self.start_path(start))
+        return Policy.from_arrays(meta, arrays)
+
+    def record_starts(self, chosen: int, scores: list[float], batches: int) -> None:
+        """starts.json: the kept start and every start's score (its mean greedy return over
+        its last batches)."""
+        tmp = self.dir / 'starts.json.tmp'
+        tmp.write_text(json.dumps({'chosen': int(chosen), 'start_batches': int(batches),
+                                   'scores': [float(s) for s in scores],
+                                   'file': f'policy/start_{int(chosen)}.npz'}))
+        tmp.replace(self.dir / 'starts.json')
+
+    def starts(self) -> dict | None:
+        """starts.json as a dict, or None if the run made no choice."""
+        path = self.dir / 'starts.json'
+        try:
+            return json.loads(path.read_text()) if path.exists() else None
+        except ValueError:
+            return None

@@ -191,14 +191,15 @@ class RunStore:
     def num_episodes(self) -> int:
         return len(self.episodes)
 
-    def records_by_template(self, greedy: bool = True) -> dict[int, list[dict]]:
+    def records_by_template(self, greedy: bool = True, batches=None) -> dict[int, list[dict]]:
         """The transitions to learn from (not diverged; ``greedy`` False: not of greedy
-        episodes either), per template id, in (episode, decision) order: one sort for all
-        templates."""
+        episodes either; ``batches``: only of the batch ids it accepts, a predicate), per
+        template id, in (episode, decision) order: one sort for all templates."""
         out = {}
         for key in sorted(self.transitions):
             r = self.transitions[key]
-            if not r['diverged'] and (greedy or not r['greedy']):
+            if not r['diverged'] and (greedy or not r['greedy']) and \
+                    (batches is None or batches(r['batch_id'])):
                 out.setdefault(r['template_id'], []).append(r)
         return out
 
@@ -209,7 +210,7 @@ class RunStore:
 
 
 def build_datasets(store: RunStore, specs, greedy: bool = True,
-                   successors: bool = False) -> list:
+                   successors: bool = False, batches=None) -> list:
     """One `TemplateData` per template from the logged transitions (``greedy`` False: without
     those of greedy episodes, `LearnerConfig.learn_from_greedy`).
 
@@ -218,11 +219,12 @@ def build_datasets(store: RunStore, specs, greedy: bool = True,
     that order, so ``spec.state_dim`` splits it and the learner needs nothing of the task.
     ``successors``: link every row to the next decision of its episode
     (``TemplateData.successor``; only ``LearnerConfig.mc_lambda`` > 0 needs them).
+    ``batches``: a predicate on batch ids, the batches to learn from (None: all).
     """
     from mt_learner.data import TemplateData
 
     datasets = []
-    by_template = store.records_by_template(greedy)
+    by_template = store.records_by_template(greedy, batches)
     place = {}  # (episode, decision) -> (template, row), for the successor links
     if successors:
         place = {(r['episode_id'], r['decision_index']): (p, i)
@@ -255,8 +257,9 @@ def build_datasets(store: RunStore, specs, greedy: bool = True,
     return datasets
 
 
-def datasets_for(store: RunStore, specs, config) -> list:
+def datasets_for(store: RunStore, specs, config, batches=None) -> list:
     """The data sets a `LearnerConfig` learns from: `build_datasets` with its
-    ``learn_from_greedy`` and the successor links where it needs them."""
+    ``learn_from_greedy``, the successor links where it needs them and only the ``batches``
+    accepted (a predicate on batch ids; None: all)."""
     return build_datasets(store, specs, config.learn_from_greedy,
-                          successors=config.needs_successors)
+                          successors=config.needs_successors, batches=batches)

@@ -1,0 +1,132 @@
+"""Independent starts of a run, and the choice among them (not in the paper).
+
+Which variant of its plan a swingup2 run settles on is decided in its first updates, by the
+luck of its first batches, and kept to the end (README, "A learner that keeps its policy");
+a run's early greedy returns predict its final one well. So with ``independent_starts`` S > 1
+a run begins S times: batches 0 .. N-1 (N = ``start_batches``) learn from the initial
+distributions, batches N .. 2N-1 again from nothing, and so on, each start from its own
+batches only. After batch S N - 1 the start whose last ``JUDGED`` greedy returns have the
+best mean is kept: its last policy is published, and the run goes on learning from its
+batches and every later one, as if the other starts had not been. Their data stay in the
+run's log. S = 1 (the default) is the plain run.
+
+Every published policy keeps its version (the batch after which it was learned, plus one);
+a start's first batch runs with the initial distributions (`Policy.initial`). Each start's
+last policy is kept in ``policy/start_K.npz`` and the choice in ``policy/starts.json``
+(`mt_learner.policy_folder`), so a resumed learner makes the same choice. No rclpy here.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .config import LearnerConfig
+from .learning import learn
+from .policy import Policy
+from .policy_folder import PolicyFolder
+from .run_store import RunStore, datasets_for
+
+__all__ = ['JUDGED', 'Starts', 'learn_batch']
+
+JUDGED = 3  #: greedy returns at the end of each start that decide between the starts
+
+
+@dataclass(frozen=True)
+class Starts:
+    """Which start a batch belongs to, what the update after it learns from, and the choice."""
+
+    count: int = 1     #: S, independent starts (1: none)
+    batches: int = 10  #: N, batches of each start before the choice
+
+    @classmethod
+    def of(cls, config: LearnerConfig) -> 'Starts':
+        return cls(config.independent_starts, config.start_batches)
+
+    @property
+    def choosing_batches(self) -> int:
+        """The batches run before the choice (0 without starts)."""
+        return self.count * self.batches if self.count > 1 else 0
+
+    def start_of(self, batch_id: int) -> int | None:
+        """The start batch ``batch_id`` belongs to; None once the choice is made."""
+        return batch_id // self.batches if batch_id < self.choosing_batches else None
+
+    def cold(self, batch_id: int) -> bool:
+        """Whether the update after ``batch_id`` starts from nothing (a start's first)."""
+        return self.start_of(batch_id) is not None and batch_id % self.batches == 0
+
+    def ends_start(self, batch_id: int) -> bool:
+        """Whether ``batch_id`` is the last batch of a start."""
+        return self.start_of(batch_id) is not None and batch_id % self.batches == \
+            self.batches - 1
+
+    def batches_of(self, start: int) -> range:
+        return range(start * self.batches, (start + 1) * self.batches)
+
+    def update_index(self, batch_id: int, chosen: int | None) -> int:
+        """Which update of its own line of policies the update after ``batch_id`` is
+        (0 = the first), for the schedules of `LearnerConfig.at_update`."""
+        if self.choosing_batches == 0:
+            return batch_id
+        if self.start_of(batch_id) is not None:
+            return batch_id % self.batches
+        return batch_id - self.choosing_batches + self.batches
+
+    def learns_from(self, batch_id: int, chosen: int | None):
+        """The batches the update after ``batch_id`` learns from, as a predicate on batch
+        ids (None: all of them)."""
+        if self.choosing_batches == 0:
+            return None
+        start = self.start_of(batch_id)
+        if start is not None:
+            first = start * self.batches
+            return lambda b: first <= b <= batch_id
+        own, later = self.batches_of(chosen), self.choosing_batches
+        return lambda b: b in own or later <= b <= batch_id
+
+    def scores(self, greedy_returns) -> list[float]:
+        """Each start's mean greedy return over its last ``JUDGED`` batches
+        (``greedy_returns``: batch id -> greedy return; -inf where one is missing)."""
+        out = []
+        for start in range(self.count):
+            last = list(self.batches_of(start))[-JUDGED:]
+            values = [greedy_returns.get(b, math.nan) for b in last]
+            score = sum(values) / len(values)
+            out.append(score if math.isfinite(score) else -math.inf)
+        return out
+
+    def choose(self, greedy_returns) -> int:
+        """The start that is kept: the best score, the earliest on ties."""
+        scores = self.scores(greedy_returns)
+        return scores.index(max(scores))
+
+
+def _greedy_returns(store: RunStore, starts: Starts) -> dict[int, float]:
+    return {b: store.batch_returns(b)[0] for b in range(starts.choosing_batches)
+            if b in store.batches}
+
+
+def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_id: int,
+                previous: Policy | None, policies: PolicyFolder) -> Policy:
+    """The policy to publish after batch ``batch_id``: one learner update (`learn`, seed
+    ``seed + batch_id``, warm-started from ``previous``, the policy published before) on the
+    batches of its start, or at a start's end the next start's initial policy or the kept
+    start's policy (module docstring). Without starts: `learn` on every batch."""
+    starts = Starts.of(config)
+    start = starts.start_of(batch_id)
+    chosen = None
+    if starts.choosing_batches and start is None:
+        chosen = starts.choose(_greedy_returns(store, starts))
+    datasets = datasets_for(store, specs, config, starts.learns_from(batch_id, chosen))
+    learned = learn(datasets, specs, config, seed=seed + batch_id,
+                    previous=None if starts.cold(batch_id) else previous,
+                    update=starts.update_index(batch_id, chosen))
+    if not starts.ends_start(batch_id):
+        return learned
+    policies.save_start(*learned.to_arrays(), start)
+    if start + 1 < starts.count:
+        return Policy.initial(specs, config)
+    returns = _greedy_returns(store, starts)
+    chosen = starts.choose(returns)
+    policies.record_starts(chosen, starts.scores(returns), starts.batches)
+    return policies.load_start(chosen)
