@@ -143,8 +143,8 @@ def plan(scale: Scale) -> dict[str, list[Run]]:
 def size_sets(run: Run, scale: Scale) -> list[str]:
     """The scale's sizes as --set items (iterations are max_batches)."""
     out = []
-    if run.task in scale.iterations:
-        out.append(f'max_batches={scale.iterations[run.task]}')
+    if run.task in scale.iterations:  # a shortened run has no room for independent starts
+        out += [f'max_batches={scale.iterations[run.task]}', 'independent_starts=1']
     if run.task in scale.episodes:
         out.append(f'episodes={scale.episodes[run.task]}')
     return out

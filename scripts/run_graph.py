@@ -42,7 +42,7 @@ from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
                                config_from_parameters)
 from mt_learner.policy import read_policy_file  # noqa: E402
-from mt_learner.starts import Starts  # noqa: E402
+from mt_learner.starts import RUN_PROCEDURE, Starts  # noqa: E402
 from mt_sim.diagnostics import read_exit_lines  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
@@ -168,8 +168,8 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
     common = params['/**']['ros__parameters']
     nodes = {name: params[name]['ros__parameters'] for name in NODE_NAMES}
     if args.flat:  # the task file's learner section is for templates; flat LAWER has its own
-        flat = LearnerConfig.flat()
-        for name in PARAMETER_FIELDS:
+        flat = LearnerConfig.flat()   # but the same run procedure: its independent starts
+        for name in (n for n in PARAMETER_FIELDS if n not in RUN_PROCEDURE):
             if name in nodes['mt_learner']:
                 nodes['mt_learner'][name] = getattr(flat, name)
     explicit = {'seed': args.seed, 'episodes': args.episodes, 'kernel': args.kernel,

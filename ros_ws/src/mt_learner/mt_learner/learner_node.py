@@ -37,7 +37,7 @@ from mt_learner.config import SETTINGS, LearnerConfig, Setting, config_from_para
 from mt_learner.policy import Policy, read_policy_file
 from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, message_to_record
-from mt_learner.starts import learn_batch
+from mt_learner.starts import Starts, learn_batch
 
 
 
@@ -273,6 +273,15 @@ class LearnerNode(Node):
                                 'sizes': sizes}) + '\n')
         self.get_logger().info(f'policy {self.version}: greedy return {greedy:.2f}, exploration '
                                f'mean {mean:.2f}, data {sizes}, update {seconds:.1f} s')
+        starts = Starts.of(self.config)
+        if starts.ends_start(batch_id):
+            start = starts.start_of(batch_id)
+            kept = self.policies.starts() if start + 1 == starts.count else None
+            self.get_logger().info(
+                f'independent start {start} ended; ' + (f'start {start + 1} begins from the '
+                'initial distributions' if kept is None else f'the run goes on with start '
+                f'{kept["chosen"]} (mean greedy returns of the starts: '
+                f'{", ".join(f"{v:.2f}" for v in kept["scores"])})'))
 
     def destroy_node(self):
         self.store.close()

@@ -26,9 +26,12 @@ from .policy import Policy
 from .policy_folder import PolicyFolder
 from .run_store import RunStore, datasets_for
 
-__all__ = ['JUDGED', 'Starts', 'learn_batch']
+__all__ = ['JUDGED', 'RUN_PROCEDURE', 'Starts', 'learn_batch']
 
 JUDGED = 3  #: greedy returns at the end of each start that decide between the starts
+#: the learner settings that shape the run rather than the learner: a comparison gives every
+#: method the same (`run_graph.py --flat` keeps the task file's)
+RUN_PROCEDURE = ('independent_starts', 'start_batches')
 
 
 @dataclass(frozen=True)
