@@ -186,14 +186,14 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         summary = _summary(run_dir)
         starts = summary.get('independent_starts')
         if starts:  # each start's first iteration, and which start the run went on with
-            n = int(starts['start_batches'])
-            for k in range(len(starts['scores'])):
+            n, count = int(starts['start_batches']), len(starts['scores'])
+            for k in range(count + 1):
                 if k * n < len(episodes):
                     ax.axvline(episodes[k * n] - episodes[0] / 2, color='grey', lw=0.8,
-                               ls='--' if k else ':')
-                    ax.text(episodes[k * n], 1.0, f' start {k}' + (' (kept)' if k ==
-                            starts['chosen'] else ''), fontsize=7, va='top',
-                            transform=ax.get_xaxis_transform())
+                               ls='-' if k == count else '--')
+                    ax.text(episodes[k * n], 0.98, f'start {k}' if k < count else
+                            f'start {starts["chosen"]} goes on', fontsize=7, va='top',
+                            rotation=90, transform=ax.get_xaxis_transform())
         optimal = summary.get('optimal_return')
         if optimal is not None:
             ax.axhline(optimal, color='k', lw=1, ls=':',
