@@ -7,6 +7,7 @@ import yaml
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import LearnerConfig
 from mt_learner.config import PARAMETER_FIELDS as LEARNER_PARAMETERS
+from mt_learner.starts import Starts
 from mt_sim.robots import robot_from_parameters
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / 'config'
@@ -36,4 +37,7 @@ def test_names_are_declared_and_values_valid(path):
     assert set(params['mt_executor']['ros__parameters']) <= EXECUTOR
     learner = params['mt_learner']['ros__parameters']
     assert set(learner) <= set(LEARNER_PARAMETERS) | {'keep_policy_every'}
-    LearnerConfig(**{k: v for k, v in learner.items() if k in LEARNER_PARAMETERS})
+    config = LearnerConfig(**{k: v for k, v in learner.items() if k in LEARNER_PARAMETERS})
+    assert Starts.of(config).choosing_batches < \
+        params['mt_executor']['ros__parameters']['max_batches'], \
+        'the run must go on after its independent starts'
