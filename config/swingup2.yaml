@@ -37,7 +37,7 @@ mt_sim:
 
 mt_executor:
   ros__parameters:
-    max_batches: 70              # [-] learning iterations: batches of L exploration + 1 greedy episode (70, not 50: runs still improve at 50; README)
+    max_batches: 130             # [-] batches of L exploration + 1 greedy episode, the 4 independent starts' 80 included: the kept start learns 70 (README)
 
 mt_learner:
   ros__parameters:
@@ -50,4 +50,7 @@ mt_learner:
     eta: 3.0                     # [-] target summed activation of Eq. 8 for u (paper: 1): V and mu average the best few neighbours, no flipping greedy policy (README, "A learner that keeps its policy")
     tree_target: target          # fit the Extra-Trees to the FQI targets, not to V (README, "A learner that keeps its policy")
     double_estimator: true       # the max of Eq. 4 by a double estimator (not in the paper): fewer over-optimistic values at the edge of the balancer's basin (README)
+    interpolate: true            # clip every local estimate to its active neighbours' targets: fewer over-optimistic values after short m0 pushes (README, "Independent starts")
+    independent_starts: 4        # [-] the run begins 4 times, start_batches each, and goes on with the start of the best last 3 greedy returns (not in the paper; README)
+    start_batches: 20            # [-] batches of each independent start
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

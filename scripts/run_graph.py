@@ -208,8 +208,8 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
     if starts.choosing_batches and 0 <= executor['max_batches'] <= starts.choosing_batches:
         raise SystemExit(f'max_batches {executor["max_batches"]} ends the run before it chooses '
                          f'among its {starts.count} independent starts of {starts.batches} '
-                         f'batches: give max_batches > {starts.choosing_batches}, or fewer '
-                         'independent_starts / start_batches')
+                         f'batches: give --iterations (max_batches) > {starts.choosing_batches}, '
+                         'or --set independent_starts=1 for a run of one start')
     if starts.choosing_batches and executor.get('policy_lag', 0):
         raise SystemExit('independent_starts > 1 needs each batch to run with the policy '
                          'learned just before it: drop --overlap (policy_lag)')

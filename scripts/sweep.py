@@ -2,7 +2,7 @@
 
     python scripts/sweep.py --tasks swingup1 --methods mt-tree flat --seeds 0 1 2 --jobs 2
     python scripts/sweep.py --tasks swingup1 --grid c2=0.005,0.025,0.075 --grid lam=0.01,0.05
-    python scripts/sweep.py --tasks swingup2 --seeds 0 1 2 3 4 --ray auto -- --iterations 20
+    python scripts/sweep.py --tasks swingup2 --seeds 0 1 2 3 4 --ray auto -- --iterations 20 --set independent_starts=1
 
 Every grid point is one `run_graph.py` run (three node processes) in a ROS domain of its
 own, so runs never answer each other's messages. ``--jobs N`` runs N at a time on this
