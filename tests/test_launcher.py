@@ -27,6 +27,15 @@ def test_flat_gets_flat_lawer_settings_whatever_the_task_file_says(tmp_path):
     assert not flat.interpolate
 
 
+def test_flat_gets_the_task_file_s_run_procedure_too(tmp_path):
+    # config/swingup2.yaml begins each run with independent starts: flat LAWER as well
+    mt = learner_config(['swingup2'], tmp_path)
+    flat = learner_config(['swingup2', '--flat'], tmp_path)
+    assert mt.independent_starts > 1 and flat.weighting == 'tau' and not flat.double_estimator
+    assert (flat.independent_starts, flat.start_batches) == (mt.independent_starts,
+                                                             mt.start_batches)
+
+
 def test_explicit_choices_still_win_over_the_flat_settings(tmp_path):
     cfg = learner_config(['swingup1', '--flat', '--kernel', 'tree', '--set', 'n_min=5'],
                          tmp_path)
