@@ -56,6 +56,11 @@ def spin_until(executor, predicate, timeout=TIMEOUT):
     return predicate()
 
 
+def wait_for_policies(executor, watcher, count):
+    assert spin_until(executor, lambda: len(watcher.policies) >= count), \
+        f'policies seen: {[p.version for p in watcher.policies]}'
+
+
 def graph(context, run_dir, max_batches, settings=()):
     """Simulator, executor, learner and a watcher on one single-threaded executor."""
     task = make_task(TASK['task'], episodes=TASK['episodes'],
@@ -81,8 +86,7 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
     executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=2,
                                                           settings=schedule)
     try:
-        assert spin_until(executor, lambda: len(watcher.policies) >= 2), \
-            f'policies seen: {[p.version for p in watcher.policies]}'
+        wait_for_policies(executor, watcher, 2)
         assert [p.version for p in watcher.policies[:2]] == [1, 2]
         assert all(p.task == 'swingup1' for p in watcher.policies)
         assert spin_until(executor, lambda: len(watcher.progress) >= 2)
@@ -119,8 +123,7 @@ def test_independent_starts_learn_apart_and_the_best_one_goes_on(context, tmp_pa
     executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=5,
                                                           settings=settings)
     try:
-        assert spin_until(executor, lambda: len(watcher.policies) >= 5), \
-            f'policies seen: {[p.version for p in watcher.policies]}'
+        wait_for_policies(executor, watcher, 5)
         folder = tmp_path / 'policy'
         published = {v: Policy.load(folder / f'policy_000{v}.npz') for v in range(1, 6)}
         assert not published[2].has_data.any(), 'start 1 begins from the initial Gaussians'
