@@ -3,8 +3,8 @@
 What each node does per batch, called directly: the simulator's `mt_sim.batch.BatchSim`, the
 executor's `mt_executor.schedule.BatchSchedule` and `mt_executor.rollout.BatchRollout`, the
 learner's `RunStore` + `mt_learner.starts.learn_batch` (`mt_learner.learn`, seed + k,
-warm-started from the previous policy), and the executor's final evaluation (`mt_executor.evaluation`). The
-executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
+warm-started from the previous policy; independent starts where configured), and the
+executor's final evaluation (`mt_executor.evaluation`). The executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
 and a parameter file this gives the same transitions, learning curve and final rollout as
 `run_graph.py` (tests/test_graph.py checks it against the real graph), without the
 messaging: benchmarks with many runs (`bench_compare.py`) use it.

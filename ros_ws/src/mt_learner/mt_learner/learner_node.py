@@ -3,7 +3,9 @@
 Subscribes /mt/transitions and /mt/episodes; keeps one data set H^p per motion template
 (everything received is logged to the run folder at once, see `run_store`); when all
 episodes of a batch and all their transitions have arrived, runs optimized LAWER
-(`mt_learner.learn`) and publishes the next policy version on /mt/policy (reliable,
+(`mt_learner.learn`, through `mt_learner.starts.learn_batch`: with independent starts it
+learns from the current start's batches only, and after the last start publishes the
+best one's policy) and publishes the next policy version on /mt/policy (reliable,
 transient local: a late executor still gets it) plus /mt/learner_progress. Each policy is
 also written to run_dir/policy/policy_NNNN.npz and the learning curve to
 run_dir/learning_curve.csv. Started in an existing run folder it resumes: it reloads the
