@@ -66,7 +66,7 @@ class Starts:
     def batches_of(self, start: int) -> range:
         return range(start * self.batches, (start + 1) * self.batches)
 
-    def update_index(self, batch_id: int, chosen: int | None) -> int:
+    def update_index(self, batch_id: int) -> int:
         """Which update of its own line of policies the update after ``batch_id`` is
         (0 = the first), for the schedules of `LearnerConfig.at_update`."""
         if self.choosing_batches == 0:
@@ -123,7 +123,7 @@ def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_
     datasets = datasets_for(store, specs, config, starts.learns_from(batch_id, chosen))
     learned = learn(datasets, specs, config, seed=seed + batch_id,
                     previous=None if starts.cold(batch_id) else previous,
-                    update=starts.update_index(batch_id, chosen))
+                    update=starts.update_index(batch_id))
     if not starts.ends_start(batch_id):
         return learned
     policies.save_start(*learned.to_arrays(), start)
