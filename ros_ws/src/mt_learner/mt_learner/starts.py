@@ -92,7 +92,7 @@ class Starts:
         (``greedy_returns``: batch id -> greedy return; -inf where one is missing)."""
         out = []
         for start in range(self.count):
-            last = list(self.batches_of(start))[-JUDGED:]
+            last = self.batches_of(start)[-JUDGED:]
             values = [greedy_returns.get(b, math.nan) for b in last]
             score = sum(values) / len(values)
             out.append(score if math.isfinite(score) else -math.inf)
