@@ -113,8 +113,9 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
 
 def test_independent_starts_learn_apart_and_the_best_one_goes_on(context, tmp_path):
     """Two starts of two batches: the second begins from the initial distributions and its
-    own data, after batch 3 the start with the better greedy returns is published, and the
-    run goes on from it; a learner started again in the folder makes the same choice."""
+    own data, after batch 3 the policy of the best greedy return of the better start is
+    published, and the run goes on from it; a learner started again in the folder makes the
+    same choice."""
     from mt_learner.policy_folder import PolicyFolder
     from mt_learner.run_store import RunStore
     from mt_learner.starts import learn_batch
@@ -133,16 +134,16 @@ def test_independent_starts_learn_apart_and_the_best_one_goes_on(context, tmp_pa
                        if r['batch_id'] in b) for b in ((0,), (2,), (0, 1), (2, 3))}
         assert sum(published[3].info['n_support']) == rows[(2,)], 'start 1 forgets start 0'
         greedy = [node.store.batch_returns(b)[0] for b in range(4)]
-        scores = [sum(greedy[0:2]) / 2, sum(greedy[2:4]) / 2]   # JUDGED 3 > 2 batches
+        scores = [greedy[1], greedy[3]]  # batches 0 and 2 ran the initial distributions
         chosen = int(scores[1] > scores[0])
         kept = json.loads((folder / 'starts.json').read_text())
         assert kept['chosen'] == chosen and kept['scores'] == pytest.approx(scores)
-        start = Policy.load(folder / f'start_{chosen}.npz')
-        for p in range(start.n_templates):
-            assert (published[4].support(p) is None) == (start.support(p) is None)
-            if start.support(p) is not None:
+        evaluated = published[1 + 2 * chosen]  # the policy that ran the kept start's best
+        for p in range(evaluated.n_templates):
+            assert (published[4].support(p) is None) == (evaluated.support(p) is None)
+            if evaluated.support(p) is not None:
                 np.testing.assert_array_equal(published[4].support(p)['q'],
-                                              start.support(p)['q'])
+                                              evaluated.support(p)['q'])
         mine = (0, 1) if chosen == 0 else (2, 3)
         four = sum(not r['diverged'] for r in node.store.transitions.values()
                    if r['batch_id'] == 4)

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from mt_learner.config import LearnerConfig
-from mt_learner.starts import JUDGED, Starts
+from mt_learner.starts import Starts
 
 
 def accepted(predicate, batches=range(40)):
@@ -34,18 +34,47 @@ def test_each_start_learns_from_its_own_batches_then_the_kept_one_goes_on():
         'the kept start counts its updates on: its schedules continue where it stopped'
 
 
-def test_the_start_with_the_best_last_greedy_returns_is_kept():
-    starts = Starts(count=3, batches=5)
-    returns = {b: -40.0 for b in range(15)}
-    returns.update({3: -10.0, 4: -12.0, 2: -50.0})       # start 0: last three -50 -10 -12
-    returns.update({7: -20.0, 8: -20.0, 9: -20.0})       # start 1: -20 on average
-    returns.update({12: -5.0, 13: -90.0, 14: -5.0})      # start 2: one bad update in three
-    assert JUDGED == 3
-    scores = starts.scores(returns)
-    assert scores == pytest.approx([-24.0, -20.0, -100.0 / 3])
-    assert starts.choose(returns) == 1
-    del returns[8]
-    assert starts.scores(returns)[1] == -math.inf, 'a missing greedy return counts as worst'
-    assert starts.choose(returns) == 0
-    tie = {b: -30.0 for b in range(15)}
-    assert starts.choose(tie) == 0, 'ties: the earliest start'
+def test_the_start_with_the_best_score_is_kept():
+    assert Starts.choose([-24.0, -13.5, -20.0]) == 1
+    assert Starts.choose([None, -30.0, -math.inf]) == 1, 'a start without a score is worst'
+    assert Starts.choose([float('nan'), -30.0]) == 1
+    assert Starts.choose([-30.0, -30.0, -31.0]) == 0, 'ties: the earliest start'
+    assert Starts.choose([None, None]) == 0
+
+
+def test_a_start_keeps_its_best_evaluated_policy_not_its_last(tmp_path):
+    """learn_batch on a logged run of two starts of three batches: each batch's greedy
+    return is recorded for the policy version that ran it; at the end of the last start
+    the kept start's best evaluated policy is published, although its last was worse."""
+    from mt_learner.policy import Policy
+    from mt_learner.policy_folder import PolicyFolder
+    from mt_learner.starts import learn_batch
+
+    class Store:  # the two things learn_batch reads of a run before the choice
+        returns = {0: -40.0, 1: -14.0, 2: -30.0, 3: -40.0, 4: -20.0, 5: -16.0}
+
+        def batch_policy_version(self, b):
+            return b
+
+        def batch_returns(self, b):
+            return self.returns[b], -50.0
+
+    config = LearnerConfig(independent_starts=2, start_batches=3)
+    specs = _specs()
+    folder = PolicyFolder(tmp_path, 'test')
+    for version in range(1, 7):  # policy v ran the greedy episode of batch v; marked by ridge
+        policy = Policy.initial(specs, config.replace(ridge=float(version)))
+        folder.save(*policy.to_arrays(), version)
+    for b in (1, 2, 4):  # the updates that end no start are not needed here
+        folder.record_start(Starts.of(config).start_of(b), b, Store.returns[b])
+    first = learn_batch(Store(), specs, config, 0, 2, None, folder)
+    assert not first.has_data.any(), 'start 1 begins from the initial distributions'
+    kept = learn_batch(Store(), specs, config, 0, 5, None, folder)
+    assert folder.starts()['scores'] == [-14.0, -16.0] and folder.starts()['chosen'] == 0
+    assert kept.ridge == 1.0, 'policy 1 scored -14, the best: it is published'
+    assert folder.best('start_1')['version'] == 5
+
+
+def _specs():
+    from mt_executor.tasks import make_task
+    return make_task('swingup1').template_specs()

@@ -282,8 +282,8 @@ class LearnerNode(Node):
             self.get_logger().info(
                 f'independent start {start} ended; ' + (f'start {start + 1} begins from the '
                 'initial distributions' if kept is None else f'the run goes on with start '
-                f'{kept["chosen"]} (mean greedy returns of the starts: '
-                f'{", ".join(f"{v:.2f}" for v in kept["scores"])})'))
+                f'{kept["chosen"]} (best greedy returns of the starts: '
+                f'{", ".join("none" if v is None else f"{v:.2f}" for v in kept["scores"])})'))
 
     def destroy_node(self):
         self.store.close()

@@ -6,8 +6,9 @@ ones the first, the newest and every ``keep_every``-th are kept (a late swingup2
 evaluation scored best so far, and ``policy/best.json`` says which version that is and its
 greedy return: what a user takes home even when learning ends on a worse update. Replay it
 with ``run_graph.py TASK --policy RUN/policy/best.npz``. With independent starts
-(`mt_learner.starts`) ``policy/start_K.npz`` holds start K's last policy and
-``policy/starts.json`` which start was kept and why. No rclpy here.
+(`mt_learner.starts`) ``policy/start_K.npz`` / ``start_K.json`` are the same for start K's
+own greedy evaluations, and ``policy/starts.json`` says which start was kept and why. No
+rclpy here.
 """
 from __future__ import annotations
 
@@ -46,9 +47,10 @@ class PolicyFolder:
             self.path(older).unlink(missing_ok=True)
         return path
 
-    def best(self) -> dict | None:
-        """``{'version', 'greedy_return', 'file'}`` of the best policy so far, or None."""
-        path = self.dir / 'best.json'
+    def best(self, name: str = 'best') -> dict | None:
+        """``{'version', 'greedy_return', 'file'}`` of the best policy so far (``name``:
+        ``best`` for the run, ``start_K`` for independent start K), or None."""
+        path = self.dir / f'{name}.json'
         if not path.exists():
             return None
         try:
@@ -57,43 +59,42 @@ class PolicyFolder:
         except (ValueError, KeyError, TypeError):
             return None
 
-    def record(self, version: int, greedy_return: float) -> bool:
+    def record(self, version: int, greedy_return: float, name: str = 'best') -> bool:
         """The greedy evaluation of ``version`` scored ``greedy_return``; if it is the best
-        so far (and the version's file exists), copy that file to best.npz. True if it was."""
-        best = self.best()
+        so far (and the version's file exists), copy that file to NAME.npz. True if it was."""
+        best = self.best(name)
         source = self.path(version)
         if version < 1 or not math.isfinite(greedy_return) or not source.exists():
             return False
         if best is not None and greedy_return <= best['greedy_return']:
             return False
-        tmp = self.dir / 'best.npz.tmp'
+        tmp = self.dir / f'{name}.npz.tmp'
         shutil.copyfile(source, tmp)
-        tmp.replace(self.dir / 'best.npz')
-        (self.dir / 'best.json.tmp').write_text(json.dumps(
+        tmp.replace(self.dir / f'{name}.npz')
+        (self.dir / f'{name}.json.tmp').write_text(json.dumps(
             {'version': int(version), 'greedy_return': float(greedy_return),
-             'file': 'policy/best.npz'}))
-        (self.dir / 'best.json.tmp').replace(self.dir / 'best.json')
+             'file': f'policy/{name}.npz'}))
+        (self.dir / f'{name}.json.tmp').replace(self.dir / f'{name}.json')
         return True
 
-    def start_path(self, start: int) -> pathlib.Path:
-        return self.dir / f'start_{int(start)}.npz'
+    def record_start(self, start: int, version: int, greedy_return: float) -> bool:
+        """`record` for independent start ``start``: its best evaluated policy so far."""
+        return self.record(version, greedy_return, f'start_{int(start)}')
 
-    def save_start(self, meta: dict, arrays: dict, start: int) -> None:
-        """Keep the last policy of independent start ``start``."""
-        write_policy_file(self.start_path(start), meta, arrays, start=int(start),
-                          task=self.task)
-
-    def load_start(self, start: int) -> Policy:
-        """The last policy of independent start ``start`` (ValueError if it was not kept)."""
-        meta, arrays, _ = read_policy_file(self.start_path(start))
+    def load_start(self, start: int) -> Policy | None:
+        """The best evaluated policy of independent start ``start`` (None if none was)."""
+        path = self.dir / f'start_{int(start)}.npz'
+        if not path.exists():
+            return None
+        meta, arrays, _ = read_policy_file(path)
         return Policy.from_arrays(meta, arrays)
 
-    def record_starts(self, chosen: int, scores: list[float], batches: int) -> None:
-        """starts.json: the kept start and every start's score (its mean greedy return over
-        its last batches)."""
+    def record_starts(self, chosen: int, scores: list, batches: int) -> None:
+        """starts.json: the kept start and every start's score (its best greedy return;
+        None for a start none of whose evaluated policies has a file)."""
         tmp = self.dir / 'starts.json.tmp'
         tmp.write_text(json.dumps({'chosen': int(chosen), 'start_batches': int(batches),
-                                   'scores': [float(s) for s in scores],
+                                   'scores': [None if s is None else float(s) for s in scores],
                                    'file': f'policy/start_{int(chosen)}.npz'}))
         tmp.replace(self.dir / 'starts.json')
 

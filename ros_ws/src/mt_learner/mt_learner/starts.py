@@ -5,15 +5,20 @@ luck of its first batches, and kept to the end (README, "A learner that keeps it
 a run's early greedy returns predict its final one well. So with ``independent_starts`` S > 1
 a run begins S times: batches 0 .. N-1 (N = ``start_batches``) learn from the initial
 distributions, batches N .. 2N-1 again from nothing, and so on, each start from its own
-batches only. After batch S N - 1 the start whose last ``JUDGED`` greedy returns have the
-best mean is kept: its last policy is published, and the run goes on learning from its
-batches and every later one, as if the other starts had not been. Their data stay in the
-run's log. S = 1 (the default) is the plain run.
+batches only. After batch S N - 1 the start whose greedy episodes scored best is kept: the
+policy that scored it is published, and the run goes on learning from that start's batches
+and every later one, as if the other starts had not been. Their data stay in the run's log.
+S = 1 (the default) is the plain run.
 
-Every published policy keeps its version (the batch after which it was learned, plus one);
-a start's first batch runs with the initial distributions (`Policy.initial`). Each start's
-last policy is kept in ``policy/start_K.npz`` and the choice in ``policy/starts.json``
-(`mt_learner.policy_folder`), so a resumed learner makes the same choice. No rclpy here.
+A start is judged by the best of its own greedy evaluations, not by its last policy: the
+greedy episode is the exact return of the policy it ran (one start state, a deterministic
+simulator), while a start's last update is never evaluated and may be its worst (README,
+"Independent starts"). Every published policy keeps its version (the batch after which it
+was learned, plus one); a start's first batch runs with the initial distributions
+(`Policy.initial`), the others with policies it learned, its candidates. Each start's best
+evaluated policy is kept in ``policy/start_K.npz`` and
+the choice in ``policy/starts.json`` (`mt_learner.policy_folder`), so a resumed learner makes
+the same choice. No rclpy here.
 """
 from __future__ import annotations
 
@@ -26,9 +31,8 @@ from .policy import Policy
 from .policy_folder import PolicyFolder
 from .run_store import RunStore, datasets_for
 
-__all__ = ['JUDGED', 'RUN_PROCEDURE', 'Starts', 'learn_batch']
+__all__ = ['RUN_PROCEDURE', 'Starts', 'learn_batch']
 
-JUDGED = 3  #: greedy returns at the end of each start that decide between the starts
 #: the learner settings that shape the run rather than the learner: a comparison gives every
 #: method the same (`run_graph.py --flat` keeps the task file's)
 RUN_PROCEDURE = ('independent_starts', 'start_batches')
@@ -87,26 +91,12 @@ class Starts:
         own, later = self.batches_of(chosen), self.choosing_batches
         return lambda b: b in own or later <= b <= batch_id
 
-    def scores(self, greedy_returns) -> list[float]:
-        """Each start's mean greedy return over its last ``JUDGED`` batches
-        (``greedy_returns``: batch id -> greedy return; -inf where one is missing)."""
-        out = []
-        for start in range(self.count):
-            last = self.batches_of(start)[-JUDGED:]
-            values = [greedy_returns.get(b, math.nan) for b in last]
-            score = sum(values) / len(values)
-            out.append(score if math.isfinite(score) else -math.inf)
-        return out
-
-    def choose(self, greedy_returns) -> int:
-        """The start that is kept: the best score, the earliest on ties."""
-        scores = self.scores(greedy_returns)
-        return scores.index(max(scores))
-
-
-def _greedy_returns(store: RunStore, starts: Starts) -> dict[int, float]:
-    return {b: store.batch_returns(b)[0] for b in range(starts.choosing_batches)
-            if b in store.batches}
+    @staticmethod
+    def choose(scores) -> int:
+        """The start that is kept: the best score (None: the start has none), the earliest
+        on ties."""
+        values = [-math.inf if v is None or not math.isfinite(v) else v for v in scores]
+        return values.index(max(values))
 
 
 def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_id: int,
@@ -114,22 +104,30 @@ def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_
     """The policy to publish after batch ``batch_id``: one learner update (`learn`, seed
     ``seed + batch_id``, warm-started from ``previous``, the policy published before) on the
     batches of its start, or at a start's end the next start's initial policy or the kept
-    start's policy (module docstring). Without starts: `learn` on every batch."""
+    start's best policy (module docstring). Without starts: `learn` on every batch."""
     starts = Starts.of(config)
     start = starts.start_of(batch_id)
+    if start is not None and not starts.cold(batch_id):  # (a first batch ran the initial)
+        # the batch's greedy episode evaluated a policy this start learned
+        policies.record_start(start, store.batch_policy_version(batch_id),
+                              store.batch_returns(batch_id)[0])
+    if starts.ends_start(batch_id):  # its own update would never be evaluated: none
+        if start + 1 < starts.count:
+            return Policy.initial(specs, config)
+        scores = [policies.best(f'start_{k}') for k in range(starts.count)]
+        scores = [None if b is None else b['greedy_return'] for b in scores]
+        chosen = starts.choose(scores)
+        policies.record_starts(chosen, scores, starts.batches)
+        kept = policies.load_start(chosen)
+        return kept if kept is not None else Policy.initial(specs, config)
     chosen = None
     if starts.choosing_batches and start is None:
-        chosen = starts.choose(_greedy_returns(store, starts))
+        kept = policies.starts()
+        if kept is None:
+            raise ValueError(f'{policies.dir / "starts.json"} is missing or unreadable: it '
+                             'names the kept independent start; start the run again')
+        chosen = kept['chosen']
     datasets = datasets_for(store, specs, config, starts.learns_from(batch_id, chosen))
-    learned = learn(datasets, specs, config, seed=seed + batch_id,
-                    previous=None if starts.cold(batch_id) else previous,
-                    update=starts.update_index(batch_id))
-    if not starts.ends_start(batch_id):
-        return learned
-    policies.save_start(*learned.to_arrays(), start)
-    if start + 1 < starts.count:
-        return Policy.initial(specs, config)
-    returns = _greedy_returns(store, starts)
-    chosen = starts.choose(returns)
-    policies.record_starts(chosen, starts.scores(returns), starts.batches)
-    return policies.load_start(chosen)
+    return learn(datasets, specs, config, seed=seed + batch_id,
+                 previous=None if starts.cold(batch_id) else previous,
+                 update=starts.update_index(batch_id))
