@@ -51,6 +51,6 @@ mt_learner:
     tree_target: target          # fit the Extra-Trees to the FQI targets, not to V (README, "A learner that keeps its policy")
     double_estimator: true       # the max of Eq. 4 by a double estimator (not in the paper): fewer over-optimistic values at the edge of the balancer's basin (README)
     interpolate: true            # clip every local estimate to its active neighbours' targets: fewer over-optimistic values after short m0 pushes (README, "Independent starts")
-    independent_starts: 4        # [-] the run begins 4 times, start_batches each, and goes on with the start of the best last 3 greedy returns (not in the paper; README)
+    independent_starts: 4        # [-] the run begins 4 times, start_batches each, and goes on from the best policy a start's greedy episodes ran (not in the paper; README)
     start_batches: 20            # [-] batches of each independent start
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)

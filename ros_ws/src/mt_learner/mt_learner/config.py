@@ -116,8 +116,8 @@ SETTINGS = {
     'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
                                  'only evaluate the policy)'),
     'independent_starts': Setting('S: the run begins S times from the initial distributions, '
-                                  'start_batches batches each, and goes on with the start of '
-                                  'the best greedy returns (1: one start, the paper)', 1, 1000),
+                                  'start_batches batches each, and goes on from the best policy '
+                                  'a start evaluated (1: one start, the paper)', 1, 1000),
     'start_batches': Setting('batches of each independent start before the choice', 1,
                              10**6),
 }
@@ -256,8 +256,8 @@ class LearnerConfig:
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
         independent_starts, start_batches: S starts of a run from the initial
-            distributions, N batches each, then the run goes on with the start whose last
-            greedy returns were best (not in the paper; 1, the default: one start). They
+            distributions, N batches each, then the run goes on from the best policy a
+            start's greedy episodes ran (not in the paper; 1, the default: one start). They
             decide which batches an update learns from (:mod:`mt_learner.starts`);
             :func:`~mt_learner.learning.learn` itself does not read them.
     """
