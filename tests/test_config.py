@@ -14,7 +14,7 @@ from mt_learner.config import LearnerConfig
     (dict(interpolate=1), 'interpolate'), (dict(cov_floor=2.0), 'cov_floor'),
     (dict(eta_exp_final=-1.0), 'eta_exp_final'), (dict(eta_exp_updates=0), 'eta_exp_updates'),
     (dict(cold_fqi_iterations=-1), 'cold_fqi_iterations'),
-    (dict(independent_starts=0), 'independent_starts'), (dict(start_batches=0), 'start_batches'),
+    (dict(independent_starts=0), 'independent_starts'), (dict(start_batches=1), 'start_batches'),
 ])
 def test_bad_config_raises(kwargs, message):
     with pytest.raises(ValueError, match=message):

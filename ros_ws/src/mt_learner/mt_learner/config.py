@@ -118,7 +118,8 @@ SETTINGS = {
     'independent_starts': Setting('S: the run begins S times from the initial distributions, '
                                   'start_batches batches each, and goes on from the best policy '
                                   'a start evaluated (1: one start, the paper)', 1, 1000),
-    'start_batches': Setting('batches of each independent start before the choice', 1,
+    'start_batches': Setting('batches of each independent start before the choice (at least '
+                             '2: a start\'s first batch runs the initial distributions)', 2,
                              10**6),
 }
 PARAMETER_FIELDS = tuple(SETTINGS)
