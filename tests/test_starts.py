@@ -61,12 +61,12 @@ def test_a_start_keeps_its_best_evaluated_policy_not_its_last(tmp_path):
 
     config = LearnerConfig(independent_starts=2, start_batches=3)
     specs = _specs()
-    folder = PolicyFolder(tmp_path, 'test')
+    folder = PolicyFolder(tmp_path, 'test', keep_every=0)
     for version in range(1, 7):  # policy v ran the greedy episode of batch v; marked by ridge
         policy = Policy.initial(specs, config.replace(ridge=float(version)))
         folder.save(*policy.to_arrays(), version)
-    for b in (1, 2, 4):  # the updates that end no start are not needed here
-        folder.record_start(Starts.of(config).start_of(b), b, Store.returns[b])
+    for b in (1, 4):  # what learn_batch records before these updates (not needed here)
+        assert folder.record_start(Starts.of(config).start_of(b), b, Store.returns[b])
     first = learn_batch(Store(), specs, config, 0, 2, None, folder)
     assert not first.has_data.any(), 'start 1 begins from the initial distributions'
     kept = learn_batch(Store(), specs, config, 0, 5, None, folder)
