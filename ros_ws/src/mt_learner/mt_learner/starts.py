@@ -11,8 +11,8 @@ and every later one, as if the other starts had not been. Their data stay in the
 S = 1 (the default) is the plain run.
 
 A start is judged by the best of its own greedy evaluations, not by its last policy: the
-greedy episode is the exact return of the policy it ran (one start state, a deterministic
-simulator), while a start's last update is never evaluated and may be its worst (README,
+greedy episode is the exact return of the policy it ran (it starts from the task's fixed
+conditions, in a deterministic simulator), while a start's last update is never evaluated and may be its worst (README,
 "Independent starts"). Every published policy keeps its version (the batch after which it
 was learned, plus one); a start's first batch runs with the initial distributions
 (`Policy.initial`), the others with policies it learned, its candidates. Each start's best
