@@ -72,7 +72,7 @@ def test_a_start_keeps_its_best_evaluated_policy_not_its_last(tmp_path):
     kept = learn_batch(Store(), specs, config, 0, 5, None, folder)
     assert folder.starts()['scores'] == [-14.0, -16.0] and folder.starts()['chosen'] == 0
     assert kept.ridge == 1.0, 'policy 1 scored -14, the best: it is published'
-    assert folder.best('start_1')['version'] == 5
+    assert folder.best('start_1')['version'] == 5 and folder.start_score(1) == -16.0
 
 
 def _specs():

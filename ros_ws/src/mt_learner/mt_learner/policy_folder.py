@@ -79,11 +79,16 @@ class PolicyFolder:
 
     def record_start(self, start: int, version: int, greedy_return: float) -> bool:
         """`record` for independent start ``start``: its best evaluated policy so far."""
-        return self.record(version, greedy_return, f'start_{int(start)}')
+        return self.record(version, greedy_return, _start_name(start))
+
+    def start_score(self, start: int) -> float | None:
+        """The best greedy return of independent start ``start``'s policies (None: none)."""
+        best = self.best(_start_name(start))
+        return None if best is None else best['greedy_return']
 
     def load_start(self, start: int) -> Policy | None:
         """The best evaluated policy of independent start ``start`` (None if none was)."""
-        path = self.dir / f'start_{int(start)}.npz'
+        path = self.dir / f'{_start_name(start)}.npz'
         if not path.exists():
             return None
         meta, arrays, _ = read_policy_file(path)
@@ -95,7 +100,7 @@ class PolicyFolder:
         tmp = self.dir / 'starts.json.tmp'
         tmp.write_text(json.dumps({'chosen': int(chosen), 'start_batches': int(batches),
                                    'scores': [None if s is None else float(s) for s in scores],
-                                   'file': f'policy/start_{int(chosen)}.npz'}))
+                                   'file': f'policy/{_start_name(chosen)}.npz'}))
         tmp.replace(self.dir / 'starts.json')
 
     def starts(self) -> dict | None:
@@ -105,3 +110,7 @@ class PolicyFolder:
             return json.loads(path.read_text()) if path.exists() else None
         except ValueError:
             return None
+
+
+def _start_name(start: int) -> str:
+    return f'start_{int(start)}'

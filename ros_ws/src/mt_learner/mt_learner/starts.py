@@ -113,8 +113,7 @@ def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_
     if starts.ends_start(batch_id):  # its own update would never be evaluated: none
         if start + 1 < starts.count:
             return Policy.initial(specs, config)
-        scores = [policies.best(f'start_{k}') for k in range(starts.count)]
-        scores = [None if b is None else b['greedy_return'] for b in scores]
+        scores = [policies.start_score(k) for k in range(starts.count)]
         chosen = starts.choose(scores)
         policies.record_starts(chosen, scores, starts.batches)
         kept = policies.load_start(chosen)
