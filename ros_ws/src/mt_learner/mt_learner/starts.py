@@ -12,8 +12,8 @@ S = 1 (the default) is the plain run.
 
 A start is judged by the best of its own greedy evaluations, not by its last policy: the
 greedy episode is the exact return of the policy it ran (it starts from the task's fixed
-conditions, in a deterministic simulator), while a start's last update is never evaluated and may be its worst (README,
-"Independent starts"). Every published policy keeps its version (the batch after which it
+conditions, in a deterministic simulator), while a start's last update is never evaluated
+and may be its worst (README, "Independent starts"). Every published policy keeps its version (the batch after which it
 was learned, plus one); a start's first batch runs with the initial distributions
 (`Policy.initial`), the others with policies it learned, its candidates. Each start's best
 evaluated policy is kept in ``policy/start_K.npz`` and the choice in ``policy/starts.json``
@@ -120,11 +120,11 @@ def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_
         return kept if kept is not None else Policy.initial(specs, config)
     chosen = None
     if starts.choosing_batches and start is None:
-        kept = policies.starts()
-        if kept is None:
+        choice = policies.starts()
+        if choice is None:
             raise ValueError(f'{policies.dir / "starts.json"} is missing or unreadable: it '
                              'names the kept independent start; start the run again')
-        chosen = kept['chosen']
+        chosen = choice['chosen']
     datasets = datasets_for(store, specs, config, starts.learns_from(batch_id, chosen))
     return learn(datasets, specs, config, seed=seed + batch_id,
                  previous=None if starts.cold(batch_id) else previous,
