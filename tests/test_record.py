@@ -251,6 +251,61 @@ def test_a_write_failure_stops_the_recording_and_is_kept(context, tmp_path):
         bag.abort()
 
 
+STALLED_LISTENER = """
+import sys, time
+sys.path.insert(0, 'scripts')
+import rclpy
+import _record
+from mt_msgs.msg import StateBatch
+from mt_sim import topics
+rclpy.init()
+node = rclpy.create_node('stalled_listener')
+steps = set()
+node.create_subscription(StateBatch, sys.argv[1], lambda msg: steps.add(msg.step),
+                         _record.subscription_qos(topics.TOPIC_QOS[topics.STATE_BATCH]))
+print('ready', flush=True)
+end = time.monotonic() + 20
+while len(steps) < int(sys.argv[2]) and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(len(steps), flush=True)
+"""
+
+
+def test_a_listener_stopped_for_a_moment_still_gets_every_tick(context):
+    """A recorder whose process gets no CPU for a while (SIGSTOP here; busy cores in a run)
+    has the ticks it missed resent: the publishers keep the last 1000 (topics.TICK_PUB_QOS).
+    With the earlier depth of 10 the listener lost about the ticks of its stop."""
+    from rclpy.node import Node
+    from mt_msgs.msg import StateBatch
+    name, total, stop, resume = '/stall_check/mt/state_batch', 1000, 200, 800
+    listener = subprocess.Popen([sys.executable, '-c', STALLED_LISTENER, name, str(total)],
+                                stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    source = Node('ticker', context=context)
+    try:
+        assert listener.stdout.readline().strip() == 'ready'
+        pub = source.create_publisher(StateBatch, name, topics.TOPIC_QOS[topics.STATE_BATCH])
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the listener's reader matched too
+        values = [0.1] * 2 * 51  # a swingup2 batch: 51 environments of 2 joints
+        for step in range(total):
+            if step == stop:
+                os.kill(listener.pid, signal.SIGSTOP)
+            if step == resume:
+                os.kill(listener.pid, signal.SIGCONT)
+            pub.publish(StateBatch(step=step, num_envs=51, num_joints=2, position=values,
+                                   velocity=values, effort=values, fallen=[False] * 51))
+            time.sleep(0.0005)
+        out, _ = listener.communicate(timeout=90)
+        assert out.split()[-1] == str(total), f'the listener got {out.split()[-1]} of {total}'
+    finally:
+        if listener.poll() is None:
+            os.kill(listener.pid, signal.SIGCONT)
+            listener.kill()
+        source.destroy_node()
+
+
 # --- real recorded runs -----------------------------------------------------------------
 
 def launch_env():

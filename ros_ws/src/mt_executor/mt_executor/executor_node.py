@@ -128,7 +128,7 @@ class ExecutorNode(Node):
         # the versions a later batch may still run with (more than one with a policy_lag)
         self._held = {self.policy_version: self.policy}
 
-        self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, topics.TICK_QOS)
+        self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, topics.TICK_PUB_QOS)
         self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.DATA_QOS)
         self.episode_pub = self.create_publisher(EpisodeSummary, topics.EPISODES, topics.EPISODE_QOS)
         # latched: what the template ids of the transitions mean, for the learner

@@ -3,11 +3,12 @@
 Interfaces (names in `mt_sim.topics`, as they resolve without a namespace; under ``/NS/`` in
 namespace NS):
 
-- publishes ``/mt/state_batch`` (mt_msgs/StateBatch, reliable, depth 10): all B envs;
+- publishes ``/mt/state_batch`` (mt_msgs/StateBatch, reliable, the last 1000 kept for a
+  listener that lags): all B envs;
 - subscribes ``/mt/effort_batch`` (mt_msgs/EffortBatch, reliable, depth 10);
 - service ``/mt/reset_envs`` (mt_msgs/ResetEnvs): set states, then push (N s);
 - publishes ``/joint_states`` (sensor_msgs/JointState, env ``joint_state_env``, names from
-  the robot) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state, each
+  the robot; reliable, the last 1000 kept) and ``/clock`` (rosgraph_msgs/Clock, simulated time), with every state, each
   while someone subscribes (a new subscriber gets the current one at once);
 - publishes ``/mt/markers`` (visualization_msgs/MarkerArray: the links of env
   ``joint_state_env`` in frame ``world``) at ``marker_rate`` Hz, only while subscribed;
@@ -113,11 +114,11 @@ class SimNode(Node):
         log = self.get_logger()
 
         self.state_pub = self.create_publisher(
-            StateBatch, topics.STATE_BATCH, topics.TICK_QOS,
+            StateBatch, topics.STATE_BATCH, topics.TICK_PUB_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
         self._listening = set()  # of the views /joint_states and /clock (`_count_listeners`)
         self.joint_pub = self.create_publisher(
-            JointState, topics.JOINT_STATES, 10,
+            JointState, topics.JOINT_STATES, topics.TICK_PUB_QOS,
             event_callbacks=self._count_listeners(topics.JOINT_STATES))
         self.clock_pub = self.create_publisher(
             Clock, topics.CLOCK, QoSProfile(depth=1),

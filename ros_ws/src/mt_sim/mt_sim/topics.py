@@ -36,8 +36,13 @@ POLICY = 'mt/policy'                   #: mt_msgs/Policy, learner -> executor, l
 LEARNER_PROGRESS = 'mt/learner_progress'   #: mt_msgs/LearnerProgress, learner -> anyone
 DIAGNOSTICS = 'diagnostics'            #: diagnostic_msgs/DiagnosticArray, every node: counts
 
-#: lockstep ticks: reliable, a short queue (one message in flight per tick)
+#: lockstep ticks, subscribers: reliable, a short queue (one message in flight per tick, and
+#: a live executor takes fresh states, not a backlog)
 TICK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: lockstep ticks, publishers: the last 1000 ticks stay with the publisher, so a subscriber
+#: whose process got no CPU for a moment (a recorder on busy cores) has the ticks it missed
+#: resent by reliable delivery; with 10, a stall of more than 10 ticks lost them
+TICK_PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 #: the newest message stays for late joiners (policies, template specs)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -67,9 +72,9 @@ TOPIC_TYPES = {
 #: every topic -> the QoS its publishers offer (a subscriber needs a compatible one: reliable,
 #: and transient local on the latched topics to get their last message)
 TOPIC_QOS = {
-    STATE_BATCH: TICK_QOS,
-    EFFORT_BATCH: TICK_QOS,
-    JOINT_STATES: QoSProfile(depth=10),
+    STATE_BATCH: TICK_PUB_QOS,
+    EFFORT_BATCH: TICK_PUB_QOS,
+    JOINT_STATES: TICK_PUB_QOS,
     CLOCK: QoSProfile(depth=1),
     MARKERS: QoSProfile(depth=10),
     TEMPLATES: LATCHED_QOS,
