@@ -9,7 +9,8 @@ namespace NS):
 - service ``/mt/reset_envs`` (mt_msgs/ResetEnvs): set states, then push (N s);
 - publishes ``/joint_states`` (sensor_msgs/JointState, env ``joint_state_env``, names from
   the robot; reliable, the last 1000 kept) and ``/clock`` (rosgraph_msgs/Clock, simulated
-  time), with every state, each while someone subscribes (a new subscriber gets the current one at once);
+  time), with every state, each while someone subscribes (a new subscriber gets the current
+  one at once);
 - publishes ``/mt/markers`` (visualization_msgs/MarkerArray: the links of env
   ``joint_state_env`` in frame ``world``) at ``marker_rate`` Hz, only while subscribed;
 - publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) once a second.
