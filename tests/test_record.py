@@ -251,6 +251,37 @@ def test_a_write_failure_stops_the_recording_and_is_kept(context, tmp_path):
         bag.abort()
 
 
+def test_every_node_publishes_with_the_qos_the_bag_records(context, tmp_path):
+    """The recorder writes topics.TOPIC_QOS into the bag as the publishers' offered QoS:
+    the simulator, executor and learner nodes publish with exactly those profiles."""
+    from rclpy.parameter import Parameter
+    from mt_executor.executor_node import ExecutorNode
+    from mt_learner.learner_node import LearnerNode
+    from mt_sim.sim_node import SimNode
+    task = [Parameter('task', value='swingup1'), Parameter('episodes', value=2)]
+    nodes = [SimNode(context=context, parameter_overrides=[Parameter('num_envs', value=3)]),
+             ExecutorNode(context=context, parameter_overrides=[
+                 *task, Parameter('wait_for_policy', value=False)]),
+             LearnerNode(context=context, parameter_overrides=[
+                 *task, Parameter('run_dir', value=str(tmp_path / 'run'))])]
+    try:
+        seen = set()
+        for node in nodes:
+            for pub in node.publishers:
+                topic = pub.topic_name.lstrip('/')
+                if topic in ('rosout', 'parameter_events'):
+                    continue
+                offered, expected = pub.qos_profile, topics.TOPIC_QOS[topic]
+                for policy in ('history', 'depth', 'reliability', 'durability'):
+                    assert getattr(offered, policy) == getattr(expected, policy), (topic, policy)
+                seen.add(topic)
+        assert {topics.STATE_BATCH, topics.EFFORT_BATCH, topics.JOINT_STATES, topics.CLOCK,
+                topics.TRANSITIONS, topics.POLICY, topics.DIAGNOSTICS} <= seen
+    finally:
+        for node in nodes:
+            node.destroy_node()
+
+
 STALLED_LISTENER = """
 import sys, time
 sys.path.insert(0, 'scripts')

@@ -128,11 +128,12 @@ class ExecutorNode(Node):
         # the versions a later batch may still run with (more than one with a policy_lag)
         self._held = {self.policy_version: self.policy}
 
-        self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, topics.TICK_PUB_QOS)
-        self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, topics.DATA_QOS)
-        self.episode_pub = self.create_publisher(EpisodeSummary, topics.EPISODES, topics.EPISODE_QOS)
+        qos = topics.TOPIC_QOS  # what every publisher offers, in one table
+        self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, qos[topics.EFFORT_BATCH])
+        self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, qos[topics.TRANSITIONS])
+        self.episode_pub = self.create_publisher(EpisodeSummary, topics.EPISODES, qos[topics.EPISODES])
         # latched: what the template ids of the transitions mean, for the learner
-        self.templates_pub = self.create_publisher(TaskTemplates, topics.TEMPLATES, topics.LATCHED_QOS)
+        self.templates_pub = self.create_publisher(TaskTemplates, topics.TEMPLATES, qos[topics.TEMPLATES])
         self.templates_pub.publish(
             spec_msg.to_msg(self.task.name, self.task.beta, self.task.template_specs()))
         self.create_subscription(StateBatch, topics.STATE_BATCH, self._on_state, topics.TICK_QOS)

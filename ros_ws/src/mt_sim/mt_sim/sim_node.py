@@ -66,7 +66,6 @@ from rclpy.clock import Clock as WallClock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
 
 from builtin_interfaces.msg import Time
 from mt_msgs.msg import EffortBatch, StateBatch
@@ -115,14 +114,14 @@ class SimNode(Node):
         log = self.get_logger()
 
         self.state_pub = self.create_publisher(
-            StateBatch, topics.STATE_BATCH, topics.TICK_PUB_QOS,
+            StateBatch, topics.STATE_BATCH, topics.TOPIC_QOS[topics.STATE_BATCH],
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
         self._listening = set()  # of the views /joint_states and /clock (`_count_listeners`)
         self.joint_pub = self.create_publisher(
-            JointState, topics.JOINT_STATES, topics.TICK_PUB_QOS,
+            JointState, topics.JOINT_STATES, topics.TOPIC_QOS[topics.JOINT_STATES],
             event_callbacks=self._count_listeners(topics.JOINT_STATES))
         self.clock_pub = self.create_publisher(
-            Clock, topics.CLOCK, QoSProfile(depth=1),
+            Clock, topics.CLOCK, topics.TOPIC_QOS[topics.CLOCK],
             event_callbacks=self._count_listeners(topics.CLOCK))
         self.effort_sub = self.create_subscription(EffortBatch, topics.EFFORT_BATCH, self._on_effort, topics.TICK_QOS)
         self.reset_srv = self.create_service(ResetEnvs, topics.RESET_ENVS, self._on_reset)
@@ -147,7 +146,8 @@ class SimNode(Node):
             self._republish_timer = self.create_timer(self._republish_period, self._on_republish_timer,
                                                       clock=steady)
         self._stats_timer = self.create_timer(10.0, self._log_counts, clock=steady)
-        self.marker_pub = self.create_publisher(MarkerArray, topics.MARKERS, 10)
+        self.marker_pub = self.create_publisher(MarkerArray, topics.MARKERS,
+                                                topics.TOPIC_QOS[topics.MARKERS])
         if self._marker_rate > 0.0:
             self._marker_timer = self.create_timer(1.0 / self._marker_rate,
                                                    self._publish_markers, clock=steady)
