@@ -50,7 +50,7 @@ from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.sim_node import SimNode  # noqa: E402
 from mt_sim.local_topics import connect, raise_failure  # noqa: E402
 from mt_sim.spin import make_ros_executor  # noqa: E402
-from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_PUB_QOS, TICK_QOS  # noqa: E402
+from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS, create_publisher  # noqa: E402
 
 KP, KD = 40.0, 8.0  #: [N m/rad], [N m s/rad] the replier's PD gains (any bounded torque will do)
 
@@ -93,7 +93,7 @@ class Replier(Node):
 
     def __init__(self, **kwargs):
         super().__init__('mt_bench_replier', **kwargs)
-        self.pub = self.create_publisher(EffortBatch, EFFORT_BATCH, TICK_PUB_QOS)
+        self.pub = create_publisher(self, EffortBatch, EFFORT_BATCH)
         self.sub = self.create_subscription(StateBatch, STATE_BATCH, self.on_state, TICK_QOS)
         self.answered = -1
         self.replies = 0

@@ -128,12 +128,11 @@ class ExecutorNode(Node):
         # the versions a later batch may still run with (more than one with a policy_lag)
         self._held = {self.policy_version: self.policy}
 
-        qos = topics.TOPIC_QOS  # what every publisher offers, in one table
-        self.effort_pub = self.create_publisher(EffortBatch, topics.EFFORT_BATCH, qos[topics.EFFORT_BATCH])
-        self.transition_pub = self.create_publisher(Transition, topics.TRANSITIONS, qos[topics.TRANSITIONS])
-        self.episode_pub = self.create_publisher(EpisodeSummary, topics.EPISODES, qos[topics.EPISODES])
+        self.effort_pub = topics.create_publisher(self, EffortBatch, topics.EFFORT_BATCH)
+        self.transition_pub = topics.create_publisher(self, Transition, topics.TRANSITIONS)
+        self.episode_pub = topics.create_publisher(self, EpisodeSummary, topics.EPISODES)
         # latched: what the template ids of the transitions mean, for the learner
-        self.templates_pub = self.create_publisher(TaskTemplates, topics.TEMPLATES, qos[topics.TEMPLATES])
+        self.templates_pub = topics.create_publisher(self, TaskTemplates, topics.TEMPLATES)
         self.templates_pub.publish(
             spec_msg.to_msg(self.task.name, self.task.beta, self.task.template_specs()))
         self.create_subscription(StateBatch, topics.STATE_BATCH, self._on_state, topics.TICK_QOS)

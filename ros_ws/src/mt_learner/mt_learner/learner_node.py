@@ -93,9 +93,8 @@ class LearnerNode(Node):
             self, ('rejected_transition', 'rejected_episode', 'rejected_templates'),
             lambda: f'policy version {self.version}' + ('' if self.specs else ', no specs yet'))
 
-        self.policy_pub = self.create_publisher(PolicyMsg, topics.POLICY, topics.TOPIC_QOS[topics.POLICY])
-        self.progress_pub = self.create_publisher(LearnerProgress, topics.LEARNER_PROGRESS,
-                                                  topics.TOPIC_QOS[topics.LEARNER_PROGRESS])
+        self.policy_pub = topics.create_publisher(self, PolicyMsg, topics.POLICY)
+        self.progress_pub = topics.create_publisher(self, LearnerProgress, topics.LEARNER_PROGRESS)
         self.create_subscription(TaskTemplates, topics.TEMPLATES, self.on_templates, topics.LATCHED_QOS)
         self.create_subscription(Transition, topics.TRANSITIONS, self.on_transition, topics.DATA_QOS)
         self.create_subscription(EpisodeSummary, topics.EPISODES, self.on_episode, topics.DATA_QOS)

@@ -16,9 +16,9 @@ conditions, in a deterministic simulator), while a start's last update is never 
 and may be its worst (README, "Independent starts"). Every published policy keeps its
 version (the batch after which it was learned, plus one); a start's first batch runs with
 the initial distributions (`Policy.initial`), the others with policies it learned, its
-candidates. Each start's best
-evaluated policy is kept in ``policy/start_K.npz`` and the choice in ``policy/starts.json``
-(`mt_learner.policy_folder`), so a resumed learner makes the same choice. No rclpy here.
+candidates. Each start's best evaluated policy is kept in ``policy/start_K.npz`` and the
+choice in ``policy/starts.json`` (`mt_learner.policy_folder`), so a resumed learner makes
+the same choice. No rclpy here.
 """
 from __future__ import annotations
 

@@ -30,8 +30,7 @@ class Diagnostics:
         self.seconds: Counter = Counter()
         self.rejected_kinds = tuple(rejected_kinds)
         self.state = state or (lambda: 'running')
-        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
-                                           topics.TOPIC_QOS[topics.DIAGNOSTICS])
+        self._pub = topics.create_publisher(node, DiagnosticArray, topics.DIAGNOSTICS)
         node.create_timer(period, self.publish)
 
     def rejected(self) -> dict:

@@ -113,15 +113,15 @@ class SimNode(Node):
             raise
         log = self.get_logger()
 
-        self.state_pub = self.create_publisher(
-            StateBatch, topics.STATE_BATCH, topics.TOPIC_QOS[topics.STATE_BATCH],
+        self.state_pub = topics.create_publisher(
+            self, StateBatch, topics.STATE_BATCH,
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
         self._listening = set()  # of the views /joint_states and /clock (`_count_listeners`)
-        self.joint_pub = self.create_publisher(
-            JointState, topics.JOINT_STATES, topics.TOPIC_QOS[topics.JOINT_STATES],
+        self.joint_pub = topics.create_publisher(
+            self, JointState, topics.JOINT_STATES,
             event_callbacks=self._count_listeners(topics.JOINT_STATES))
-        self.clock_pub = self.create_publisher(
-            Clock, topics.CLOCK, topics.TOPIC_QOS[topics.CLOCK],
+        self.clock_pub = topics.create_publisher(
+            self, Clock, topics.CLOCK,
             event_callbacks=self._count_listeners(topics.CLOCK))
         self.effort_sub = self.create_subscription(EffortBatch, topics.EFFORT_BATCH, self._on_effort, topics.TICK_QOS)
         self.reset_srv = self.create_service(ResetEnvs, topics.RESET_ENVS, self._on_reset)
@@ -146,8 +146,7 @@ class SimNode(Node):
             self._republish_timer = self.create_timer(self._republish_period, self._on_republish_timer,
                                                       clock=steady)
         self._stats_timer = self.create_timer(10.0, self._log_counts, clock=steady)
-        self.marker_pub = self.create_publisher(MarkerArray, topics.MARKERS,
-                                                topics.TOPIC_QOS[topics.MARKERS])
+        self.marker_pub = topics.create_publisher(self, MarkerArray, topics.MARKERS)
         if self._marker_rate > 0.0:
             self._marker_timer = self.create_timer(1.0 / self._marker_rate,
                                                    self._publish_markers, clock=steady)

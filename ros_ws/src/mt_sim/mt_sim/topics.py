@@ -86,6 +86,12 @@ TOPIC_QOS = {
 }
 
 
+def create_publisher(node, msg_type, topic: str, **kwargs):
+    """``node``'s publisher on ``topic`` with the QoS of `TOPIC_QOS`, the profile the bag
+    records as offered: no publisher of the graph picks its own."""
+    return node.create_publisher(msg_type, topic, TOPIC_QOS[topic], **kwargs)
+
+
 def doubles(values) -> array.array:
     """A float64[] field value: the array.array('d') rclpy stores, made from the numpy bytes,
     so no element is converted or checked on its own (a list of a policy's 3.5 million
