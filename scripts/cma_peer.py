@@ -3,6 +3,7 @@
     python scripts/cma_peer.py swingup2 --sequence m0,m3,m4,m5 --seed 0
     python scripts/cma_peer.py swingup1 --set c2=0.075 --sequence m0,m3,m4,m5 --episodes 1530
     python scripts/cma_peer.py balance2_random --sequence m1,m0 --oracle   # per held-out push
+    python scripts/cma_peer.py swingup1 --start RUN_DIR --step 0.3 --attribute  # where a run loses
 
 Episodic black-box search, what a user might pick instead of a value-based learner: CMA-ES
 (the ``cma`` package) on the concatenated parameters of a fixed sequence of the task's own
@@ -36,7 +37,7 @@ import numpy as np  # noqa: E402
 import _pure_loop  # noqa: E402
 import _report  # noqa: E402
 import run_graph  # noqa: E402
-from mt_executor.open_loop import PlanSpace, SequencePolicy  # noqa: E402
+from mt_executor.open_loop import PlanSpace, SequencePolicy, swapped_plans  # noqa: E402
 from mt_executor.rollout import BatchRollout, batch_rng  # noqa: E402
 from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
 from mt_learner.curve import append_row, start_curve  # noqa: E402
@@ -104,11 +105,14 @@ class PlanEvaluator:
 
 
 def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
-           popsize: int | None = None, progress=None, start=None, step: float = 1.0) -> dict:
+           popsize: int | None = None, progress=None, start=None, step: float = 1.0,
+           attribute: bool = False) -> dict:
     """CMA-ES on the plan of ``sequence``; writes the run folder ``out``; returns its summary.
 
     ``start``: the plan to start from (default: the templates' initial means); ``step``: the
-    initial step sizes as a multiple of the templates' initial standard deviations."""
+    initial step sizes as a multiple of the templates' initial standard deviations;
+    ``attribute`` (with ``start``): also :func:`attribution` of the start plan against the
+    best plan found, in the summary's ``attribution``."""
     import cma
     seed = int(params['seed'])
     popsize = int(popsize or params['episodes'])
@@ -159,7 +163,27 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
                                                         'sequence': space.names},
                                     time.monotonic() - started)
     _report.write_plots(out)
+    if attribute:
+        summary['attribution'] = attribution(params, sequence, start, best[1], out,
+                                             summary.get('optimal_return'))
     return summary
+
+
+def attribution(params: dict, sequence, start, best, out: pathlib.Path, optimum=None) -> list:
+    """Which templates' parameters make ``start`` worse than ``best`` (two plans of
+    ``sequence``): the returns of `open_loop.swapped_plans`, all in one batch, written to
+    ``out/attribution.json``; rows of label, return, gain over ``start`` and, with
+    ``optimum``, the fraction of it."""
+    space = PlanSpace(_pure_loop.task_from_parameters(params), sequence)
+    labelled = swapped_plans(space, start, best)
+    plans = np.array([plan for _, plan in labelled])
+    returns, _ = PlanEvaluator(params, sequence, len(plans)).run(plans, plans[0], 0)
+    rows = [{'plan': label, 'return': float(r), 'gain': float(r - returns[0]),
+             'fraction_of_optimum': None if optimum is None else float(optimum / r)}
+            for (label, _), r in zip(labelled, returns)]
+    (out / 'attribution.json').write_text(json.dumps({'sequence': space.names, 'rows': rows},
+                                                     indent=2))
+    return rows
 
 
 def oracle_search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
@@ -253,8 +277,15 @@ def main(argv=None) -> int:
     ap.add_argument('--oracle', action='store_true',
                     help='a *_random task: CMA-ES on each held-out condition alone, each with '
                          '--episodes (default a whole run\'s), into OUT/oracle.json')
+    ap.add_argument('--attribute', action='store_true',
+                    help='with --start: afterwards, the start plan with each template\'s '
+                         'parameters from the best plan found (and the best plan with each '
+                         'from the start plan), into OUT/attribution.json')
     ap.add_argument('--out', type=pathlib.Path)
     args = ap.parse_args(argv)
+    if args.attribute and (args.start is None or args.oracle):
+        raise SystemExit('--attribute compares the plan of --start RUN_DIR with the best plan '
+                         'found; give --start (and not --oracle)')
     out = args.out or run_graph.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
     params = peer_parameters(args.task, args.seed, args.set, out)
     start = None
@@ -288,8 +319,12 @@ def main(argv=None) -> int:
         print(f'\r[cma] generation {row["iteration"]}/{total}: mean plan {row["greedy_return"]:.3f}'
               f', best {row["best_return"]:.3f}', end='', file=sys.stderr, flush=True)
     summary = search(params, sequence, out, args.episodes, args.popsize, progress, start,
-                     args.step)
+                     args.step, args.attribute)
     print(file=sys.stderr)
+    for row in summary.get('attribution', []):
+        fraction = row['fraction_of_optimum']
+        print(f'{row["plan"]:>12}  {row["return"]:9.4f}  gain {row["gain"]:+.4f}'
+              + (f'  {fraction:.3f} of the optimum' if fraction is not None else ''))
     fraction = summary['final_fraction_of_optimum']
     print(f'final {summary["final_greedy_return"]:.4f}, best {summary["best_greedy_return"]:.4f}'
           + (f', {fraction:.3f} of the optimum {summary["optimal_return"]:.4f}'

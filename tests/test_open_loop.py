@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from mt_executor.open_loop import PlanSpace, SequencePolicy
+from mt_executor.open_loop import PlanSpace, SequencePolicy, swapped_plans
 from mt_executor.rollout import BatchRollout, InitialPolicy
 from mt_executor.tasks import make_task
 from mt_executor.tasks.task import EpisodeSpec
@@ -101,3 +101,42 @@ def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
         assert (a / name).exists(), name
     with pytest.raises(SystemExit, match='m1 may not be template 2'):
         cma_peer.main(['swingup1', '--sequence', 'm0,m1,m2,m5', '--out', str(tmp_path / 'c')])
+
+
+def test_swapped_plans_take_one_template_at_a_time_from_the_other_plan():
+    space = PlanSpace(make_task('swingup1'), ['m0', 'm3', 'm4', 'm5'])
+    mine = space.init_mean
+    theirs = np.clip(space.init_mean + space.init_std, space.lower, space.upper)
+    plans = dict(swapped_plans(space, mine, theirs))
+    assert list(plans) == ['start', 'only m0', 'all but m0', 'only m3', 'all but m3',
+                           'only m4', 'all but m4', 'only m5', 'all but m5', 'all']
+    assert np.array_equal(plans['start'], mine) and np.array_equal(plans['all'], theirs)
+    m3 = slice(3, 6)   # m0 has 3 parameters, m3 the next 3
+    only = plans['only m3']
+    assert np.array_equal(only[m3], theirs[m3]) and np.array_equal(np.delete(only, m3),
+                                                                     np.delete(mine, m3))
+    but = plans['all but m3']
+    assert np.array_equal(but[m3], mine[m3]) and np.array_equal(np.delete(but, m3),
+                                                                np.delete(theirs, m3))
+
+
+def test_cma_peer_attributes_a_start_plans_loss_to_its_templates(tmp_path):
+    """--attribute replays the start plan exactly (its return is the run's final return),
+    and the 'all' row is the best plan the search found."""
+    import cma_peer
+    base = ['swingup1', '--set', 'balance_duration=1.0', '--set', 'episodes=6']
+    assert cma_peer.main(base + ['--sequence', 'm0,m3,m4,m5', '--episodes', '14',
+                                 '--out', str(tmp_path / 'run')]) == 0
+    assert cma_peer.main(base + ['--start', str(tmp_path / 'run'), '--episodes', '14',
+                                 '--attribute', '--out', str(tmp_path / 'refined')]) == 0
+    rows = json.loads((tmp_path / 'refined' / 'attribution.json').read_text())['rows']
+    by_plan = {r['plan']: r for r in rows}
+    start = json.loads((tmp_path / 'run' / 'evaluation.json').read_text())
+    assert by_plan['start']['return'] == start['conditions']['start']['return']
+    best = json.loads((tmp_path / 'refined' / 'plan.json').read_text())['best_return']
+    assert by_plan['all']['return'] == pytest.approx(best, abs=1e-12)
+    assert len(rows) == 10 and by_plan['start']['gain'] == 0.0
+    for r in rows:
+        assert r['gain'] == pytest.approx(r['return'] - by_plan['start']['return'])
+    with pytest.raises(SystemExit, match='give --start'):
+        cma_peer.main(base + ['--sequence', 'm0,m3,m4,m5', '--attribute'])

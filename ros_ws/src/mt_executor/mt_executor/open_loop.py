@@ -71,6 +71,26 @@ class PlanSpace:
         return np.split(np.clip(plan, self.lower, self.upper), np.cumsum(self.sizes)[:-1])
 
 
+def swapped_plans(space: PlanSpace, plan, other) -> list[tuple[str, np.ndarray]]:
+    """Where ``plan`` loses against ``other`` (two plans of ``space``), template by template.
+
+    Returns (label, plan) pairs: ``plan`` itself ('start'); for each template t, ``plan``
+    with t's parameters from ``other`` ('only t'), and ``other`` with t's from ``plan``
+    ('all but t'); then ``other`` ('all'). 'only t' shows what fixing t alone gains, 'all
+    but t' what keeping t alone costs; templates that only pay together (a peak's two halves)
+    show in the second.
+    """
+    mine, theirs = space.split(plan), space.split(other)
+    out = [('start', np.concatenate(mine))]
+    for k, name in enumerate(space.names):
+        out.append((f'only {name}', np.concatenate(
+            [theirs[i] if i == k else mine[i] for i in range(len(mine))])))
+        out.append((f'all but {name}', np.concatenate(
+            [mine[i] if i == k else theirs[i] for i in range(len(mine))])))
+    out.append(('all', np.concatenate(theirs)))
+    return out
+
+
 class SequencePolicy:
     """Plays plan e of ``plans`` (B, dimension) in environment e of a `BatchRollout`.
 
