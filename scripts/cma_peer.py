@@ -113,6 +113,8 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
     initial step sizes as a multiple of the templates' initial standard deviations;
     ``attribute`` (with ``start``): also :func:`attribution` of the start plan against the
     best plan found, in the summary's ``attribution``."""
+    if attribute and start is None:
+        raise ValueError('attribute=True compares the start plan with the best one: give start')
     import cma
     seed = int(params['seed'])
     popsize = int(popsize or params['episodes'])
