@@ -176,10 +176,11 @@ def attribution(params: dict, sequence, start, best, out: pathlib.Path, optimum=
     ``sequence``): the returns of `open_loop.swapped_plans`, all in one batch, written to
     ``out/attribution.json``; rows of label, return, gain over ``start`` and, with
     ``optimum``, the fraction of it."""
-    space = PlanSpace(_pure_loop.task_from_parameters(params), sequence)
+    ev = PlanEvaluator(params, sequence, 2 * len(sequence) + 2)   # swapped_plans' count
+    space = ev.space
     labelled = swapped_plans(space, start, best)
     plans = np.array([plan for _, plan in labelled])
-    returns, _ = PlanEvaluator(params, sequence, len(plans)).run(plans, plans[0], 0)
+    returns, _ = ev.run(plans, plans[0], 0)
     rows = [{'plan': label, 'return': float(r), 'gain': float(r - returns[0]),
              'fraction_of_optimum': None if optimum is None else float(optimum / r)}
             for (label, _), r in zip(labelled, returns)]

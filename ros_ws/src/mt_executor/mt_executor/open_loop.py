@@ -81,14 +81,16 @@ def swapped_plans(space: PlanSpace, plan, other) -> list[tuple[str, np.ndarray]]
     show in the second.
     """
     mine, theirs = space.split(plan), space.split(other)
+
+    def with_one(base, donor, k):
+        parts = list(base)
+        parts[k] = donor[k]
+        return np.concatenate(parts)
     out = [('start', np.concatenate(mine))]
     for k, name in enumerate(space.names):
-        out.append((f'only {name}', np.concatenate(
-            [theirs[i] if i == k else mine[i] for i in range(len(mine))])))
-        out.append((f'all but {name}', np.concatenate(
-            [mine[i] if i == k else theirs[i] for i in range(len(mine))])))
-    out.append(('all', np.concatenate(theirs)))
-    return out
+        out += [(f'only {name}', with_one(mine, theirs, k)),
+                (f'all but {name}', with_one(theirs, mine, k))]
+    return out + [('all', np.concatenate(theirs))]
 
 
 class SequencePolicy:
