@@ -222,6 +222,39 @@ class BrokenPolicy:
         return np.full(allowed.shape[0], 5), [np.zeros(2)] * allowed.shape[0]
 
 
+class HeightPolicy(InitialPolicy):
+    """The initial distributions, with m0's height a replaced (a draw beyond the bound)."""
+
+    def __init__(self, task, height):
+        super().__init__(task)
+        self.height = height
+
+    def select(self, states, allowed, greedy, rng):
+        templates, params = super().select(states, allowed, greedy, rng)
+        for p, theta in zip(templates, params):
+            if p == 0:
+                theta[0] = self.height
+        return templates, params
+
+
+def test_a_draw_beyond_a_bound_runs_clipped_and_is_recorded_as_drawn():
+    task = make_task('swingup1', episodes=3, balance_duration=0.5)
+    limit = task.templates[0].upper[0]  # m0's height bound, the torque limit U
+    runs = {}
+    for height in (limit, limit + 0.4):
+        rollout, commands = run_batch(task, task.episode_specs(), seed=1,
+                                      policy=HeightPolicy(task, height))
+        runs[height] = (np.array(commands), rollout.pop_transitions(), rollout.pop_episodes())
+    (u_at, t_at, e_at), (u_past, t_past, e_past) = runs[limit], runs[limit + 0.4]
+    np.testing.assert_array_equal(u_at, u_past)  # the template ran the clipped height
+    assert [t.reward for t in t_at] == [t.reward for t in t_past]
+    first = [(a, b) for a, b in zip(t_at, t_past) if a.template_id == 0]
+    assert first and all(a.params[0] == limit and b.params[0] == limit + 0.4
+                         for a, b in first)
+    assert all(np.array_equal(a.params[1:], b.params[1:]) for a, b in first)
+    assert all(b.params[0][0] == limit + 0.4 for b in e_past)  # the episode summary too
+
+
 def test_invalid_policy_choices_fall_back_to_the_initial_distributions():
     task = make_task('swingup1', episodes=1, balance_duration=0.2)
     rollout, _ = run_batch(task, task.episode_specs(), policy=BrokenPolicy())

@@ -10,8 +10,9 @@ Each environment e of the batch runs its own episode (an `EpisodeSpec`: start co
 greedy or not) as a sequence of templates (paper section 2):
 
 1. at a decision point sigma_k it builds every template's state from the observation,
-   asks the policy for a template m_p in A(sigma_k) and its parameters theta_p (clipped to
-   the template's bounds);
+   asks the policy for a template m_p in A(sigma_k) and its parameters theta_p (the
+   template runs them clipped to its bounds; the transition and the episode summary keep
+   the policy's draw, which may pass a bound by the learner's ``param_margin``);
 2. every tick it commands u_p(s, t; theta_p), clipped to the torque limits, and
    accumulates the discounted reward (quadrature: `mt_executor.smdp`);
 3. when c_p(s, t; theta_p) holds after a tick (or the robot fell, or the state diverged) it
@@ -388,13 +389,17 @@ class BatchRollout:
         for j, e in enumerate(envs):
             p = int(templates[j])
             tmpl = task.templates[p]
-            theta = tmpl.clip(np.asarray(params[j], dtype=float).reshape(1, -1))[0]
+            # the template runs theta clipped to its bounds; the data keep the draw (a learned
+            # policy's draws may pass a bound by its param_margin, see mt_learner.config)
+            drawn = np.asarray(params[j], dtype=float).reshape(-1)
+            theta = tmpl.clip(drawn.reshape(1, -1))[0]
+            drawn = np.where(np.isfinite(drawn), drawn, theta)
             self._template[e] = p
             self._theta[e] = 0.0
             self._theta[e, :theta.size] = theta
             self._decision_state[e] = np.asarray(states[p][j], dtype=float).copy()
             self._sequence[e].append(p)
-            self._params[e].append(theta)
+            self._params[e].append(drawn)
         self._groups = None
         self._ticks[envs] = 0
         self._u_start[envs] = u_last[envs]
@@ -422,7 +427,7 @@ class BatchRollout:
                 env_index=int(e), decision_index=int(self._decisions[e]),
                 policy_version=self.policy_version, template_id=int(prev[j]),
                 greedy=bool(self.greedy[e]), state=self._decision_state[e],
-                params=self._theta[e, :task.templates[prev[j]].num_params].copy(),
+                params=self._params[e][-1].copy(),
                 reward=float(self._reward[e]), duration=float(self._ticks[e] * self.dt),
                 start_time=float(self._sigma[e]), next_position=q[e].copy(),
                 next_velocity=dq[e].copy(), next_last_effort=applied[e].copy(),

@@ -103,6 +103,9 @@ SETTINGS = {
     'cov_floor': Setting('floor of the exploration standard deviation, a fraction of each '
                          'parameter range', 0, 1),
     'max_samples': Setting('keep at most this many most recent rows per template', 1, 10**9),
+    'param_margin': Setting('exploration draws may pass a parameter bound by this fraction of '
+                            'its range: the template runs them clipped, the data keeps the '
+                            'draw (0: draws clipped to the bounds, the paper)', 0, 1),
     'u_trust': Setting('trust region: the weight u of a row the previous policy knew moves at '
                        'most this far in one update (0: no bound)', 0, 1),
     'warm_start': Setting('start each update from the previous policy (V, u, u_exp, trees)'),
@@ -227,6 +230,15 @@ class LearnerConfig:
         max_samples: keep at most this many most recent rows per template.
         cov_floor: the exploration covariance gets (cov_floor * (upper - lower))^2 added on
             its diagonal so it stays positive definite with few neighbours.
+        param_margin: how far the exploration draws may pass a parameter bound, a fraction
+            of its range (0, the default: draws are clipped to the bounds; not in the paper).
+            The template always runs its parameters clipped to the bounds; the transition
+            keeps the draw. Why: where the best value lies at a bound (a peak at the torque
+            limit, a rise as steep as allowed), clipped draws pile up at the bound and Eq. 8's
+            weighted mean of them stays inside it as long as any neighbour with weight lies
+            inside; with the draws kept, the good ones lie beyond the bound, the mean can
+            reach it, and the greedy mean is clipped there (README, "A learner that keeps
+            its policy").
         warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
         u_trust: a trust region between successive policies: with a warm start, the goodness
             weight u_i of a row the previous policy knew stays within +-u_trust of its
@@ -293,6 +305,7 @@ class LearnerConfig:
     tau: float = 4.0
     max_samples: int = 50_000
     cov_floor: float = 0.01
+    param_margin: float = 0.0
     u_trust: float = 0.0
     warm_start: bool = True
     double_estimator: bool = False

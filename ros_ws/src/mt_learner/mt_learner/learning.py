@@ -190,8 +190,9 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
                     temperature=temperature, value_unexplored=value_unexplored,
                     ridge=config.ridge, min_activation=config.min_activation,
                     interpolate=config.interpolate,
-                    cov_floor=config.cov_floor, gauss_cutoff=config.gauss_cutoff,
-                    max_neighbors=config.max_neighbors, info=info)
+                    cov_floor=config.cov_floor, param_margin=config.param_margin,
+                    gauss_cutoff=config.gauss_cutoff, max_neighbors=config.max_neighbors,
+                    info=info)
     policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
     if progress is not None:
         progress({'stage': 'done', 'iteration': iterations, 'iterations': iterations,

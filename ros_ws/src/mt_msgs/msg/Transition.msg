@@ -8,7 +8,7 @@ uint32 policy_version     # [-] version of the policy that chose the template (0
 uint32 template_id        # [-] p, index of the motion template in the task
 bool greedy               # [-] chosen without exploration
 float64[] state           # [-] s: the template's state at the decision (its own state space, see the task)
-float64[] params          # [-] theta_p: the template parameters, in the template's units
+float64[] params          # [-] theta_p: the template parameters as the policy drew them, in the template's units (the template ran them clipped to its bounds)
 float64 reward            # [-] r = integral_0^d exp(-beta t) r(t) dt (discounted from the decision time)
 float64 duration          # [s] d, how long the template ran
 float64 start_time        # [s] sigma_k, time of the decision since the episode started
