@@ -97,6 +97,8 @@ SETTINGS = {
     'ridge': Setting('ridge on the slope of every locally weighted regression, in scaled state '
                      'units', 0, 1e6),
     'interpolate': Setting('clip every local estimate to the range of its active neighbours'),
+    'min_activation': Setting('below this summed activation sum_i w_i(s) u_i an estimate uses '
+                              'the kernel weights alone', 0, 1e6),
     'softmax_temperature': Setting('template selection temperature, in units of the mean |Q|',
                                    0, 1e6, above=True),
     'tau': Setting('greediness of the original LAWER weights (flat baseline: 4)', 0, 1e3),
