@@ -94,6 +94,24 @@ def test_fallbacks_low_activation_and_no_neighbour():
     assert np.all(np.isfinite(res['cov'][:2]))
 
 
+def test_a_higher_min_activation_keeps_far_active_rows_from_setting_a_value():
+    """Four close rows, all bad (u near 0), and two far good rows with a little weight: the
+    u-weighted estimate follows the far rows until min_activation sends it to the kernel
+    weights alone (swingup1's V^m5 right after m0, README "A learner that keeps its policy")."""
+    Z = np.array([[0.0], [0.05], [0.1], [0.15], [2.0], [2.1]])
+    q = np.array([-28.0, -28.5, -27.5, -28.0, -0.2, -0.4])
+    u = np.array([0.002] * 4 + [1.0, 1.0])
+    kern = GaussianKernel().fit(Z)
+    at = np.array([[0.075]])
+    low = LocalLAWER(kern, Z, q, u, ridge=1.0, min_activation=1e-2, interpolate=True)
+    high = LocalLAWER(kern, Z, q, u, ridge=1.0, min_activation=0.1, interpolate=True)
+    res_low, res_high = low.evaluate(at), high.evaluate(at)
+    assert 0.01 < float(np.asarray(res_low['weights'] @ u).ravel()[0]) < 0.1
+    assert res_low['source'][0] == SOURCE_WEIGHTED and res_low['values'][0] > -20.0
+    assert res_high['source'][0] == SOURCE_KERNEL_ONLY
+    assert res_high['values'][0] == pytest.approx(-27.7, abs=0.3)
+
+
 def test_bad_arguments_raise():
     s, _, q = _bandit(50)
     with pytest.raises(ValueError, match="kernel must be"):

@@ -215,7 +215,11 @@ class LearnerConfig:
             the local covariance of z gets ``ridge * I`` added (1.0; see :mod:`mt_learner.lwr`
             for why not smaller).
         min_activation: a local regression whose summed weight sum_i w_i(s) u_i is below this
-            falls back (see :mod:`mt_learner.policy`).
+            falls back (see :mod:`mt_learner.policy`). Why raise it: where every neighbour's
+            u is near 0 (all of them bad), the u-weighted estimate comes from a few far rows
+            that carry a little weight (swingup1: V^m5 right after m0 at -0.41, where m5 fails
+            at -28), and one update's greedy policy picks that template (README, "A learner
+            that keeps its policy").
         interpolate: True: every LWR prediction (V, Q and mu) is clipped to the
             range of the targets of the support samples that carry weight at the query
             (w_i(s) u_i > 0), i.e. the estimate interpolates between its neighbours as the
