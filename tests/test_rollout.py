@@ -253,6 +253,9 @@ def test_a_draw_beyond_a_bound_runs_clipped_and_is_recorded_as_drawn():
                          for a, b in first)
     assert all(np.array_equal(a.params[1:], b.params[1:]) for a, b in first)
     assert all(b.params[0][0] == limit + 0.4 for b in e_past)  # the episode summary too
+    # a broken policy's draw far beyond the bounds is kept at one range off
+    rollout, _ = run_batch(task, task.episode_specs(), seed=1, policy=HeightPolicy(task, 1e9))
+    assert {t.params[0] for t in rollout.pop_transitions() if t.template_id == 0} == {2 * limit}
 
 
 def test_invalid_policy_choices_fall_back_to_the_initial_distributions():

@@ -390,10 +390,13 @@ class BatchRollout:
             p = int(templates[j])
             tmpl = task.templates[p]
             # the template runs theta clipped to its bounds; the data keep the draw (a learned
-            # policy's draws may pass a bound by its param_margin, see mt_learner.config)
+            # policy's draws may pass a bound by its param_margin, at most one range: beyond
+            # that a draw is a broken policy's, and is kept at one range off)
             drawn = np.asarray(params[j], dtype=float).reshape(-1)
             theta = tmpl.clip(drawn.reshape(1, -1))[0]
-            drawn = np.where(np.isfinite(drawn), drawn, theta)
+            span = tmpl.upper - tmpl.lower
+            drawn = np.clip(np.where(np.isfinite(drawn), drawn, theta), tmpl.lower - span,
+                            tmpl.upper + span)
             self._template[e] = p
             self._theta[e] = 0.0
             self._theta[e, :theta.size] = theta
