@@ -186,13 +186,7 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
             'kernel_fits': [0 if m is None else m.n_kernel_fits_ for m in models],
             'gradient_steps': [0 if m is None else m.n_gradient_steps_ for m in models],
             'fqi_iterations': iterations, 'config': config.to_dict()}
-    policy = Policy(entries, kernel=config.kernel, weighting=config.weighting,
-                    temperature=temperature, value_unexplored=value_unexplored,
-                    ridge=config.ridge, min_activation=config.min_activation,
-                    interpolate=config.interpolate,
-                    cov_floor=config.cov_floor, param_margin=config.param_margin,
-                    gauss_cutoff=config.gauss_cutoff, max_neighbors=config.max_neighbors,
-                    info=info)
+    policy = Policy.from_config(entries, config, temperature, value_unexplored, info)
     policy.update_seconds = seconds  # wall time; not serialised (same seed -> same arrays)
     if progress is not None:
         progress({'stage': 'done', 'iteration': iterations, 'iterations': iterations,

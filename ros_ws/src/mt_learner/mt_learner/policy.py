@@ -114,13 +114,20 @@ class Policy:
         config = config or LearnerConfig()
         entries = [TemplateModel(s, config.bandwidth_scale(p, s.state_scale))
                    for p, s in enumerate(specs)]
+        return cls.from_config(entries, config, config.softmax_temperature, 0.0,
+                               {'initial': True})
+
+    @classmethod
+    def from_config(cls, entries, config, temperature, value_unexplored, info) -> 'Policy':
+        """A policy over ``entries`` with the evaluation settings of ``config`` (a
+        :class:`~mt_learner.config.LearnerConfig`); ``temperature`` in value units."""
         return cls(entries, kernel=config.kernel, weighting=config.weighting,
-                   temperature=config.softmax_temperature, value_unexplored=0.0,
+                   temperature=temperature, value_unexplored=value_unexplored,
                    ridge=config.ridge, min_activation=config.min_activation,
                    interpolate=config.interpolate,
                    cov_floor=config.cov_floor, param_margin=config.param_margin,
                    gauss_cutoff=config.gauss_cutoff, max_neighbors=config.max_neighbors,
-                   info={'initial': True})
+                   info=info)
 
     @property
     def n_templates(self) -> int:
