@@ -7,6 +7,8 @@
    inside the repository with the pinned wheels of `requirements.lock`;
 2. the CMake files of the ROS wheels point at this interpreter (see `_fix_wheel_cmake_paths`);
 3. `ros_ws/` is built with colcon whenever its build inputs changed;
+4. in the venv, numpy and OpenBLAS use their AVX2 kernels on every x86-64 CPU that has
+   them (see `numerics_env`), so that a seed gives the same run on any such machine;
 
 and then re-executes the calling script inside that environment (overlay sourced). Every step
 that is already done is skipped, so a second call costs well under a second.
@@ -20,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import os
 import pathlib
+import platform
 import shutil
 import subprocess
 import sys
@@ -58,6 +61,37 @@ def _digest(paths) -> str:
 
 def _stamp_ok(stamp: pathlib.Path, digest: str) -> bool:
     return stamp.exists() and stamp.read_text() == digest
+
+
+# The same seed gives the same run on every x86-64 machine with AVX2 and FMA (most since 2013)
+# only when numpy and OpenBLAS take the same kernels there: their AVX-512 ones round some
+# results differently in the last bit, and learning amplifies that into another run (swingup1,
+# seed 0, c2 = 0.005: final -7.95 with the AVX2 kernels, -7.83 with the AVX-512 ones).
+NATIVE_NUMERICS = 'MT_NATIVE_NUMERICS'  # =1: let numpy and OpenBLAS pick this CPU's own kernels
+NUMERICS = {'NPY_DISABLE_CPU_FEATURES': 'X86_V4 AVX512_ICL AVX512_SPR',  # numpy: up to AVX2
+            'OPENBLAS_CORETYPE': 'Haswell'}  # OpenBLAS (numpy's and scipy's): AVX2 kernels
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags from /proc/cpuinfo (empty where there is none)."""
+    try:
+        with open('/proc/cpuinfo') as f:
+            for line in f:
+                if line.startswith('flags'):
+                    return set(line.partition(':')[2].split())
+    except OSError:
+        pass
+    return set()
+
+
+def numerics_env(environ, machine: str, flags: set[str]) -> dict[str, str]:
+    """The variables that pin numpy's and OpenBLAS's kernels to their AVX2 ones: on x86-64
+    with AVX2 and FMA (elsewhere the Haswell kernels would not run), unless the user opted
+    out with MT_NATIVE_NUMERICS=1 or set a variable themselves."""
+    if environ.get(NATIVE_NUMERICS, '') not in ('', '0') or machine not in ('x86_64', 'AMD64') \
+            or not {'avx2', 'fma'} <= flags:
+        return {}
+    return {k: v for k, v in NUMERICS.items() if k not in environ}
 
 
 def system_ros() -> bool:
@@ -225,6 +259,8 @@ def ensure() -> None:
         env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
     ensure_workspace(python, env)
     env = overlay_env(env)
+    if not system_ros():  # the lock's numpy; a distribution's differs in any case
+        env.update(numerics_env(env, platform.machine(), cpu_flags()))
     env[_READY] = str(ROOT)
     env.setdefault('PYTHONUNBUFFERED', '1')
     os.execve(python, [python, *sys.orig_argv[1:]], env)
