@@ -79,6 +79,16 @@ def policy_returns(greedy: list[float], final: float | None) -> list[float]:
     return list(greedy) + ([final] if final is not None else [])
 
 
+def kept_line(greedy: list[float], starts: dict | None) -> list[float]:
+    """The greedy returns of the policies the run went on with: with independent starts,
+    the kept start's batches and every batch after the choice (the other starts are
+    alternatives it dropped); without them, every batch."""
+    if not starts:
+        return list(greedy)
+    n, count, kept = int(starts['start_batches']), len(starts['scores']), int(starts['chosen'])
+    return list(greedy[kept * n:(kept + 1) * n]) + list(greedy[count * n:])
+
+
 def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:
     """{condition: {column: values}} of every greedy_rollout*.csv ('' = single condition)."""
     rollouts = {}
@@ -125,7 +135,8 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'held_out': None if 'held_out' not in evaluation else
         {k: v for k, v in evaluation['held_out'].items() if k != 'conditions'},
         'best_greedy_return': max(policy_returns(greedy, final), default=None),
-        f'worst_of_last_{LAST}': min(policy_returns(greedy, final)[-LAST:], default=None),
+        f'worst_of_last_{LAST}': min(policy_returns(kept_line(greedy, starts), final)[-LAST:],
+                                     default=None),
         'best_policy': best_policy,
         'independent_starts': starts,
         'optimal_return': None if optimum is None else optimum['return'],
@@ -194,6 +205,10 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
                     ax.text(episodes[k * n], 0.98, f'start {k}' if k < count else
                             f'start {starts["chosen"]} goes on', fontsize=7, va='top',
                             rotation=90, transform=ax.get_xaxis_transform())
+                elif k == count:  # the run ended with the choice
+                    ax.text(episodes[-1], 0.98, f'start {starts["chosen"]} kept', fontsize=7,
+                            va='top', ha='right', rotation=90,
+                            transform=ax.get_xaxis_transform())
         optimal = summary.get('optimal_return')
         if optimal is not None:
             ax.axhline(optimal, color='k', lw=1, ls=':',

@@ -60,8 +60,10 @@ def main() -> int:
     parser.add_argument('--plot', type=pathlib.Path,
                         default=ROOT / 'results' / 'overlap_curves.png')
     args = parser.parse_args()
-    sep = ',' if ':' in args.task else ':'
-    specs = {'paper': args.task, 'overlap': f'{args.task}{sep}policy_lag=1'}
+    # --overlap runs one start (each start's batch must run the policy learned just before
+    # it), so both runs have one, of the task file's iterations
+    one = f'{args.task}{"," if ":" in args.task else ":"}independent_starts=1'
+    specs = {'paper': one, 'overlap': f'{one},policy_lag=1'}
     folder = ROOT / 'runs' / f'bench-overlap-{time.strftime("%Y%m%d-%H%M%S")}'
     rows, pairs = [], []
     for seed in args.seeds:

@@ -205,14 +205,27 @@ def build_parameters(args: argparse.Namespace, run_dir: pathlib.Path) -> dict:
         raise SystemExit(f'bad learner parameter: {error}') from None
     starts = Starts.of(config)
     executor = nodes['mt_executor']
-    if starts.choosing_batches and 0 <= executor['max_batches'] <= starts.choosing_batches:
-        raise SystemExit(f'max_batches {executor["max_batches"]} ends the run before it chooses '
-                         f'among its {starts.count} independent starts of {starts.batches} '
-                         f'batches: give --iterations (max_batches) > {starts.choosing_batches}, '
-                         'or --set independent_starts=1 for a run of one start')
-    if starts.choosing_batches and executor.get('policy_lag', 0):
-        raise SystemExit('independent_starts > 1 needs each batch to run with the policy '
-                         'learned just before it: drop --overlap (policy_lag)')
+    short = 0 <= executor['max_batches'] < starts.choosing_batches
+    overlap = bool(executor.get('policy_lag', 0))
+    if starts.choosing_batches and (short or overlap):
+        if short:
+            refusal = (f'max_batches {executor["max_batches"]} ends the run before it chooses '
+                       f'among its {starts.count} independent starts of {starts.batches} '
+                       f'batches: give --iterations (max_batches) >= '
+                       f'{starts.choosing_batches}, or --set independent_starts=1 for a run of '
+                       'one start')
+            why = (f'need {starts.choosing_batches} iterations; this run of '
+                   f'{executor["max_batches"]}')
+        else:
+            refusal = ('independent_starts > 1 needs each batch to run with the policy learned '
+                       'just before it: drop --overlap (policy_lag)')
+            why = 'need a run without --overlap; this one'
+        if {item.partition('=')[0].strip() for item in args.set} & set(RUN_PROCEDURE):
+            raise SystemExit(refusal)  # starts asked for on the command line: say why not
+        # the task file's starts do not fit this run (a quick look, a test, --overlap)
+        print(f'note: {args.task}\'s {starts.count} independent starts of {starts.batches} '
+              f'batches {why} has one start', file=sys.stderr)
+        nodes['mt_learner']['independent_starts'] = 1
     nodes['mt_sim']['num_envs'] = task.num_envs()
     # /joint_states and /mt/markers show the greedy episode of the first start condition
     shown = nodes['mt_sim'].setdefault('joint_state_env', task.episodes)

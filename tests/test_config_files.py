@@ -38,6 +38,6 @@ def test_names_are_declared_and_values_valid(path):
     learner = params['mt_learner']['ros__parameters']
     assert set(learner) <= set(LEARNER_PARAMETERS) | {'keep_policy_every'}
     config = LearnerConfig(**{k: v for k, v in learner.items() if k in LEARNER_PARAMETERS})
-    assert Starts.of(config).choosing_batches < \
+    assert Starts.of(config).choosing_batches <= \
         params['mt_executor']['ros__parameters']['max_batches'], \
-        'the run must go on after its independent starts'
+        'the run must reach the choice among its independent starts'

@@ -252,6 +252,29 @@ def test_overlap_runs_batch_k_with_policy_k_minus_1_as_the_pure_loop_does(tmp_pa
         assert graph == pure, name
 
 
+def test_a_run_that_ends_with_the_choice_of_its_starts_hands_over_the_kept_best(tmp_path):
+    """max_batches = S N: after the last start the learner publishes the kept start's best
+    evaluated policy, the final evaluation runs it and scores that start's best again (one
+    start state, a deterministic simulator), and the worst of the last 10 is over the kept
+    start's own policies, not the last start's."""
+    out = tmp_path / 'run'
+    result = launch('swingup1', '--iterations', '4', '--episodes', '3', '--seed', '2',
+                    '--set', 'independent_starts=2', '--set', 'start_batches=2', '--out', str(out))
+    assert result.returncode == 0, f'launcher failed:\n{result.stderr[-4000:]}'
+    summary = json.loads((out / 'summary.json').read_text())
+    starts = summary['independent_starts']
+    kept = starts['chosen']
+    with open(out / 'learning_curve.csv', newline='') as f:
+        greedy = [float(r['greedy_return']) for r in csv.DictReader(f)]
+    assert len(greedy) == 4 and starts['scores'] == pytest.approx([greedy[1], greedy[3]],
+                                                                  rel=1e-5)
+    assert json.loads((out / 'evaluation.json').read_text())['policy_version'] == 4
+    # the curve CSV holds 6 significant digits
+    assert summary['final_greedy_return'] == pytest.approx(starts['scores'][kept], rel=1e-5)
+    assert summary['worst_of_last_10'] == pytest.approx(
+        min(greedy[2 * kept:2 * kept + 2] + [summary['final_greedy_return']]), rel=1e-5)
+
+
 def test_best_policy_is_kept_and_named_in_the_summary(short_run):
     out, _ = short_run
     summary = json.loads((out / 'summary.json').read_text())

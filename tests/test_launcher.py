@@ -36,6 +36,26 @@ def test_flat_gets_the_task_file_s_run_procedure_too(tmp_path):
                                                              mt.start_batches)
 
 
+def test_a_run_shorter_than_the_task_file_s_starts_has_one_start(tmp_path, capsys):
+    """The task file's starts need S N iterations; a shorter run (a quick look, a test) has
+    one start and says so, as does one with --overlap (each batch of a start must run the
+    policy learned just before it); a run of exactly S N ends with the choice (its final
+    policy is the kept start's best); starts given with --set are refused instead (below)."""
+    full = learner_config(['swingup2'], tmp_path)
+    needed = full.independent_starts * full.start_batches
+    assert full.independent_starts > 1
+    assert learner_config(['swingup2', '--iterations', str(needed)], tmp_path) \
+        .independent_starts == full.independent_starts
+    capsys.readouterr()
+    short = learner_config(['swingup2', '--iterations', str(needed - 1)], tmp_path)
+    assert short.independent_starts == 1
+    assert f'need {needed} iterations; this run of {needed - 1} has one start' in \
+        capsys.readouterr().err
+    overlapping = learner_config(['swingup2', '--overlap'], tmp_path)
+    assert overlapping.independent_starts == 1
+    assert 'need a run without --overlap; this one has one start' in capsys.readouterr().err
+
+
 def test_explicit_choices_still_win_over_the_flat_settings(tmp_path):
     cfg = learner_config(['swingup1', '--flat', '--kernel', 'tree', '--set', 'n_min=5'],
                          tmp_path)
@@ -117,8 +137,9 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(
              (['swingup1', '--set', 'template_n_min=[0,1]'],
               'bad learner parameter: template_n_min entries must be 0'),
              (['swingup1', '--policy', str(bad_npz)], '--policy:'),
-             (['swingup1', '--set', 'independent_starts=3', '--set', 'start_batches=10'],
-              'max_batches 30 ends the run before it chooses among its 3 independent starts'),
+             (['swingup1', '--iterations', '20', '--set', 'independent_starts=3', '--set',
+               'start_batches=10'],
+              'max_batches 20 ends the run before it chooses among its 3 independent starts'),
              (['swingup1', '--overlap', '--set', 'independent_starts=2', '--set',
                'start_batches=2'], 'drop --overlap'),
              (['swingup1', '--out', str(old)], 'holds the data of another run'),
