@@ -213,6 +213,11 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         if optimal is not None:
             ax.axhline(optimal, color='k', lw=1, ls=':',
                        label=f'optimum {optimal:.2f} (trajectory optimisation)')
+        final = summary.get('final_greedy_return')
+        if final is not None and summary.get('replayed_policy') is None:
+            # the policy the run hands over: the last update, or a kept start's best
+            ax.plot(episodes[-1], final, '*', ms=12, color='C2', zorder=3,
+                    label=f'final policy {final:.2f}')
         ax.set_xlabel('episodes')
         horizon = summary.get('parameters', {}).get('eval_horizon')
         ax.set_ylabel(f'discounted return (first {horizon:g} s)' if horizon else 'return')

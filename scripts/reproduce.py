@@ -140,11 +140,18 @@ def plan(scale: Scale) -> dict[str, list[Run]]:
     return groups
 
 
+#: tasks whose report runs are one start of this many iterations at every scale: the
+#: paper's learning curves and sweeps are single runs (swingup1's task file begins each run
+#: three times, for the default run's last percent; README, "Independent starts")
+ONE_START = {'swingup1': 30}
+
+
 def size_sets(run: Run, scale: Scale) -> list[str]:
     """The scale's sizes as --set items (iterations are max_batches)."""
     out = []
-    if run.task in scale.iterations:  # a shortened run has no room for independent starts
-        out += [f'max_batches={scale.iterations[run.task]}', 'independent_starts=1']
+    iterations = scale.iterations.get(run.task, ONE_START.get(run.task))
+    if iterations is not None:  # a shortened run has no room for independent starts
+        out += [f'max_batches={iterations}', 'independent_starts=1']
     if run.task in scale.episodes:
         out.append(f'episodes={scale.episodes[run.task]}')
     return out

@@ -51,3 +51,17 @@ def test_tiny_report_has_every_figure_and_claim_and_resumes(tmp_path):
     # 17 runs of the paper's figures, 8 generalisation jobs (MT, CMA-ES per sequence, oracle)
     assert ' ran ' not in again.stderr and again.stderr.count(" reused ") == 17 + 8
     assert json.loads((tmp_path / 'claims.json').read_text()) == claims
+
+
+def test_full_scale_runs_swingup1_as_the_paper_s_single_run():
+    """The report's swingup1 figures are the paper's single learning runs: one start of 30
+    iterations at every scale, while other tasks keep their task files' sizes."""
+    sys.path.insert(0, str(ROOT / 'scripts'))
+    import reproduce
+    swingup1 = reproduce.Run('swingup1', ('c2=0.025',), 'mt-tree', 0)
+    assert reproduce.size_sets(swingup1, reproduce.FULL) == ['max_batches=30',
+                                                              'independent_starts=1']
+    assert reproduce.size_sets(reproduce.Run('swingup2', (), 'mt-tree', 0),
+                               reproduce.FULL) == []
+    assert reproduce.size_sets(swingup1, reproduce.QUICK)[:2] == ['max_batches=12',
+                                                                   'independent_starts=1']
