@@ -51,6 +51,6 @@ mt_learner:
     keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)
     interpolate: true            # cap local estimates to their neighbours' targets (mt_learner/config.py): 3/3 seeds here, worse on swingup2
     double_estimator: true       # the max of Eq. 4 by a double estimator (not in the paper; README, "A learner that keeps its policy")
-    min_activation: 0.1          # below this u-weighted activation an estimate falls back to the kernel weights alone (default 0.01): no late drops (README, "Independent starts")
+    min_activation: 0.1          # below this u-weighted activation an estimate falls back to the kernel weights alone (default 0.01): fewer late drops (README, "Independent starts")
     independent_starts: 3        # [-] the run begins 3 times and hands over the best policy any start's greedy episodes ran (not in the paper; README, "Independent starts")
     start_batches: 30            # [-] batches of each independent start (a shorter run has one start)

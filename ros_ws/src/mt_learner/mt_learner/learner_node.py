@@ -281,8 +281,8 @@ class LearnerNode(Node):
             kept = self.policies.starts() if start + 1 == starts.count else None
             self.get_logger().info(
                 f'independent start {start} ended; ' + (f'start {start + 1} begins from the '
-                'initial distributions' if kept is None else f'the run goes on with start '
-                f'{kept["chosen"]} (best greedy returns of the starts: '
+                'initial distributions' if kept is None else f'start {kept["chosen"]} is kept, '
+                'its best policy published (best greedy returns of the starts: '
                 f'{", ".join("none" if v is None else f"{v:.2f}" for v in kept["scores"])})'))
 
     def destroy_node(self):
