@@ -141,9 +141,9 @@ def test_two_namespaces_share_a_domain_without_crosstalk(tmp_path):
 
     runs = {'a': ['--episodes', '2', '--separate'],
             'b': ['--episodes', '3', '--set', 'link_mass=[1.5]']}
-    # b (composed) runs 4 batches: a few seconds in all, long enough for topics.py (a few
-    # seconds a query) to see its nodes while they run
-    iterations = {'a': 2, 'b': 4}
+    # b (composed) runs 8 batches: several seconds in all, long enough for topics.py (a few
+    # seconds a query) to see its nodes while they run (with 4, one CI-like run missed them)
+    iterations = {'a': 2, 'b': 8}
     procs = {ns: subprocess.Popen(
         [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), 'swingup1', '--iterations',
          str(iterations[ns]), '--seed', '1', '--namespace', ns, '--out', str(tmp_path / ns),
