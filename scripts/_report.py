@@ -14,6 +14,7 @@ import re
 from mt_executor.evaluation import read_evaluation, write_evaluation
 from mt_learner.curve import read_curve  # noqa: F401 -- the reports' reader, re-exported
 from mt_learner.policy_folder import PolicyFolder
+from mt_learner.starts import Starts
 
 import _optima
 from _optima import fraction_of_optimum, known_optimum
@@ -85,8 +86,9 @@ def kept_line(greedy: list[float], starts: dict | None) -> list[float]:
     alternatives it dropped); without them, every batch."""
     if not starts:
         return list(greedy)
-    n, count, kept = int(starts['start_batches']), len(starts['scores']), int(starts['chosen'])
-    return list(greedy[kept * n:(kept + 1) * n]) + list(greedy[count * n:])
+    layout = Starts(len(starts['scores']), int(starts['start_batches']))
+    own = layout.batches_of(int(starts['chosen']))
+    return [g for b, g in enumerate(greedy) if b in own or b >= layout.choosing_batches]
 
 
 def read_rollouts(run_dir: pathlib.Path) -> dict[str, dict[str, list[float]]]:
