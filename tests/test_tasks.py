@@ -134,9 +134,12 @@ def test_swingup2_initial_peaks_last_half_the_slow_period_elbow_against_shoulder
     for t in (0.0, m0.init_mean[-1]):
         push = m0.torque(zero, zero, np.array([t]), m0.init_mean[None], zero)[0]
         assert push[0] > 0.85 * limit[0] and push[1] < -0.2 * limit[1], t
-    # the 1-link task keeps its means (its own half period, 0.82 s)
-    np.testing.assert_allclose(make_task('swingup1').templates[M0].init_mean, [2.7, 0.9, 0.45])
-    np.testing.assert_allclose(make_task('swingup1').templates[M3].init_mean, [2.4, 0.5, 0.4])
+    # the 1-link task keeps its own means (its half period, 0.82 s) and its rise's wide o
+    one_link = make_task('swingup1').templates
+    np.testing.assert_allclose(one_link[M0].init_mean, [2.7, 0.9, 0.45])
+    np.testing.assert_allclose(one_link[M3].init_mean, [2.4, 1.5, 0.4])
+    np.testing.assert_allclose(one_link[M3].init_std, [0.75, 0.5, 0.12])
+    np.testing.assert_allclose(m3.init_std[[1, 3]], [0.15, 0.15])  # swingup2's rise rates
 
 
 def test_swingup2_allows_one_peak_after_m0_by_default():

@@ -84,9 +84,14 @@ Values the paper leaves open, chosen here (all are task parameters or documented
 - Initial Gaussians, 1 link: the pendulum's natural half period at the bottom is
   pi / sqrt(4.9 / (1/3)) = 0.82 s, so peaks of about that length, pushing at
   most of the limit: m0 a = 0.9 U, o = 0.9 s, d = 0.45 s (torque 0.69 U at the start,
-  0.41 U at the end); m1/m3 a = 0.8 U, o = 0.5, d = 0.4 s; m2/m4 o = d = 0.3 s. Standard
-  deviations: heights 0.15 U (m0) and 0.25 U (m1/m3; the elbow's a_2 0.4 U_2 resp.
-  0.3 U_2), offsets and durations 0.1-0.2 s. Measured with `mt_sim` (800
+  0.41 U at the end); m1/m3 a = 0.8 U, o = 1.5, d = 0.4 s (the rise a tanh(3 o t / d)
+  reaches 0.9 a after half of d); m2/m4 o = d = 0.3 s. Standard deviations: heights
+  0.15 U (m0) and 0.25 U (m1/m3; the elbow's a_2 0.4 U_2 resp. 0.3 U_2), offsets and
+  durations 0.1-0.2 s, but 0.5 for m1/m3's rise rate o: from the earlier o = 0.5 with
+  0.15 (a rise over all of d) the learned negative peaks stayed slow (o 0.74-0.78 in the
+  tuning runs that ended 3-4 % below the optimum, against 1.76 in the best), and Eq. 8's
+  weighted means move only slowly where the draws do not reach (README, "A learner that
+  keeps its policy"). Measured with `mt_sim` (800
   episodes): 15 % of the initial swingup1 episodes end balanced (|q| < 0.1 rad,
   |dq| < 0.5 rad/s), most after two or more peaks, best -8.81 against the optimum -7.88.
 - Initial Gaussians, 2 links (the same standard deviations), from this robot's own
@@ -173,12 +178,13 @@ LQR_2_K2 = ((15.0, 4.0), (4.0, 3.5))
 #: fractions of the joint limits, offsets o per joint and the duration d. 1-link: peaks of
 #: the pendulum's half period at the bottom (0.82 s).
 INITIAL_1 = {'m0_a': np.array([0.9]), 'm0_o': 0.9, 'm0_d': 0.45,
-             'rise_a': np.array([0.8]), 'rise_o': 0.5, 'rise_d': 0.4}
+             'rise_a': np.array([0.8]), 'rise_o': 1.5, 'rise_o_std': 0.5, 'rise_d': 0.4}
 #: 2-link: from the slow mode of the hanging double pendulum (period 2.34 s): m0 pushes
 #: for about a fifth of it, the next peak for about half of it, both at nearly full torque
 #: from the start (bang-bang, as the optimum), the elbow against the shoulder.
 INITIAL_2 = {'m0_a': np.array([0.95, -0.5]), 'm0_o': np.array([2.0, 1.0]), 'm0_d': 0.5,
-             'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([3.0, 0.5]), 'rise_d': 0.8}
+             'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([3.0, 0.5]),
+             'rise_o_std': 0.15, 'rise_d': 0.8}
 
 
 def random_parameters(num_joints: int) -> list[TaskParameter]:
@@ -284,7 +290,8 @@ def build(name: str, config: dict, table) -> SwingupTask:
             lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
             upper=np.r_[per_channel(U, 3.0), 2.0],
             init_mean=np.r_[per_channel(init['rise_a'] * U, init['rise_o']), init['rise_d']],
-            init_std=np.r_[per_channel(np.r_[0.25, np.full(n - 1, 0.3)] * U, 0.15), 0.12],
+            init_std=np.r_[per_channel(np.r_[0.25, np.full(n - 1, 0.3)] * U,
+                                       init['rise_o_std']), 0.12],
             angle_features=features, state_scale=scale,
             description=f'ascending half of a {"positive" if sign > 0 else "negative"} peak')
 
