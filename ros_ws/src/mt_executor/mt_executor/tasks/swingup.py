@@ -91,9 +91,10 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   0.15 (a rise over all of d) the learned negative peaks stayed slow (o 0.74-0.78 in the
   tuning runs that ended 3-4 % below the optimum, against 1.76 in the best), and Eq. 8's
   weighted means move only slowly where the draws do not reach (README, "A learner that
-  keeps its policy"). Measured with `mt_sim` (800
-  episodes): 15 % of the initial swingup1 episodes end balanced (|q| < 0.1 rad,
-  |dq| < 0.5 rad/s), most after two or more peaks, best -8.81 against the optimum -7.88.
+  keeps its policy"). Measured with `scripts/initial_success.py swingup1 --batches 16`
+  (800 episodes): 17 % of the initial swingup1 episodes end balanced (|q| < 0.1 rad,
+  |dq| < 0.5 rad/s), best -8.40 against the optimum -7.88 (with the earlier o: 14 %, best
+  -8.84).
 - Initial Gaussians, 2 links (the same standard deviations), from this robot's own
   physics instead of the 1-link half period used before: linearised at the bottom, the
   double pendulum has a slow mode (both links swinging together, q2/q1 = 0.43) of period
