@@ -127,7 +127,7 @@ def ensure_venv() -> None:
         fail(f'pip install failed; full log in {log.relative_to(ROOT)}')
     say('pointing the wheels\' CMake files at this interpreter ...')
     _run([str(venv_python()), __file__, '--fix-cmake'])
-    (VENV / '.mt-workspace-sha256').unlink(missing_ok=True)  # wheels changed: rebuild
+    (WS / 'build' / '.mt-workspace-sha256').unlink(missing_ok=True)  # wheels changed: rebuild
     stamp.write_text(digest)
 
 
@@ -207,15 +207,17 @@ def overlay_env(base: dict[str, str]) -> dict[str, str]:
 
 def ensure_workspace(python: str, env: dict[str, str]) -> None:
     """colcon build ros_ws when its build inputs changed since the last successful build."""
-    stamp = (VENV if not system_ros() else WS / 'build') / '.mt-workspace-sha256'
-    digest = _digest(_workspace_inputs())
+    # The stamp lives with the build it describes; the lock is hashed in, so a new venv
+    # (other wheels, other CMake paths) rebuilds too.
+    stamp = WS / 'build' / '.mt-workspace-sha256'
+    digest = _digest(_workspace_inputs() + ([] if system_ros() else [LOCK]))
     if _stamp_ok(stamp, digest) and (WS / 'install' / 'mt_msgs').is_dir():
         return
     colcon = shutil.which('colcon', path=str(pathlib.Path(python).parent)) or shutil.which('colcon')
     if colcon is None:
         fail('colcon was not found. With a system ROS install it: sudo apt install '
              'python3-colcon-common-extensions')
-    say('building ros_ws with colcon (mt_msgs, mt_sim, mt_executor, mt_learner; ~20 s) ...')
+    say('building ros_ws with colcon (mt_msgs, mt_ros, mt_sim, mt_executor, mt_learner, mt_run; ~25 s) ...')
     build_env = dict(env)
     if not system_ros():
         build_env['AMENT_PREFIX_PATH'] = str(VENV)

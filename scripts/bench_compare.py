@@ -35,7 +35,7 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-import _report  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 import run_graph  # noqa: E402
 
 ROOT = _env.ROOT
@@ -48,7 +48,7 @@ LAST = _report.LAST
 def one_run(task_spec: str, method: str, seed: int, out: str, iterations: int | None,
             extra: list[str]) -> dict:
     """Learn one (task, method, seed) in this process; returns the pure loop's summary."""
-    import _pure_loop
+    from mt_run import pure_loop as _pure_loop
     name, sets = _report.parse_task_spec(task_spec)
     argv = [name, '--seed', str(seed), '--out', out, *METHODS[method],
             *[x for s in sets + extra for x in ('--set', s)]]

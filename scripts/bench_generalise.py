@@ -40,7 +40,7 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-import _report  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 
 ROOT = _env.ROOT
 TASKS = ('balance2_random', 'swingup1_random')
@@ -89,7 +89,7 @@ def execute(job: Job, folder: pathlib.Path) -> str:
     import cma_peer
     params = cma_peer.peer_parameters(job.task, job.seed, list(job.sets), folder)
     if job.kind == 'mt':
-        import _pure_loop
+        from mt_run import pure_loop as _pure_loop
         _pure_loop.run(params, folder)
     elif job.kind == 'cma':
         cma_peer.search(params, list(job.sequence), folder)

@@ -9,7 +9,7 @@ For each batch size (default B = 1 and B = 51) it measures, in one run:
 
 and the ratio ROS/core; then the launcher's own loop (simulator and executor nodes running
 the task's template batches in one process) against the same cores called directly, with
-the lockstep topics handed over within the process (the default, `mt_sim.local_topics`)
+the lockstep topics handed over within the process (the default, `mt_ros.local_topics`)
 and over DDS, all three measured in turns, and the microseconds a control tick of the batch
 costs in the cores and in ROS on top. The ROS cost of a tick is about fixed (two messages),
 so the ratios fall as the cores get faster. The default run
@@ -48,9 +48,9 @@ from mt_msgs.msg import EffortBatch, StateBatch  # noqa: E402
 
 from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.sim_node import SimNode  # noqa: E402
-from mt_sim.local_topics import connect, raise_failure  # noqa: E402
-from mt_sim.spin import make_ros_executor  # noqa: E402
-from mt_sim.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS, create_publisher  # noqa: E402
+from mt_ros.local_topics import connect, raise_failure  # noqa: E402
+from mt_ros.spin import make_ros_executor  # noqa: E402
+from mt_ros.topics import EFFORT_BATCH, STATE_BATCH, TICK_QOS, create_publisher  # noqa: E402
 
 KP, KD = 40.0, 8.0  #: [N m/rad], [N m s/rad] the replier's PD gains (any bounded torque will do)
 
@@ -222,7 +222,7 @@ def bench_template_graph(task_name: str, seconds: float, events: bool,
                          local: bool = True) -> list[float]:
     """The same batches through the launcher's default layout: the simulator node and the
     executor node on one executor in one process (`mt_executor.composed`), the lockstep
-    topics delivered within the process (``local``, `mt_sim.local_topics`) or over DDS.
+    topics delivered within the process (``local``, `mt_ros.local_topics`) or over DDS.
     env-steps/s."""
     from mt_executor.executor_node import ExecutorNode
     from mt_executor.tasks import make_task

@@ -38,7 +38,7 @@ import _env
 
 _env.ensure()
 
-import _report  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 
 ROOT = _env.ROOT
 DEFAULT = [('swingup1', s) for s in (0, 1, 2)] + [('swingup2', s) for s in (0, 1, 2)] + \

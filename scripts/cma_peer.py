@@ -34,8 +34,8 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-import _pure_loop  # noqa: E402
-import _report  # noqa: E402
+from mt_run import pure_loop as _pure_loop  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 import run_graph  # noqa: E402
 from mt_executor.open_loop import PlanSpace, SequencePolicy, swapped_plans  # noqa: E402
 from mt_executor.rollout import BatchRollout, batch_rng  # noqa: E402

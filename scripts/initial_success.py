@@ -21,7 +21,7 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-import _pure_loop  # noqa: E402
+from mt_run import pure_loop as _pure_loop  # noqa: E402
 from mt_executor.evaluation import is_balanced  # noqa: E402
 from mt_executor.rollout import InitialPolicy  # noqa: E402
 from mt_executor.schedule import BatchSchedule  # noqa: E402

@@ -96,7 +96,7 @@ from mt_executor.tasks import make_task  # noqa: E402
 from mt_executor.templates import wrap_angle  # noqa: E402
 from mt_sim import dynamics  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, RobotModel, robot_from_parameters  # noqa: E402
-from _report import push_segments  # noqa: E402
+from mt_run.run_folder import push_segments  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TWO_PI = 2.0 * math.pi
@@ -747,7 +747,7 @@ class Result:
                          'torque_limit_Nm': p.torque_limit.tolist(), 'c1': p.c1, 'c2': p.c2,
                          'beta': p.beta, 'x0': p.x0.tolist(),
                          'gravity': p.model.gravity,
-                         # the body (scripts/_optima.py keys the stored optima by it)
+                         # the body (mt_run/optima.py keys the stored optima by it)
                          'link_length_m': list(p.model.link_length),
                          'link_mass_kg': list(p.model.link_mass),
                          'link_com_m': list(p.model.link_com),
@@ -1056,7 +1056,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                                          'swingup2_random'))
     parser.add_argument('--held-out', action='store_true',
                         help='a *_random task: the optimum from each of its held-out start '
-                             'states, into OUT/held_out.json (what scripts/_optima.py reads)')
+                             'states, into OUT/held_out.json (what mt_run/optima.py reads)')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='a task or robot parameter, e.g. --set c2=0.075, '
                              '--set torque_limit=[6.0,3.0] or --set link_mass=[1.5] '

@@ -17,8 +17,8 @@ _env.ensure()
 
 import yaml  # noqa: E402
 
-import _animate  # noqa: E402
-import _report  # noqa: E402
+from mt_run import animation as _animate  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 
 
 def replay_parameters(policy: pathlib.Path, out: pathlib.Path, sets: list[str]) -> dict:
@@ -55,7 +55,7 @@ if __name__ == '__main__':
                         help='with a policy file: a task or robot parameter, as run_graph.py')
     args = parser.parse_args()
     if args.run_dir.is_file():
-        import _pure_loop
+        from mt_run import pure_loop as _pure_loop
         policy = args.run_dir.resolve()
         out = policy.with_name(policy.stem + '-replay')
         _pure_loop.replay(replay_parameters(policy, out, args.set), out)

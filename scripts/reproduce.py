@@ -43,11 +43,11 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-import _report  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 import bench_compare  # noqa: E402
 import bench_generalise  # noqa: E402
 import bench_tasks  # noqa: E402
-from _animate import link_lengths, link_points  # noqa: E402
+from mt_run.animation import link_lengths, link_points  # noqa: E402
 
 ROOT = _env.ROOT
 C2S = (0.005, 0.025, 0.075)

@@ -35,15 +35,15 @@ _env.ensure()
 
 import yaml  # noqa: E402  (importable once the environment is set up)
 
-import _animate  # noqa: E402
-import _bag  # noqa: E402
-import _report  # noqa: E402
+from mt_run import animation as _animate  # noqa: E402
+from mt_run import bag as _bag  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_learner.config import (PARAMETER_FIELDS, LearnerConfig,  # noqa: E402
                                config_from_parameters)
 from mt_learner.policy import read_policy_file  # noqa: E402
 from mt_learner.starts import RUN_PROCEDURE, Starts  # noqa: E402
-from mt_sim.diagnostics import read_exit_lines  # noqa: E402
+from mt_ros.diagnostics import read_exit_lines  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
 ROOT = _env.ROOT
@@ -59,7 +59,7 @@ NODES = {  # process name -> module with main() (a node, or the composed pair)
     COMPOSED: 'mt_executor.composed',  # the two above in one process (the default)
     'mt_learner': 'mt_learner.learner_node',
 }
-RECORDER = 'mt_recorder'  #: the node of scripts/_record.py (--record)
+RECORDER = 'mt_recorder'  #: the node of mt_run.recorder (--record)
 RECORDER_READY_TIMEOUT = 60.0  #: [s] for its subscriptions to exist before the others start
 RECORDER_MATCH_TIMEOUT = 30.0  #: [s] for it to be matched with a started node's publishers
 
@@ -678,7 +678,7 @@ def run(args: argparse.Namespace) -> int:
             if graph.failed():
                 break  # reported below
             if name == RECORDER:
-                graph.start(name, [sys.executable, str(ROOT / 'scripts' / '_record.py'),
+                graph.start(name, [sys.executable, '-m', 'mt_run.recorder',
                                    str(bag), '--expect', *before_last])
                 graph.wait_for_line(name, _bag.READY_MARK, RECORDER_READY_TIMEOUT)
                 continue

@@ -30,13 +30,13 @@ _env.ensure()
 
 import yaml  # noqa: E402
 
-import _animate  # noqa: E402
-import _report  # noqa: E402
+from mt_run import animation as _animate  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 import run_graph  # noqa: E402
 from mt_executor.policy_check import policy_from_file  # noqa: E402
 from mt_executor.robot_node import command_topic  # noqa: E402
 from mt_executor.tasks import make_task, task_parameters  # noqa: E402
-from mt_sim import topics  # noqa: E402
+from mt_ros import topics  # noqa: E402
 from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
 NODES = {'mt_sim': 'mt_sim.sim_node', 'mt_robot': 'mt_executor.robot_node'}

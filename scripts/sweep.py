@@ -37,7 +37,7 @@ import _env
 
 _env.ensure()
 
-import _report  # noqa: E402
+from mt_run import run_folder as _report  # noqa: E402
 
 ROOT = _env.ROOT
 METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}

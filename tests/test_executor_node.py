@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from mt_msgs.msg import EpisodeSummary, Policy as PolicyMsg, Transition  # noqa: E402
 
 from mt_executor.executor_node import ExecutorNode  # noqa: E402
-from mt_sim.topics import (DATA_QOS as TRANSITION_QOS, EPISODE_QOS,  # noqa: E402
+from mt_ros.topics import (DATA_QOS as TRANSITION_QOS, EPISODE_QOS,  # noqa: E402
                            LATCHED_QOS as POLICY_QOS)
 from mt_executor.tasks import make_task  # noqa: E402
 from mt_sim.sim_node import SimNode  # noqa: E402

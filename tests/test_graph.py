@@ -113,11 +113,11 @@ def test_interrupted_run_resumes_without_losing_data(tmp_path):
 
 
 def pure_loop_files(out, pure):
-    """The run folder ``out`` repeated by scripts/_pure_loop.py (the same cores, no ROS) from
+    """The run folder ``out`` repeated by mt_run/pure_loop.py (the same cores, no ROS) from
     its own params.yaml into ``pure``; returns {file: (graph text, pure text)} of the data."""
     import yaml
     sys.path.insert(0, str(ROOT / 'scripts'))
-    import _pure_loop
+    from mt_run import pure_loop as _pure_loop
     params = {}
     for name, section in yaml.safe_load((out / 'params.yaml').read_text()).items():
         if name != 'run_graph':  # the launcher's own choices
@@ -207,11 +207,11 @@ def test_same_seed_same_run(short_run, tmp_path):
 
 
 def test_pure_loop_gives_the_graphs_data_curve_and_rollout(short_run, tmp_path):
-    """scripts/_pure_loop.py (used by the comparison benchmarks) runs the same cores without
+    """mt_run/pure_loop.py (used by the comparison benchmarks) runs the same cores without
     ROS: with the graph's own params.yaml it reproduces its run exactly."""
     import yaml
     sys.path.insert(0, str(ROOT / 'scripts'))
-    import _pure_loop
+    from mt_run import pure_loop as _pure_loop
     out, _ = short_run
     params = {}
     for section in yaml.safe_load((out / 'params.yaml').read_text()).values():

@@ -21,7 +21,7 @@ from mt_executor.tasks import make_task
 from mt_learner import spec_msg
 from mt_learner.learner_node import LearnerNode
 from mt_learner.policy import Policy
-from mt_sim.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
+from mt_ros.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
 from mt_sim.sim_node import SimNode
 
 TIMEOUT = 60.0  #: [s] cap of every wait

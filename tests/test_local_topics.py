@@ -1,4 +1,4 @@
-"""In-process delivery of the lockstep topics (mt_sim.local_topics), as the launcher's
+"""In-process delivery of the lockstep topics (mt_ros.local_topics), as the launcher's
 composed simulator + executor process uses it.
 
 The real simulator and executor nodes on one rclpy executor, with a stand-in learner; one
@@ -17,10 +17,10 @@ from rclpy.parameter import Parameter
 from mt_msgs.msg import EffortBatch, StateBatch, Transition
 from mt_executor.executor_node import ExecutorNode
 from mt_executor.tasks import make_task
-from mt_sim import topics
-from mt_sim.local_topics import connect
+from mt_ros import topics
+from mt_ros.local_topics import connect
 from mt_sim.sim_node import SimNode
-from mt_sim.spin import make_ros_executor
+from mt_ros.spin import make_ros_executor
 
 TIMEOUT = 20.0  #: [s] cap of every wait
 LOCKSTEP = (topics.STATE_BATCH, topics.EFFORT_BATCH)
@@ -137,7 +137,7 @@ def test_an_exception_in_a_callback_run_locally_leaves_the_spin_loop(context):
     the link keeps it and the spin loop raises it, as for a callback that DDS ran."""
     from rclpy.task import Future
     from std_msgs.msg import Int32
-    from mt_sim.spin import spin
+    from mt_ros.spin import spin
 
     def broken(msg):
         raise RuntimeError(f'broken callback got {msg.data}')
@@ -180,7 +180,7 @@ def test_other_callbacks_run_while_the_lockstep_runs_in_the_process(context):
     """A ping-pong that never waits (the lockstep) runs in one executor task for at most
     DRAIN_SECONDS at a time: a timer of the same executor still fires."""
     from std_msgs.msg import Int32
-    from mt_sim import local_topics
+    from mt_ros import local_topics
     a, b = Node('a', context=context), Node('b', context=context)
     ping = a.create_publisher(Int32, 'mt/state_batch', topics.TICK_QOS)
     pong = b.create_publisher(Int32, 'mt/effort_batch', topics.TICK_QOS)

@@ -19,7 +19,7 @@ sys.path.insert(0, str(ROOT / 'scripts'))
 
 
 def play(task, policy, num_envs):
-    from _pure_loop import collect
+    from mt_run.pure_loop import collect
     sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)), num_envs,
                    task.control_period, 4)
     rollout = BatchRollout(task, policy, [EpisodeSpec('start', False)] * num_envs,

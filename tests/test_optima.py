@@ -1,11 +1,11 @@
-"""scripts/_optima.py: the stored optima are found for the problems they solve, and only those."""
+"""mt_run/optima.py: the stored optima are found for the problems they solve, and only those."""
 import pathlib
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'scripts'))
 
-import _optima  # noqa: E402
+from mt_run import optima as _optima  # noqa: E402
 from mt_executor.tasks import make_task  # noqa: E402
 
 

@@ -77,7 +77,7 @@ def test_balance2_random_holds_out_pushes_between_its_nominal_ones():
 
 
 def test_a_learning_run_evaluates_the_held_out_starts_it_never_learned_from(tmp_path):
-    import _pure_loop
+    from mt_run import pure_loop as _pure_loop
     import run_graph
     out = tmp_path / 'run'
     argv = ['swingup1_random', '--seed', '3', '--iterations', '2', '--episodes', '3',
@@ -100,14 +100,14 @@ def test_a_learning_run_evaluates_the_held_out_starts_it_never_learned_from(tmp_
     assert len(logged) == 2 * 4 and {e['condition'] for e in logged} == {'start'}
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['held_out']['count'] == 6 and 'conditions' not in summary['held_out']
-    import _report
+    from mt_run import run_folder as _report
     assert out / 'held_out.png' in _report.write_plots(out)  # as the launcher draws it
     assert (out / 'held_out.png').stat().st_size > 5000
     assert not list(out.glob('greedy_rollout_H*.csv')), 'held-out episodes: evaluation.json only'
 
 
 def test_held_out_optima_are_found_by_start_state(tmp_path):
-    import _optima
+    from mt_run import optima as _optima
     stored = json.loads((ROOT / 'results' / 'optimal' / 'swingup1-c2_0.025' / 'optimal.json')
                         .read_text())
     entry = {'task': 'swingup1', 'robot': 'pendulum1', 'settings': stored['settings'],

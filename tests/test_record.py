@@ -1,4 +1,4 @@
-"""run_graph.py --record: the recorder's pure parts (scripts/_bag.py), the recorder node in
+"""run_graph.py --record: the recorder's pure parts (mt_run/bag.py), the recorder node in
 process, and real recorded runs read back with an independent reader (Foxglove's `mcap` with
 its ROS 2 decoder, not the `rosbags` code that wrote the bag)."""
 import errno
@@ -16,8 +16,8 @@ import yaml
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'scripts'))
 
-import _bag  # noqa: E402
-from mt_sim import topics  # noqa: E402
+from mt_run import bag as _bag  # noqa: E402
+from mt_ros import topics  # noqa: E402
 
 MSG_DIR = ROOT / 'ros_ws' / 'src' / 'mt_msgs' / 'msg'
 GRAPH_TOPICS = {name: value for name, value in vars(topics).items()
@@ -54,7 +54,7 @@ def jsonl(path: pathlib.Path) -> list:
 # --- the pure parts ---------------------------------------------------------------------
 
 def test_the_bag_module_needs_no_rclpy():
-    code = ('import sys; sys.path.insert(0, "scripts"); import _bag; '
+    code = ('import sys; from mt_run import bag; '
             'assert "rclpy" not in sys.modules, "rclpy imported"')
     result = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True,
                             text=True, timeout=60)
@@ -147,7 +147,7 @@ def test_bag_errors_name_the_bag_and_the_reason(tmp_path, monkeypatch):
 
 def test_the_recorder_refuses_an_unwritable_bag_with_one_line(tmp_path):
     (tmp_path / 'file').write_text('')
-    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / '_record.py'),
+    result = subprocess.run([sys.executable, '-m', 'mt_run.recorder',
                              str(tmp_path / 'file' / 'bag')],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 1, result.stderr[-2000:]
@@ -157,7 +157,7 @@ def test_the_recorder_refuses_an_unwritable_bag_with_one_line(tmp_path):
 
 def test_a_recorder_with_nothing_to_record_still_closes_a_valid_bag_on_ctrl_c(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(40 + (os.getpid() + 5) % 10))
-    proc = subprocess.Popen([sys.executable, str(ROOT / 'scripts' / '_record.py'),
+    proc = subprocess.Popen([sys.executable, '-m', 'mt_run.recorder',
                              str(tmp_path / 'bag')], stderr=subprocess.PIPE, text=True,
                             env=env)
     deadline = time.monotonic() + 60
@@ -183,7 +183,7 @@ def spin_until(executor, condition, timeout=10.0):
 
 
 def test_the_recorder_node_writes_raw_messages_and_gets_the_latched_one(context, tmp_path):
-    import _record
+    from mt_run import recorder as _record
     from mt_msgs.msg import TaskTemplates, TemplateSpec, Transition
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -220,7 +220,7 @@ def test_the_recorder_node_writes_raw_messages_and_gets_the_latched_one(context,
 
 
 def test_a_write_failure_stops_the_recording_and_is_kept(context, tmp_path):
-    import _record
+    from mt_run import recorder as _record
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -286,9 +286,9 @@ STALLED_LISTENER = """
 import sys, time
 sys.path.insert(0, 'scripts')
 import rclpy
-import _record
+from mt_run import recorder as _record
 from mt_msgs.msg import StateBatch
-from mt_sim import topics
+from mt_ros import topics
 rclpy.init()
 node = rclpy.create_node('stalled_listener')
 steps = set()
@@ -466,7 +466,7 @@ def test_ctrl_c_closes_the_bag(tmp_path):
 
 
 def test_a_namespaced_graph_is_recorded_under_its_resolved_names():
-    import _record
+    from mt_run import recorder as _record
     assert _record.namespace_of(['x', '--ros-args', '-r', '__ns:=/a', '-r', '__node:=r']) == '/a'
     assert _record.namespace_of(['x', '--ros-args']) == '/'
     names = set(_record.bag_topics('/a'))

@@ -33,7 +33,7 @@ SHORT = dict(balance_duration=0.5)  #: swingup1 episodes of about 2 s of real ti
 def lockstep_return(task, policy, condition=None):
     """The same greedy episode in lockstep (`_pure_loop.collect`, the graph's cores called
     directly): the answer the real-time loop should give."""
-    from _pure_loop import collect
+    from mt_run.pure_loop import collect
     condition = condition or next(iter(task.conditions))
     rollout = BatchRollout(task, policy, [EpisodeSpec(condition, True)],
                            batch_rng(0, 0, evaluation=True))

@@ -28,8 +28,8 @@ from mt_sim import dynamics as dyn  # noqa: E402
 from mt_sim.batch import BatchSim  # noqa: E402
 from mt_sim.robots import robot_from_parameters  # noqa: E402
 from mt_sim.sim_node import SimNode
-from mt_sim.spin import make_ros_executor
-from mt_sim.topics import TICK_QOS as BATCH_QOS  # noqa: E402
+from mt_ros.spin import make_ros_executor
+from mt_ros.topics import TICK_QOS as BATCH_QOS  # noqa: E402
 
 TIMEOUT = 5.0  #: [s] cap of every wait
 

@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>mt_msgs</exec_depend>
+  <exec_depend>mt_ros</exec_depend>
   <exec_depend>mt_learner</exec_depend>
   <exec_depend>mt_sim</exec_depend>
 

@@ -9,7 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>mt_msgs</exec_depend>
-  <exec_depend>mt_sim</exec_depend>
+  <exec_depend>mt_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

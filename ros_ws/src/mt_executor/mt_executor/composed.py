@@ -5,19 +5,19 @@ process of its own (the ros2 CLI sees both), on one rclpy executor. What it save
 trip between two processes on every control tick: no tick waits for the other process to
 be scheduled (on two cores, three busy processes take turns), and the lockstep topics
 (/mt/state_batch, /mt/effort_batch) are handed over within the process instead of through
-DDS (`mt_sim.local_topics`, what rclcpp calls intra-process communication; they still go
+DDS (`mt_ros.local_topics`, what rclcpp calls intra-process communication; they still go
 over DDS too while someone else subscribes). ``run_graph.py`` starts them this way by
 default (``--separate`` for one process each; ``MT_LOCAL_TOPICS=off`` keeps the
-one process but sends the lockstep through DDS). Exit status as `mt_sim.spin.run_node`: 0
+one process but sends the lockstep through DDS). Exit status as `mt_ros.spin.run_node`: 0
 when the executor finished.
 """
 from __future__ import annotations
 
 import sys
 
-from mt_sim import topics
+from mt_ros import topics
 from mt_sim.sim_node import SimNode
-from mt_sim.spin import run_nodes
+from mt_ros.spin import run_nodes
 
 from mt_executor.executor_node import ExecutorNode
 

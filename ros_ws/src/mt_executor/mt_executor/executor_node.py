@@ -2,7 +2,7 @@
 
 An adapter: messages <-> the pure modules `rollout.BatchRollout` (the ticks of a batch),
 `schedule.BatchSchedule` (which batch, which policy version it waits for, its seed),
-`policy_check` and `evaluation`. Interfaces (names in `mt_sim.topics`, as they resolve
+`policy_check` and `evaluation`. Interfaces (names in `mt_ros.topics`, as they resolve
 without a namespace; under ``/NS/`` in namespace NS):
 
 - client ``/mt/reset_envs`` (mt_msgs/ResetEnvs): at each batch start, the batch's initial
@@ -55,9 +55,9 @@ from mt_msgs.msg import (EffortBatch, EpisodeSummary, Policy as PolicyMsg, State
 from mt_msgs.srv import ResetEnvs
 
 from mt_learner import policy_msg, spec_msg
-from mt_sim import topics
-from mt_sim.diagnostics import Diagnostics
-from mt_sim.spin import run_node
+from mt_ros import topics
+from mt_ros.diagnostics import Diagnostics
+from mt_ros.spin import run_node
 
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import as_array, doubles, episode_to_msg, transition_to_msg

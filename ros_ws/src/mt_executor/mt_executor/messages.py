@@ -1,7 +1,7 @@
 """The executor's records and batches as mt_msgs messages (no rclpy node needed).
 
 `smdp.TransitionRecord` -> mt_msgs/Transition and `smdp.EpisodeRecord` -> mt_msgs/EpisodeSummary,
-as the executor node publishes them (and `scripts/_pure_loop.py` logs them); float64[] fields
+as the executor node publishes them (and `mt_run/pure_loop.py` logs them); float64[] fields
 travel as ``array.array`` so that no element is converted on its own.
 """
 from __future__ import annotations
@@ -11,7 +11,7 @@ import array
 import numpy as np
 
 from mt_msgs.msg import EpisodeSummary, Transition
-from mt_sim.topics import doubles  # noqa: F401  (re-exported for the executor's nodes)
+from mt_ros.topics import doubles  # noqa: F401  (re-exported for the executor's nodes)
 
 
 def as_array(values) -> np.ndarray:

@@ -38,10 +38,10 @@ from mt_msgs.srv import ResetEnvs
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from mt_sim import topics
-from mt_sim.diagnostics import Diagnostics
+from mt_ros import topics
+from mt_ros.diagnostics import Diagnostics
 from mt_sim.robots import make_robot
-from mt_sim.spin import run_node
+from mt_ros.spin import run_node
 
 from mt_executor.executor_node import declare_task
 from mt_executor.messages import doubles

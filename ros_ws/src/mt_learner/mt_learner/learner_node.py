@@ -29,9 +29,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from mt_msgs.msg import (EpisodeSummary, LearnerProgress, Policy as PolicyMsg, TaskTemplates,
                          Transition)
 
-from mt_sim import topics
-from mt_sim.diagnostics import Diagnostics
-from mt_sim.spin import run_node
+from mt_ros import topics
+from mt_ros.diagnostics import Diagnostics
+from mt_ros.spin import run_node
 
 from mt_learner import policy_msg, spec_msg
 from mt_learner.curve import append_row, read_curve, start_curve

@@ -1,6 +1,6 @@
 """The simulator node ``mt_sim``: a batch of pendulums behind ROS 2 topics (thin layer).
 
-Interfaces (names in `mt_sim.topics`, as they resolve without a namespace; under ``/NS/`` in
+Interfaces (names in `mt_ros.topics`, as they resolve without a namespace; under ``/NS/`` in
 namespace NS):
 
 - publishes ``/mt/state_batch`` (mt_msgs/StateBatch, reliable, the last 1000 kept for a
@@ -76,11 +76,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mt_sim import dynamics as dyn, topics
+from mt_ros import topics
+from mt_sim import dynamics as dyn
 from mt_sim.batch import BatchSim
 from mt_sim.robots import ROBOT_NAMES, ROBOT_PARAMETERS, robot_from_parameters
-from mt_sim.diagnostics import Diagnostics
-from mt_sim.spin import run_node
+from mt_ros.diagnostics import Diagnostics
+from mt_ros.spin import run_node
 
 NODE_NAME = 'mt_sim'
 MODES = ('lockstep', 'free_running')

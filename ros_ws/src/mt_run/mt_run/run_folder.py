@@ -16,8 +16,8 @@ from mt_learner.curve import read_curve  # noqa: F401 -- the reports' reader, re
 from mt_learner.policy_folder import PolicyFolder
 from mt_learner.starts import Starts
 
-import _optima
-from _optima import fraction_of_optimum, known_optimum
+from mt_run import optima as _optima
+from mt_run.optima import fraction_of_optimum, known_optimum
 
 LAST = 10  #: summaries report the worst greedy return of the last LAST policies
 #: [rad] balance2: a greedy episode whose hip stays within this uses the ankle strategy,

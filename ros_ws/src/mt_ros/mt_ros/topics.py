@@ -1,8 +1,7 @@
 """The graph's wiring: every topic and service name and its QoS, in one place.
 
-All three nodes import these (mt_sim is the package that imports no other project package,
-so the names of the executor's and learner's topics live here too). See the README,
-"Architecture", for who publishes what.
+All nodes import these from this package, which sits at the bottom beside mt_msgs. See
+docs/architecture.md for who publishes what.
 
 The names are relative, so they resolve under the node's namespace: ``mt/state_batch`` is
 ``/mt/state_batch`` for a node without one (as always) and ``/a/mt/state_batch`` for a node

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import pathlib
 
-import _report
+from mt_run import run_folder as _report
 from mt_sim.robots import robot_from_parameters
 
 FRAME_S = 0.1  #: [s] between frames (real time)

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from _report import write_summary
+from mt_run.run_folder import write_summary
 from mt_executor.evaluation import evaluation_record, write_evaluation
 from mt_executor.messages import episode_to_msg, transition_to_msg
 from mt_executor.policy_check import policy_from_file

@@ -1,8 +1,8 @@
 """The recorder node of `run_graph.py --record`: every topic of the graph into a rosbag2 bag.
 
-    python scripts/_record.py BAG_DIR [--expect NODE ...] [--ros-args -r __node:=mt_recorder]
+    python mt_run/recorder.py BAG_DIR [--expect NODE ...] [--ros-args -r __node:=mt_recorder]
 
-It subscribes to each topic of `mt_sim.topics.TOPIC_TYPES` with raw=True, with its
+It subscribes to each topic of `mt_ros.topics.TOPIC_TYPES` with raw=True, with its
 publishers' reliability and durability (transient local gets the latched /mt/templates and
 /mt/policy) and a deep queue, and hands the CDR bytes as they arrive to `_bag.Bag` (nothing is
 deserialised). It is a node like the others: `mt_recorder` in `ros2 node list`, with its
@@ -14,8 +14,8 @@ recorder is matched is not in the bag). It stops the recorder last. On SIGINT or
 is still queued, closes the bag (metadata.yaml) and exits 0; when the bag cannot be written
 it prints one line `[mt_recorder] error: ...` and exits 1.
 
-A script rather than a module of a ROS package: only the launcher runs it, and it needs
-`rosbags` from PyPI, which no package of ros_ws should depend on.
+It needs `rosbags` from PyPI (pinned in requirements.lock), for which ROS has no rosdep key,
+so package.xml does not list it.
 """
 from __future__ import annotations
 
@@ -26,24 +26,21 @@ import signal
 import sys
 import time
 
-import _env
+import rclpy
+from ament_index_python.packages import get_package_share_directory
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
 
-_env.ensure()
-
-import rclpy  # noqa: E402  (importable once the environment is set up)
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from rclpy.utilities import remove_ros_args  # noqa: E402
-
-import _bag  # noqa: E402
-from mt_sim import topics  # noqa: E402
-from mt_sim.diagnostics import Diagnostics  # noqa: E402
-from mt_sim.spin import make_ros_executor  # noqa: E402
+from mt_ros import topics
+from mt_ros.diagnostics import Diagnostics
+from mt_ros.spin import make_ros_executor
+from mt_run import bag as _bag
 
 NODE_NAME = 'mt_recorder'
 #: the definitions of mt_msgs that the bag embeds (the ones colcon built the nodes' types from)
-MSG_DIR = _env.ROOT / 'ros_ws' / 'src' / 'mt_msgs' / 'msg'
+MSG_DIR = pathlib.Path(get_package_share_directory('mt_msgs')) / 'msg'
 #: [-] queue of every subscription: when the recorder's callbacks lag behind for a moment (a
 #: chunk compressed, the cores shared), it holds what arrived meanwhile (publishers keep 1-10)
 RECORD_DEPTH = 1000

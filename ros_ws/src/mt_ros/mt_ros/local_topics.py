@@ -22,7 +22,7 @@ message from outside the process arrives through DDS as before. A message that r
 subscription both ways (while someone else subscribes) is handled once.
 
 An exception in a callback run this way stops the delivery; it is kept and raised by
-`raise_failure`, which the spin loop calls after every callback (`mt_sim.spin.spin`):
+`raise_failure`, which the spin loop calls after every callback (`mt_ros.spin.spin`):
 raised inside a task, it crashes the EventsExecutor of the Jazzy wheels (a segfault, no
 traceback), where one raised by a DDS subscription's callback leaves spin_once as usual.
 """

@@ -16,7 +16,7 @@ from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from mt_sim import topics
+from mt_ros import topics
 
 EXIT_MARK = 'counts '  #: the exit line is ``[NODE] counts {...}``
 

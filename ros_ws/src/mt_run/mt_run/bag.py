@@ -1,6 +1,6 @@
 """The rosbag2 side of `run_graph.py --record`: where the bag goes, the message definitions it
 embeds, the QoS it names, and a writer whose every error names the bag. No rclpy here: the
-recorder node (scripts/_record.py) only moves the raw bytes it receives into `Bag.write`.
+recorder node (mt_run/recorder.py) only moves the raw bytes it receives into `Bag.write`.
 
 The bag is what Jazzy's `ros2 bag record` writes by default: a folder with `metadata.yaml`
 (version 9) and one MCAP file with zstd-compressed chunks, each topic's message definition

@@ -15,7 +15,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from mt_sim.local_topics import connect, raise_failure
+from mt_ros.local_topics import connect, raise_failure
 
 
 def make_ros_executor(context=None, events: bool = True):
@@ -35,7 +35,7 @@ def make_ros_executor(context=None, events: bool = True):
 def spin(executor, context=None, finished=None, links=()) -> None:
     """``executor.spin()`` as a ``spin_once`` loop until the context shuts down, a signal
     asks to stop (`run_nodes`) or the future ``finished`` is done. An exception of a
-    callback that ``links`` (`mt_sim.local_topics`) ran is raised here.
+    callback that ``links`` (`mt_ros.local_topics`) ran is raised here.
 
     The EventsExecutor of the Jazzy wheels (rclpy 7.1) fires no timers in ``spin()`` and
     burns a core; its ``spin_once`` works and sleeps while idle.
@@ -70,7 +70,7 @@ def run_node(make_node, name: str, args=None) -> int:
 def run_nodes(makers, args=None, local_topics=()) -> int:
     """`run_node` for several nodes in one process, on one rclpy executor: ``makers`` is a
     list of (name, make_node); the last node with a ``finished`` future ends the spin.
-    ``local_topics`` are delivered within the process (`mt_sim.local_topics`) unless the
+    ``local_topics`` are delivered within the process (`mt_ros.local_topics`) unless the
     environment variable ``MT_LOCAL_TOPICS=off`` says otherwise.
 
     SIGINT and SIGTERM end the spin loop between callbacks (`_stop_on_signal`; rclpy's own

@@ -1,0 +1,2 @@
+"""The run machinery the command lines share: the pure loop, the run folder and its summary,
+the optima, plots and animations, and recording a run into a bag."""
