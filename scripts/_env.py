@@ -170,8 +170,9 @@ def _dsv_entries(prefix: pathlib.Path, dsv: pathlib.Path, seen: set):
     seen.add(dsv)
     for line in dsv.read_text().splitlines():
         kind, _, rest = line.partition(';')
-        if kind == 'source' and rest.endswith('.dsv'):
-            yield from _dsv_entries(prefix, (prefix / rest).resolve(), seen)
+        if kind == 'source' and rest.endswith(('.dsv', '.sh')):
+            # a .sh hook stands for the .dsv beside it (so colcon's own setup reads it)
+            yield from _dsv_entries(prefix, (prefix / rest).with_suffix('.dsv').resolve(), seen)
         elif kind.startswith('prepend') or kind.startswith('append'):
             variable, _, subpath = rest.partition(';')
             for part in subpath.split(';') if subpath else ['']:
@@ -263,7 +264,7 @@ def ensure() -> None:
     env = overlay_env(env)
     if not system_ros():  # the lock's numpy; a distribution's differs in any case
         env.update(numerics_env(env, platform.machine(), cpu_flags()))
-    env[_READY] = str(ROOT)
+    env[_READY] = env['MT_ROOT'] = str(ROOT)  # MT_ROOT: where mt_run.project finds config/
     env.setdefault('PYTHONUNBUFFERED', '1')
     os.execve(python, [python, *sys.orig_argv[1:]], env)
 

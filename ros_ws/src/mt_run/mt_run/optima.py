@@ -13,10 +13,10 @@ import json
 import math
 import pathlib
 
+from mt_run.project import RESULTS, ROOT
 from mt_sim.robots import make_robot, robot_from_parameters
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-FOLDER = ROOT / 'results' / 'optimal'
+FOLDER = RESULTS / 'optimal'
 #: task parameter -> the optimum's settings key (what defines the optimal-control problem)
 PROBLEM = {'torque_limit': 'torque_limit_Nm', 'c1': 'c1', 'c2': 'c2', 'beta': 'beta',
            'control_period': 'control_period_s'}
