@@ -29,6 +29,7 @@ bits wherever numpy's sin and cos are the C library's (x86-64 without AVX-512, a
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -40,43 +41,70 @@ DEFAULT_SUBSTEPS = 4  #: [-] RK4 steps per control period (2.5 ms at 10 ms), see
 
 __all__ = [
     'CONTROL_PERIOD', 'DEFAULT_SUBSTEPS', 'ROBOT_NAMES', 'RobotModel', 'make_robot',
-    'mass_matrix', 'bias_forces', 'accelerations', 'state_derivative', 'clip_torque', 'step',
-    'energy', 'push_jacobian', 'apply_push', 'fallen', 'zero_state',
+    'Coefficients', 'coefficients', 'mass_matrix_rows', 'bias_terms', 'mass_matrix',
+    'bias_forces', 'accelerations', 'state_derivative', 'clip_torque', 'step', 'energy',
+    'push_jacobian', 'apply_push', 'fallen', 'zero_state',
 ]
 
 
-class _Coefficients:
-    """Constant lumped parameters of the closed-form equations (SI units).
+class Coefficients(NamedTuple):
+    """Lumped constants of the closed-form equations, from the link geometry [SI units].
 
-    2-link: ``M11 = a + 2 h cos q2``, ``M12 = b + h cos q2``, ``M22 = b``,
-    ``V = g1 cos q1 + g2 cos(q1 + q2)``; 1-link: ``M = b``, ``V = g1 cos q1``.
+    2-link (q2 relative to link 1): ``M11 = a + 2 h cos q2``, ``M12 = b + h cos q2``,
+    ``M22 = b``, potential ``V = g1 cos q1 + g2 cos(q1 + q2)``; 1-link: ``M = b``,
+    ``V = g1 cos q1`` (a = h = g2 = 0). With link masses m_i, lengths l_i, COM distances c_i
+    and inertias I_i about the COM: b = m_2 c_2^2 + I_2, a = m_1 c_1^2 + I_1 + m_2 l_1^2 + b,
+    h = m_2 l_1 c_2, g1 = g (m_1 c_1 + m_2 l_1), g2 = g m_2 c_2 (1-link: b = m_1 c_1^2 + I_1,
+    g1 = g m_1 c_1). As an array, ``[n, a, b, h, g1, g2]`` is what the compiled kernels read.
     """
 
-    __slots__ = ('n', 'a', 'b', 'h', 'g1', 'g2', 'packed')
-
-    def __init__(self, model: RobotModel):
-        self.n = model.num_joints
-        m, l, c, inertia, g = (model.link_mass, model.link_length, model.link_com,
-                               model.link_inertia, model.gravity)
-        if self.n == 1:
-            self.b = m[0] * c[0] ** 2 + inertia[0]  # [kg m^2] inertia about the pivot
-            self.a = self.h = self.g2 = 0.0
-            self.g1 = g * m[0] * c[0]  # [N m]
-        else:
-            self.b = m[1] * c[1] ** 2 + inertia[1]  # [kg m^2] link 2 about the hip/elbow
-            self.a = m[0] * c[0] ** 2 + inertia[0] + m[1] * l[0] ** 2 + self.b  # [kg m^2]
-            self.h = m[1] * l[0] * c[1]  # [kg m^2] coupling
-            self.g1 = g * (m[0] * c[0] + m[1] * l[0])  # [N m]
-            self.g2 = g * m[1] * c[1]  # [N m]
-        #: what the compiled kernels read: [n, a, b, h, g1, g2]
-        self.packed = np.array([self.n, self.a, self.b, self.h, self.g1, self.g2], dtype=float)
+    n: int  #: [-] joints
+    a: float  #: [kg m^2] M11 less its 2 h cos q2
+    b: float  #: [kg m^2] the last link about its joint
+    h: float  #: [kg m^2] coupling
+    g1: float  #: [N m]
+    g2: float  #: [N m]
 
 
-def _coefficients(model: RobotModel) -> _Coefficients:
+def coefficients(model: RobotModel) -> Coefficients:
+    """The `Coefficients` of ``model``'s links (the optimal reference uses them too)."""
+    m, l, c, inertia, g = (model.link_mass, model.link_length, model.link_com,
+                           model.link_inertia, model.gravity)
+    if model.num_joints == 1:
+        return Coefficients(1, 0.0, m[0] * c[0] ** 2 + inertia[0], 0.0, g * m[0] * c[0], 0.0)
+    b = m[1] * c[1] ** 2 + inertia[1]
+    return Coefficients(2, m[0] * c[0] ** 2 + inertia[0] + m[1] * l[0] ** 2 + b, b,
+                        m[1] * l[0] * c[1], g * (m[0] * c[0] + m[1] * l[0]), g * m[1] * c[1])
+
+
+def mass_matrix_rows(k: Coefficients, q, xp=np) -> tuple:
+    """The rows of M(q) [kg m^2] from the joint angles ``q = (q1[, q2])``: each a batch
+    array (``xp`` numpy) or a symbol (``xp`` casadi, for the optimiser)."""
+    if k.n == 1:
+        return ((k.b,),)
+    hc = k.h * xp.cos(q[1])
+    return ((k.a + 2.0 * hc, k.b + hc), (k.b + hc, k.b))
+
+
+def bias_terms(k: Coefficients, q, dq, xp=np) -> tuple:
+    """The entries of bias(q, dq) [N m] (``M ddq + bias = tau``) from ``q = (q1[, q2])``,
+    ``dq = (dq1[, dq2])``, as `mass_matrix_rows` takes them; gravity pulls away from
+    upright: 1-link ``-g1 sin q1``; 2-link ``-h sin q2 dq2 (2 dq1 + dq2) - g1 sin q1 -
+    g2 sin(q1 + q2)`` and ``h sin q2 dq1^2 - g2 sin(q1 + q2)``."""
+    if k.n == 1:
+        return (-k.g1 * xp.sin(q[0]),)
+    hs = k.h * xp.sin(q[1])
+    g2s12 = k.g2 * xp.sin(q[0] + q[1])
+    return (-hs * dq[1] * (2.0 * dq[0] + dq[1]) - k.g1 * xp.sin(q[0]) - g2s12,
+            hs * dq[0] ** 2 - g2s12)
+
+
+def _coefficients(model: RobotModel) -> tuple[Coefficients, np.ndarray]:
+    """`coefficients` and their array, computed once a model (a step needs them each tick)."""
     cache = model.__dict__.get('_mt_coefficients')  # frozen dataclass: cache beside the fields
     if cache is None:
-        cache = _Coefficients(model)
-        model.__dict__['_mt_coefficients'] = cache
+        k = coefficients(model)
+        cache = model.__dict__['_mt_coefficients'] = (k, np.array(k, dtype=float))
     return cache
 
 
@@ -103,42 +131,30 @@ def zero_state(model: RobotModel, batch: int) -> np.ndarray:
 
 def mass_matrix(model: RobotModel, q) -> np.ndarray:
     """(B, n, n) joint-space inertia matrix M(q) in kg m^2 for joint angles q (B, n)."""
-    k = _coefficients(model)
+    k, _ = _coefficients(model)
     q = np.asarray(q, dtype=float)
     out = np.empty(q.shape[:1] + (k.n, k.n))
-    if k.n == 1:
-        out[:, 0, 0] = k.b
-        return out
-    hc = k.h * np.cos(q[:, 1])
-    out[:, 0, 0] = k.a + 2.0 * hc
-    out[:, 0, 1] = out[:, 1, 0] = k.b + hc
-    out[:, 1, 1] = k.b
+    for i, row in enumerate(mass_matrix_rows(k, q.T)):
+        for j, entry in enumerate(row):
+            out[:, i, j] = entry
     return out
 
 
 def bias_forces(model: RobotModel, q, dq) -> np.ndarray:
-    """(B, n) Coriolis/centrifugal plus gravity terms c(q, dq) + g(q) in N m.
-
-    ``M ddq + bias = tau``. Gravity pulls away from upright: ``g1 = -g1 sin q1 - ...``.
-    """
-    k = _coefficients(model)
+    """(B, n) Coriolis/centrifugal plus gravity terms c(q, dq) + g(q) in N m (`bias_terms`)."""
+    k, _ = _coefficients(model)
     q = np.asarray(q, dtype=float)
     dq = np.asarray(dq, dtype=float)
     out = np.empty(q.shape)
-    if k.n == 1:
-        out[:, 0] = -k.g1 * np.sin(q[:, 0])
-        return out
-    hs = k.h * np.sin(q[:, 1])
-    g2s12 = k.g2 * np.sin(q[:, 0] + q[:, 1])
-    out[:, 0] = -hs * dq[:, 1] * (2.0 * dq[:, 0] + dq[:, 1]) - k.g1 * np.sin(q[:, 0]) - g2s12
-    out[:, 1] = hs * dq[:, 0] ** 2 - g2s12
+    for j, term in enumerate(bias_terms(k, q.T, dq.T)):
+        out[:, j] = term
     return out
 
 
 @numba.njit(cache=True)
 def _derivative(k, x, tau, out):
     """d x / dt of one environment into ``out``: x = [q, dq], torque ``tau`` held constant,
-    ``k`` = `_Coefficients.packed`; the closed form of `mass_matrix` and `bias_forces`."""
+    ``k`` = `Coefficients` as an array; the closed form of `mass_matrix` and `bias_forces`."""
     if k[0] == 1.0:
         b, g1 = k[2], k[4]
         out[0] = x[1]
@@ -215,7 +231,7 @@ def state_derivative(model: RobotModel, state, torque) -> np.ndarray:
     """(B, 2n) d state / dt = [dq, ddq] (torque not clipped)."""
     state = _check_state(model, state)
     torque = _check_torque(model, torque, state.shape[0])
-    return _derivatives(_coefficients(model).packed, np.ascontiguousarray(state),
+    return _derivatives(_coefficients(model)[1], np.ascontiguousarray(state),
                         np.ascontiguousarray(torque))
 
 
@@ -242,7 +258,7 @@ def step(model: RobotModel, state, torque, dt: float = CONTROL_PERIOD,
     if substeps < 1 or not dt > 0.0:
         raise ValueError(f'need dt > 0 s and substeps >= 1, got dt={dt}, substeps={substeps}')
     applied = np.ascontiguousarray(clip_torque(model, torque))  # one compiled layout
-    new_state = _rk4_steps(_coefficients(model).packed, np.ascontiguousarray(state), applied,
+    new_state = _rk4_steps(_coefficients(model)[1], np.ascontiguousarray(state), applied,
                            dt / substeps, substeps)
     return new_state, applied
 
@@ -250,7 +266,7 @@ def step(model: RobotModel, state, torque, dt: float = CONTROL_PERIOD,
 def energy(model: RobotModel, state) -> np.ndarray:
     """(B,) total mechanical energy T + V in J; V = 0 with every COM at pivot height."""
     state = _check_state(model, state)
-    k = _coefficients(model)
+    k, _ = _coefficients(model)
     n = k.n
     q, dq = state[:, :n], state[:, n:]
     if n == 1:
