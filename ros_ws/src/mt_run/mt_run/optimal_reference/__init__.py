@@ -5,11 +5,10 @@ start state (hanging at rest, q = (pi[, 0]), dq = 0), i.e. the value the learner
 templates are measured against. The optimisation (direct multiple shooting, casadi + IPOPT)
 uses *the same discrete map as the simulator*:
 
-- the equations of motion ``M(q) ddq + bias(q, dq) = u`` of `mt_sim.dynamics`, written
-  symbolically in closed form from the link geometry of the task's
-  `mt_sim.robots.RobotModel` (`equations.Coefficients`; the tests check them against
-  `mt_sim.dynamics.mass_matrix` / `bias_forces` and the discrete map against
-  `mt_sim.dynamics.step`);
+- the equations of motion ``M(q) ddq + bias(q, dq) = u`` of `mt_sim.dynamics`: its own
+  closed form (`coefficients` of the task's `mt_sim.robots.RobotModel`,
+  `mass_matrix_rows`, `bias_terms`) evaluated on casadi symbols (`equations`; the tests
+  check the discrete map against `mt_sim.dynamics.step`);
 - the torque held over each control tick (zero-order hold, ``control_period``, 10 ms) and
   the same classical RK4 with ``DEFAULT_SUBSTEPS`` (4) substeps per tick as
   `mt_sim.dynamics.step`;

@@ -1,8 +1,10 @@
 """The equations of motion of `mt_sim.dynamics` in casadi symbols, and its discrete map.
+
+The closed form is the simulator's own (`mt_sim.dynamics.coefficients`, `mass_matrix_rows`,
+`bias_terms`, evaluated on symbols), so the optimiser cannot drift from the model it is
+checked against; the RK4 map repeats `mt_sim.dynamics.step`'s.
 """
 from __future__ import annotations
-
-import dataclasses
 
 import casadi as ca
 
@@ -10,59 +12,17 @@ from mt_sim import dynamics
 from mt_sim.robots import RobotModel
 
 
-@dataclasses.dataclass(frozen=True)
-class Coefficients:
-    """Lumped constants of the closed-form equations, from the link geometry [SI units].
-
-    2-link (q2 relative to link 1, uniform or not): ``M11 = a + 2 h cos q2``,
-    ``M12 = b + h cos q2``, ``M22 = b``, potential ``V = g1 cos q1 + g2 cos(q1 + q2)``;
-    1-link: ``M = b``, ``V = g1 cos q1``. With link masses m_i, lengths l_i, COM distances
-    c_i and inertias I_i about the COM: b = m_2 c_2^2 + I_2, a = m_1 c_1^2 + I_1 + m_2 l_1^2
-    + b, h = m_2 l_1 c_2, g1 = g (m_1 c_1 + m_2 l_1), g2 = g m_2 c_2 (1-link: b = m_1 c_1^2
-    + I_1, g1 = g m_1 c_1).
-    """
-
-    n: int
-    a: float  #: [kg m^2]
-    b: float  #: [kg m^2]
-    h: float  #: [kg m^2]
-    g1: float  #: [N m]
-    g2: float  #: [N m]
-
-    @classmethod
-    def of(cls, model: RobotModel) -> 'Coefficients':
-        m, l, c, inertia, g = (model.link_mass, model.link_length, model.link_com,
-                               model.link_inertia, model.gravity)
-        if model.num_joints == 1:
-            return cls(1, 0.0, m[0] * c[0] ** 2 + inertia[0], 0.0, g * m[0] * c[0], 0.0)
-        b = m[1] * c[1] ** 2 + inertia[1]
-        return cls(2, m[0] * c[0] ** 2 + inertia[0] + m[1] * l[0] ** 2 + b, b, m[1] * l[0] * c[1],
-                   g * (m[0] * c[0] + m[1] * l[0]), g * m[1] * c[1])
-
-
 def casadi_mass_matrix(model: RobotModel, q):
     """(n, n) joint-space inertia M(q) [kg m^2], symbolic in the joint angles q (n,)."""
-    k = Coefficients.of(model)
-    if k.n == 1:
-        return ca.SX(k.b) if isinstance(q, ca.SX) else ca.DM(k.b)
-    hc = k.h * ca.cos(q[1])
-    return ca.vertcat(ca.horzcat(k.a + 2.0 * hc, k.b + hc), ca.horzcat(k.b + hc, k.b))
+    rows = dynamics.mass_matrix_rows(dynamics.coefficients(model), q, xp=ca)
+    M = ca.vertcat(*(ca.horzcat(*row) for row in rows))
+    return ca.SX(M) if isinstance(q, ca.SX) else M  # 1-link: a constant, SX with SX angles
 
 
 def casadi_bias_forces(model: RobotModel, q, dq):
-    """(n,) Coriolis/centrifugal plus gravity terms [N m], ``M ddq + bias = tau``.
-
-    The Lagrangian of the `Coefficients` form: 1-link ``-g1 sin q1``; 2-link
-    ``-h sin q2 dq2 (2 dq1 + dq2) - g1 sin q1 - g2 sin(q1 + q2)`` and
-    ``h sin q2 dq1^2 - g2 sin(q1 + q2)`` (gravity pulls away from upright).
-    """
-    k = Coefficients.of(model)
-    if k.n == 1:
-        return -k.g1 * ca.sin(q[0])
-    hs = k.h * ca.sin(q[1])
-    g2s12 = k.g2 * ca.sin(q[0] + q[1])
-    return ca.vertcat(-hs * dq[1] * (2.0 * dq[0] + dq[1]) - k.g1 * ca.sin(q[0]) - g2s12,
-                      hs * dq[0] ** 2 - g2s12)
+    """(n,) Coriolis/centrifugal plus gravity terms [N m], ``M ddq + bias = tau``
+    (`mt_sim.dynamics.bias_terms`)."""
+    return ca.vertcat(*dynamics.bias_terms(dynamics.coefficients(model), q, dq, xp=ca))
 
 
 def _solve_small(M: ca.SX, r: ca.SX) -> ca.SX:
