@@ -10,11 +10,11 @@
 Prints the best discounted return of an open-loop torque sequence from the task's start
 state (hanging at rest), the value the learner's motion templates are measured against, by
 multi-start direct multiple shooting (casadi + IPOPT) on the simulator's discrete map and
-the project's reward; the method is `mt_run.optimal_reference`'s docstring. ``--set``
-takes task and robot parameters (e.g. ``--set link_mass=[1.5]``); ``--horizon`` is
-optimised, ending upright at rest, then ``--tail`` seconds of upright LQR hold are
-simulated; ``--warm-start`` also takes an ``optimal_torques.csv``, so an optimum can be
-carried to a neighbouring setting.
+the project's reward (the method: `mt_run.optimal_reference`). ``--set`` takes task and
+robot parameters (e.g. ``--set link_mass=[1.5]``); ``--horizon`` seconds are optimised,
+ending upright at rest, then ``--tail`` seconds of upright LQR hold are simulated;
+``--warm-start`` also takes an ``optimal_torques.csv``, so an optimum can be carried to a
+neighbouring setting.
 
 Output (``--out DIR``, default ``runs/optimal-<task>-<time>/``): ``optimal_torques.csv``
 (``t,q1[,q2],dq1[,dq2],u1[,u2]`` per tick), ``optimal.png`` (torques and angles vs time),

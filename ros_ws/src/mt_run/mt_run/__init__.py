@@ -1,2 +1,3 @@
 """The run machinery the command lines share: the pure loop, the run folder and its summary,
-the optima, plots and animations, and recording a run into a bag."""
+the optima and the optimal reference that computes them (`optimal_reference`), plots and
+animations, and recording a run into a bag."""

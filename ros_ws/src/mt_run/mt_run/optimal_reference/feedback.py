@@ -1,6 +1,5 @@
 """LQR feedback: the upright hold, and the simulation that keeps an open-loop optimum on
-its track (the upright is unstable: open loop, a 1e-10 defect grows over seconds).
-"""
+its track (the upright is unstable: open loop, a 1e-10 defect grows over seconds)."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,6 +1,5 @@
 """Initial guesses of the multi-start: template episodes, energy pumps, interpolations,
-random torques, mirror images and warm starts.
-"""
+random torques, mirror images and warm starts."""
 from __future__ import annotations
 
 import dataclasses

@@ -1,6 +1,5 @@
 """The optima from the held-out start states of a *_random task (what `mt_run.optima` reads
-from ``held_out.json``).
-"""
+from ``held_out.json``)."""
 from __future__ import annotations
 
 from typing import Optional

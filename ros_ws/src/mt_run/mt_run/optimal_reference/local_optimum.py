@@ -1,6 +1,5 @@
 """The local optimum from one initial guess: smoothed, then exact angle costs of fixed
-branches until the branches hold, and a re-solve for an upright reached before the target.
-"""
+branches until the branches hold, and a re-solve for an upright reached before the target."""
 from __future__ import annotations
 
 import math

@@ -1,5 +1,4 @@
-"""The best of many local optima, evaluated exactly: `optimal_return` and its `Result`.
-"""
+"""The best of many local optima, evaluated exactly: `optimal_return` and its `Result`."""
 from __future__ import annotations
 
 import dataclasses
@@ -99,8 +98,8 @@ def balanced_from(problem: Problem, states: np.ndarray) -> Optional[int]:
 
 def shoulder_pushes(problem: Problem, torques: np.ndarray, until: Optional[int]):
     """(reversals, segments) of u1 over ticks < ``until``: ticks with |u1| above 10 % of the
-    limit, grouped into runs of one sign (`mt_run.run_folder.push_segments`); a reversal is a sign
-    change between runs."""
+    limit, grouped into runs of one sign (`mt_run.run_folder.push_segments`); a reversal is
+    a sign change between runs."""
     u1 = np.asarray(torques[:until if until is not None else len(torques), 0])
     segments = push_segments(u1, problem.dt, REVERSAL_FRACTION * float(problem.torque_limit[0]))
     return max(0, len(segments) - 1), segments

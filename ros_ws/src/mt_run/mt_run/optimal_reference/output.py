@@ -1,5 +1,4 @@
-"""The files of an optimum: its ticks as CSV and a plot of its torques and angles.
-"""
+"""The files of an optimum: its ticks as CSV and a plot of its torques and angles."""
 from __future__ import annotations
 
 import pathlib

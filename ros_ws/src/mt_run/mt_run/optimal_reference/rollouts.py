@@ -1,6 +1,5 @@
 """A run's greedy rollout (greedy_rollout.csv) as the optimiser reads it: a warm start, and
-its own return under a problem's reward and dynamics.
-"""
+its own return under a problem's reward and dynamics."""
 from __future__ import annotations
 
 import pathlib

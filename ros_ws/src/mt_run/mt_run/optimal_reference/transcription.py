@@ -1,5 +1,4 @@
-"""Direct multiple shooting of a `Problem` with IPOPT: the nonlinear program and its solves.
-"""
+"""Direct multiple shooting of a `Problem` with IPOPT: the nonlinear program and its solves."""
 from __future__ import annotations
 
 import math
