@@ -12,8 +12,6 @@ from mt_learner.config import LearnerConfig
     (dict(gauss_bandwidth=[[30.0, -3.0]]), 'gauss_bandwidth'), (dict(lam=-1.0), 'lam'),
     (dict(tree_target='leaf'), 'tree_target'), (dict(ridge=np.nan), 'ridge'),
     (dict(interpolate=1), 'interpolate'), (dict(cov_floor=2.0), 'cov_floor'),
-    (dict(eta_exp_final=-1.0), 'eta_exp_final'), (dict(eta_exp_updates=0), 'eta_exp_updates'),
-    (dict(cold_fqi_iterations=-1), 'cold_fqi_iterations'),
     (dict(independent_starts=0), 'independent_starts'), (dict(start_batches=1), 'start_batches'),
 ])
 def test_bad_config_raises(kwargs, message):
@@ -30,14 +28,3 @@ def test_config_presets_and_bandwidth():
     assert LearnerConfig().replace(n_opt=5).n_opt == 5
     assert isinstance(LearnerConfig().to_dict()['kernel'], str)
 
-
-def test_exploration_schedule_is_geometric_and_then_holds():
-    c = LearnerConfig(eta_exp=25.0, eta_exp_final=4.0, eta_exp_updates=5)
-    got = [c.at_update(k).eta_exp for k in range(7)]
-    np.testing.assert_allclose(got, [25.0, 25.0 * 0.16 ** 0.25, 10.0, 25.0 * 0.16 ** 0.75,
-                                     4.0, 4.0, 4.0])
-    assert c.at_update(3).eta_exp_final == 4.0, 'the schedule itself stays in the config'
-    plain = LearnerConfig(eta_exp=25.0)
-    assert plain.at_update(40) is plain, 'no schedule: every update the same settings'
-    with pytest.raises(ValueError, match='update'):
-        c.at_update(-1)

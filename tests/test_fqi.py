@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from mt_learner.config import LearnerConfig
-from mt_learner.data import TemplateData, TemplateSpec, keep_recent, validate_datasets
-from mt_learner.fqi import (NextStateQueries, episode_targets, fitted_q_iteration,
+from mt_learner.data import TemplateData, TemplateSpec, validate_datasets
+from mt_learner.fqi import (NextStateQueries, dataset_targets, fitted_q_iteration,
                             smdp_targets)
 from mt_learner.lawer import TemplateLAWER
 from mt_learner.learning import learn
@@ -182,85 +182,17 @@ def test_the_value_halves_are_each_half_of_the_rows_alone():
     assert np.all((both > 1.0) & (both < 3.0))
 
 
-def _episode_chain():
-    """One episode m0 -> m1 -> m0 (terminal) and a truncated one m1 -> m0 (no successor)."""
+def test_dataset_targets_are_eq_4_for_every_data_set():
     allowed = np.ones((3, 2), bool)
     d0 = TemplateData(np.zeros((3, 1)), np.zeros((3, 1)), np.array([-1.0, -3.0, -0.5]),
                       np.array([1.0, 2.0, 0.5]), np.array([False, True, False]), allowed,
-                      {0: np.zeros((3, 1)), 1: np.zeros((3, 1))},
-                      np.array([[1, 0], [-1, -1], [-1, -1]]))
+                      {0: np.zeros((3, 1)), 1: np.zeros((3, 1))})
     d1 = TemplateData(np.zeros((2, 1)), np.zeros((2, 1)), np.array([-2.0, -4.0]),
                       np.array([1.5, 1.0]), np.zeros(2, bool), np.ones((2, 2), bool),
-                      {0: np.zeros((2, 1)), 1: np.zeros((2, 1))},
-                      np.array([[0, 1], [0, 2]]))
-    specs = [_spec('m0', 1), _spec('m1', 1)]
-    return validate_datasets([d0, d1], specs), specs
-
-
-def test_episode_targets_are_the_lambda_return_of_the_episode():
-    data, _ = _episode_chain()
+                      {0: np.zeros((2, 1)), 1: np.zeros((2, 1))})
+    data = validate_datasets([d0, d1], [_spec('m0', 1), _spec('m1', 1)])
     v = [np.array([-10.0, 0.0, -6.0]), np.array([-1.0, -20.0])]   # V(s') of every row
     g = lambda d: np.exp(-BETA * d)  # noqa: E731
-    fqi = episode_targets(data, v, BETA)
-    np.testing.assert_allclose(fqi[0], [-1 + g(1) * -10, -3.0, -0.5 + g(0.5) * -6])
-    # lambda = 1: the Monte-Carlo return where the episode ended, bootstrapped where it stopped
-    mc = episode_targets(data, v, BETA, mc_lambda=1.0)
-    g2 = -2 + g(1.5) * -3.0                          # m1, then the terminal m0
-    np.testing.assert_allclose(mc[1], [g2, -4 + g(1.0) * (-0.5 + g(0.5) * -6)])
-    np.testing.assert_allclose(mc[0], [-1 + g(1) * g2, -3.0, -0.5 + g(0.5) * -6])
-    # lambda = 0.5: half bootstrap, half the episode's own continuation, at every step
-    half = episode_targets(data, v, BETA, mc_lambda=0.5)
-    h2 = -2 + g(1.5) * (0.5 * -1.0 + 0.5 * -3.0)
-    np.testing.assert_allclose(half[1][0], h2)
-    np.testing.assert_allclose(half[0][0], -1 + g(1) * (0.5 * -10 + 0.5 * h2))
-    # optimistic: the continuation only where it beats V(s') (the m1 row: V -1 > -3)
-    opt = episode_targets(data, v, BETA, mc_lambda=1.0, optimistic=True)
-    o2 = -2 + g(1.5) * -1.0
-    np.testing.assert_allclose(opt[1][0], o2)
-    np.testing.assert_allclose(opt[0][0], -1 + g(1) * o2)   # o2 > V = -10
-
-
-def test_keeping_recent_rows_renumbers_successors_and_cuts_links_to_dropped_rows():
-    data, _ = _episode_chain()
-    kept = keep_recent(data, 2)
-    assert [len(d) for d in kept] == [2, 2]
-    # m0 lost its first row: m1's links (0, 1), (0, 2) become (0, 0), (0, 1)
-    assert kept[1].successor.tolist() == [[0, 0], [0, 1]]
-    assert kept[0].successor.tolist() == [[-1, -1], [-1, -1]]
-    kept = keep_recent(data, 1)
-    assert kept[1].successor.tolist() == [[0, 0]]
-
-
-@pytest.mark.parametrize('successor, message', [
-    ([[1, 5], [-1, -1], [-1, -1]], 'links to no row'),
-    ([[2, 0], [-1, -1], [-1, -1]], 'links to no row'),
-    ([[-1, 0], [-1, -1], [-1, -1]], 'links to no row'),
-    ([[1, 0], [-1, -1]], 'shape'),
-])
-def test_bad_successor_links_are_refused(successor, message):
-    data, specs = _episode_chain()
-    data[0].successor = np.array(successor)
-    with pytest.raises(ValueError, match=message):
-        validate_datasets(data, specs)
-
-
-def test_a_cycle_of_successors_is_refused():
-    data, _ = _episode_chain()
-    data[1].successor = np.array([[1, 1], [1, 0]])
-    with pytest.raises(ValueError, match='cycle'):
-        episode_targets(data, [np.zeros(3), np.zeros(2)], BETA, mc_lambda=1.0)
-
-
-def test_one_update_credits_a_whole_episode_with_mc_lambda_1():
-    # cold start, one FQI iteration: Eq. 4 knows only r (V = 0); with lambda = 1 every
-    # target is the episode's return already, which the policy keeps as its Q of the rows
-    data, specs = _episode_chain()
-    base = LearnerConfig(fqi_iterations=1, n_opt=5, n_opt_exp=0, n_min=2)
-    plain = learn(data, specs, base, seed=0)
-    mc = learn(data, specs, base.replace(mc_lambda=1.0), seed=0)
-    want = episode_targets(data, [np.zeros(3), np.zeros(2)], BETA, mc_lambda=1.0)
-    np.testing.assert_allclose(mc.support(1)['q'], want[1])
-    np.testing.assert_allclose(plain.support(1)['q'], data[1].rewards)
-    data[0].successor = None
-    with pytest.raises(ValueError, match='successor links'):
-        learn(data, specs, base.replace(mc_lambda=1.0), seed=0)
+    got = dataset_targets(data, v, BETA)
+    np.testing.assert_allclose(got[0], [-1 + g(1) * -10, -3.0, -0.5 + g(0.5) * -6])
+    np.testing.assert_allclose(got[1], [-2 + g(1.5) * -1.0, -4 + g(1.0) * -20.0])

@@ -63,9 +63,9 @@ def test_explicit_choices_still_win_over_the_flat_settings(tmp_path):
 
 
 def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it(tmp_path):
-    cfg = learner_config(['swingup1', '--set', 'warm_start=false', '--set', 'n_opt=1000',
-                          '--set', 'eta=2'], tmp_path)
-    assert cfg.warm_start is False and cfg.n_opt == 1000 and cfg.eta == 2.0
+    cfg = learner_config(['swingup1_random', '--set', 'double_estimator=true', '--set',
+                          'n_opt=1000', '--set', 'eta=2'], tmp_path)
+    assert cfg.double_estimator is True and cfg.n_opt == 1000 and cfg.eta == 2.0
 
 
 def test_an_integer_list_setting_stays_integers_when_set(tmp_path):
@@ -152,6 +152,7 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(
               'bad robot parameter: pendulum2: link_length must have 2 entries'),
              (['swingup1', '--set', 'joint_lower=[-1.0]'], 'continuous joints'),
              (['swingup1', '--set', 'policy_lag=-1'], 'policy_lag must be an integer >= 0'),
+             (['swingup1', '--set', 'u_trust=0.05'], "unknown parameter 'u_trust'"),
              (['swingup1', '--namespace', '2a'], '--namespace must be a ROS name')]
     for argv, text in cases:
         code, line = refused_in_process(argv, capsys, monkeypatch)

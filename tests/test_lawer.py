@@ -48,25 +48,6 @@ def test_exploration_weights_keep_more_neighbours():
     assert np.median(m.W_ @ m.u_exp_) > 2 * np.median(m.W_ @ m.u_)
 
 
-def test_trust_region_keeps_known_rows_near_the_previous_u():
-    """u_trust bounds how far a warm-started u moves in one update, on the rows the previous
-    policy knew; new rows (NaN) move freely. Without it the same update moves u further."""
-    s, _, q = _bandit(400)
-    previous = np.full(400, 0.5)
-    previous[:100] = np.nan  # rows the previous policy did not know
-    free = TemplateLAWER(kernel='gauss', n_opt=300).fit(s / 0.2, q, u_init=previous)
-    bound = TemplateLAWER(kernel='gauss', n_opt=300, u_trust=0.05).fit(
-        s / 0.2, q, u_init=previous)
-    known = ~np.isnan(previous)
-    assert np.abs(free.u_[known] - 0.5).max() > 0.2
-    assert np.abs(bound.u_[known] - 0.5).max() <= 0.05 + 1e-12
-    assert np.ptp(bound.u_[~known]) > 0.1  # the new rows are still learned, not frozen
-    # a cold start has no previous policy: the bound does not apply
-    cold = TemplateLAWER(kernel='gauss', n_opt=300, u_trust=0.05).fit(s / 0.2, q)
-    np.testing.assert_array_equal(cold.u_, TemplateLAWER(kernel='gauss', n_opt=300).fit(
-        s / 0.2, q).u_)
-
-
 def test_tau_weighting_is_the_original_lawer():
     s, _, q = _bandit(400)
     m = TemplateLAWER(kernel='gauss', weighting='tau', tau=4.0).fit(s / 0.2, q)

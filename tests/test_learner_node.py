@@ -81,10 +81,8 @@ def graph(context, run_dir, max_batches, settings=()):
 
 
 def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, tmp_path):
-    schedule = [Parameter('eta_exp', value=8.0), Parameter('eta_exp_final', value=2.0),
-                Parameter('eta_exp_updates', value=2)]
-    executor, (sim, executor_node, node, watcher) = graph(context, tmp_path, max_batches=2,
-                                                          settings=schedule)
+    executor, (sim, executor_node, node, watcher) = graph(
+        context, tmp_path, max_batches=2, settings=[Parameter('eta_exp', value=8.0)])
     try:
         wait_for_policies(executor, watcher, 2)
         assert [p.version for p in watcher.policies[:2]] == [1, 2]
@@ -99,7 +97,7 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
         assert (tmp_path / 'policy' / 'policy_0002.npz').exists()
         used = [Policy.load(tmp_path / 'policy' / f'policy_000{v}.npz').info['config']['eta_exp']
                 for v in (1, 2)]
-        assert used == [8.0, 2.0], 'the update of batch k is update k of the eta_exp schedule'
+        assert used == [8.0, 8.0], 'the node learns with the settings it was given'
         logged = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
         assert len(logged) == len(node.store.transitions) > 0
         versions = {r['policy_version'] for r in node.store.transitions.values()
@@ -154,27 +152,6 @@ def test_independent_starts_learn_apart_and_the_best_one_goes_on(context, tmp_pa
                             published[3], PolicyFolder(tmp_path, TASK['task']))
         np.testing.assert_array_equal(again.to_arrays()[1]['t0/q'],
                                       published[4].to_arrays()[1]['t0/q'])
-    finally:
-        executor.shutdown()
-        for n in (sim, executor_node, node, watcher.node):
-            n.destroy_node()
-
-
-def test_episode_returns_in_the_targets_reach_the_node_s_learner(context, tmp_path):
-    """mc_lambda needs the rows' successor links: the node builds them and its policy's Q
-    differs from Eq. 4's on the same data."""
-    from mt_learner import learn
-    from mt_learner.run_store import build_datasets
-    executor, (sim, executor_node, node, watcher) = graph(
-        context, tmp_path, max_batches=1, settings=[Parameter('mc_lambda', value=1.0)])
-    try:
-        assert spin_until(executor, lambda: len(watcher.policies) >= 1), 'no policy'
-        assert node.config.mc_lambda == 1.0
-        data = build_datasets(node.store, node.specs, successors=True)
-        plain = learn(data, node.specs, node.config.replace(mc_lambda=0.0), seed=node.seed)
-        live = [p for p, d in enumerate(data) if len(d)]
-        assert any(not np.allclose(node.policy.support(p)['q'], plain.support(p)['q'])
-                   for p in live)
     finally:
         executor.shutdown()
         for n in (sim, executor_node, node, watcher.node):

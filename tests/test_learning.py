@@ -57,26 +57,6 @@ def test_tree_bandit_improves_in_closed_loop():
     assert errors[-1][1] < 0.5 * errors[0][1] and errors[-1][1] < 0.05, errors
 
 
-def test_update_index_applies_the_exploration_schedule():
-    """learn(update=k) learns with the k-th eta_exp of the schedule: at its end exactly as a
-    constant eta_exp_final would, at its start as the constant eta_exp."""
-    rng = np.random.default_rng(3)
-    s, a = rng.uniform(-1, 1, (300, 1)), rng.uniform(-1, 1, (300, 1))
-    base = LearnerConfig(n_trees=20, fqi_iterations=1, n_opt=50, eta_exp=12.0)
-    scheduled = base.replace(eta_exp_final=2.0, eta_exp_updates=3)
-    data = [bandit_data(s, a)]
-
-    def u_exp(config, update=0):
-        policy = learn(data, [SPEC], config, seed=0, update=update)
-        return policy.support(0)['u_exp'], policy.info['config']['eta_exp']
-
-    start, end = u_exp(scheduled, 0), u_exp(scheduled, 2)
-    assert start[1] == 12.0 and end[1] == 2.0
-    np.testing.assert_array_equal(start[0], u_exp(base)[0])
-    np.testing.assert_array_equal(end[0], u_exp(base.replace(eta_exp=2.0))[0])
-    assert end[0].sum() < start[0].sum(), 'a smaller eta_exp keeps fewer rows for Sigma'
-
-
 def test_same_seed_identical_policy_other_seed_other_trees():
     rng = np.random.default_rng(2)
     s, a = rng.uniform(-1, 1, (300, 1)), rng.uniform(-1, 1, (300, 1))
@@ -110,30 +90,11 @@ def test_warm_start_continues_fitted_q_iteration_across_updates():
     config = LearnerConfig(kernel='gauss', fqi_iterations=1, n_opt=300)
     first = learn(data, specs, config, seed=0)          # one iteration: V0 = r0 = -1
     second = learn(data, specs, config, seed=0, previous=first)
-    third = learn(data, specs, config.replace(warm_start=False), seed=0, previous=first)
     x = np.array([[0.5]])
     v1 = second.values(1, x)[0]
     assert first.values(0, x)[0] == pytest.approx(-1.0, abs=1e-6)
     assert second.values(0, x)[0] == pytest.approx(-1 + np.exp(-0.4) * v1, abs=0.05)
-    assert third.values(0, x)[0] == pytest.approx(-1.0, abs=1e-6)   # warm start off
-    assert second.info['warm_start'] and not third.info['warm_start']
-
-
-def test_cold_start_iterates_until_the_chain_end_reaches_the_first_template():
-    """One iteration from V = 0 leaves m0's value at its own reward (-1); the cold start's
-    extra iteration adds m1's value, and a warm-started update keeps fqi_iterations."""
-    data, specs = _chain()
-    config = LearnerConfig(kernel='gauss', fqi_iterations=1, n_opt=300)
-    x = np.array([[0.5]])
-    short = learn(data, specs, config, seed=0)
-    cold = learn(data, specs, config.replace(cold_fqi_iterations=2), seed=0)
-    v1 = cold.values(1, x)[0]
-    assert v1 == pytest.approx(1.0, abs=0.05)
-    assert short.values(0, x)[0] == pytest.approx(-1.0, abs=1e-6)
-    assert cold.values(0, x)[0] == pytest.approx(-1 + np.exp(-0.4) * v1, abs=0.05)
-    assert (short.info['fqi_iterations'], cold.info['fqi_iterations']) == (1, 2)
-    warm = learn(data, specs, config.replace(cold_fqi_iterations=2), seed=0, previous=cold)
-    assert warm.info['fqi_iterations'] == 1
+    assert second.info['warm_start'] and not first.info['warm_start']
 
 
 def test_templates_on_threads_give_the_same_policy():

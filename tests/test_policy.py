@@ -159,28 +159,27 @@ def test_exploration_follows_the_softmax_and_respects_bounds(learned):
             assert np.all(theta >= specs[k].param_lower) and np.all(theta <= specs[k].param_upper)
 
 
-def test_param_margin_lets_draws_pass_a_bound_and_keeps_the_greedy_mean_inside():
-    """A mean at the upper bound: clipped draws pile up there; with a margin of 0.1 of the
-    range they reach up to 0.1 beyond it (the template clips them when it runs)."""
+def test_draws_are_clipped_to_the_bounds_and_an_old_policy_with_wider_draws_is_refused():
+    """A mean at the upper bound: draws pile up there, none beyond. A policy file written with
+    the since removed param_margin loads where it was 0 and is refused where it let draws pass
+    the bounds; the other removed options only ever sat in its info, which is not read."""
     spec = TemplateSpec('m', 1, [0.0], [1.0], [1.0], [0.3], [1.0])
     b = 4000
     args = ({0: np.zeros((b, 1))}, np.ones((b, 1), bool), np.zeros(b, bool))
-    for margin in (0.0, 0.1):
-        policy = Policy.initial([spec], LearnerConfig(param_margin=margin))
-        _, th = policy.select(*args, np.random.default_rng(0))
-        th = np.concatenate(th)
-        assert th.max() == pytest.approx(1.0 + margin)
-        assert np.mean(th > 1.0 + 1e-12) == pytest.approx(0.5 if margin else 0.0, abs=0.03)
-        _, greedy = policy.select(*args[:2], np.ones(b, bool), np.random.default_rng(0))
-        assert np.all(np.concatenate(greedy) == 1.0)
-        meta, arrays = policy.to_arrays()
-        assert Policy.from_arrays(json.loads(json.dumps(meta)), arrays).param_margin == margin
-    del meta['param_margin']  # a policy file from before the option: draws clipped
-    assert Policy.from_arrays(meta, arrays).param_margin == 0.0
+    policy = Policy.initial([spec])
+    _, th = policy.select(*args, np.random.default_rng(0))
+    th = np.concatenate(th)
+    assert th.max() == 1.0 and np.mean(th == 1.0) == pytest.approx(0.5, abs=0.03)
+    _, greedy = policy.select(*args[:2], np.ones(b, bool), np.random.default_rng(0))
+    assert np.all(np.concatenate(greedy) == 1.0)
+    meta, arrays = policy.to_arrays()
+    assert 'param_margin' not in meta
+    old = json.loads(json.dumps(meta))
+    old['info']['config'] = {'u_trust': 0.05, 'mc_lambda': 1.0, 'warm_start': False}
+    Policy.from_arrays({**old, 'param_margin': 0.0}, arrays)
     with pytest.raises(ValueError, match='param_margin'):
-        Policy.from_arrays({**meta, 'param_margin': -0.1}, arrays)
-    with pytest.raises(ValueError, match='param_margin'):
-        LearnerConfig(param_margin=1.5)
+        Policy.from_arrays({**old, 'param_margin': 0.1}, arrays)
+
 
 
 def test_a_template_without_data_uses_its_initial_gaussian(learned):

@@ -60,7 +60,7 @@ def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
     assert json.loads(lines[-1])['reward'] == -2.0
 
 
-def test_greedy_episodes_can_be_left_out_of_the_learning_data(tmp_path):
+def test_the_greedy_episodes_are_learning_data_too(tmp_path):
     from mt_learner.data import TemplateSpec
     from mt_learner.run_store import build_datasets
     store = RunStore(tmp_path)
@@ -69,29 +69,8 @@ def test_greedy_episodes_can_be_left_out_of_the_learning_data(tmp_path):
     specs = [TemplateSpec('m0', 2, np.zeros(1), np.ones(1), np.full(1, 0.5), np.full(1, 0.1),
                           np.ones(2))]
     assert [r['reward'] for r in store.records_by_template()[0]] == [-1.0, -3.0]
-    assert [r['reward'] for r in store.records_by_template(greedy=False)[0]] == [-1.0]
     assert list(build_datasets(store, specs)[0].rewards) == [-1.0, -3.0]
-    assert list(build_datasets(store, specs, greedy=False)[0].rewards) == [-1.0]
-    assert len(store.transitions) == 2, 'left out of the data, still in the log'
-
-
-def test_every_row_is_linked_to_the_next_decision_of_its_episode(tmp_path):
-    from mt_learner.data import TemplateSpec, validate_datasets
-    from mt_learner.run_store import build_datasets
-    store = RunStore(tmp_path)
-    # episode 0: m0 -> m1 -> m0 (terminal); episode 1: m1 -> m0, then a diverged m1 (dropped)
-    for ep, k, p, extra in [(0, 0, 0, {}), (0, 1, 1, {}), (0, 2, 0, {'terminal': True}),
-                            (1, 0, 1, {}), (1, 1, 0, {}), (1, 2, 1, {'diverged': True})]:
-        store.add_transition(transition(ep, k, template=p, next_allowed=[0, 1],
-                                        next_states=[0.1, 0.2, 0.3, 0.4], **extra))
-    spec = TemplateSpec('m', 2, np.zeros(1), np.ones(1), np.full(1, 0.5), np.full(1, 0.1),
-                        np.ones(2))
-    assert build_datasets(store, [spec, spec])[0].successor is None, 'only when asked'
-    data = validate_datasets(build_datasets(store, [spec, spec], successors=True), [spec, spec])
-    # rows in (episode, decision) order: m0 = [e0k0, e0k2, e1k1], m1 = [e0k1, e1k0]
-    assert data[0].successor.tolist() == [[1, 0], [-1, -1], [-1, -1]]
-    assert data[1].successor.tolist() == [[0, 1], [0, 2]]
-    store.close()
+    assert len(store.transitions) == 2
 
 
 def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path):

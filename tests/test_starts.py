@@ -18,7 +18,6 @@ def test_without_starts_every_update_learns_from_everything():
     assert plain.learns_from(7, None) is None
     assert [plain.start_of(b) for b in (0, 9, 10)] == [None, None, None]
     assert not plain.cold(0) and not plain.ends_start(9), 'the first update is warm-capable'
-    assert plain.update_index(7) == 7
 
 
 def test_each_start_learns_from_its_own_batches_then_the_kept_one_goes_on():
@@ -30,8 +29,6 @@ def test_each_start_learns_from_its_own_batches_then_the_kept_one_goes_on():
     assert accepted(starts.learns_from(6, None)) == [4, 5, 6]
     assert accepted(starts.learns_from(8, None)) == [8], 'a new start forgets the others'
     assert accepted(starts.learns_from(14, chosen=1)) == [4, 5, 6, 7, 12, 13, 14]
-    assert [starts.update_index(b) for b in (4, 7, 12, 14)] == [0, 3, 4, 6], \
-        'the kept start counts its updates on: its schedules continue where it stopped'
 
 
 def test_the_start_with_the_best_score_is_kept():

@@ -12,7 +12,7 @@ greedy or not) as a sequence of templates (paper section 2):
 1. at a decision point sigma_k it builds every template's state from the observation,
    asks the policy for a template m_p in A(sigma_k) and its parameters theta_p (the
    template runs them clipped to its bounds; the transition and the episode summary keep
-   the policy's draw, which may pass a bound by the learner's ``param_margin``);
+   the policy's draw);
 2. every tick it commands u_p(s, t; theta_p), clipped to the torque limits, and
    accumulates the discounted reward (quadrature: `mt_executor.smdp`);
 3. when c_p(s, t; theta_p) holds after a tick (or the robot fell, or the state diverged) it
@@ -389,9 +389,8 @@ class BatchRollout:
         for j, e in enumerate(envs):
             p = int(templates[j])
             tmpl = task.templates[p]
-            # the template runs theta clipped to its bounds; the data keep the draw (a learned
-            # policy's draws may pass a bound by its param_margin, at most one range: beyond
-            # that a draw is a broken policy's, and is kept at one range off)
+            # the template runs theta clipped to its bounds; the data keep the draw, at most
+            # one range off (beyond that a draw is a broken policy's)
             drawn = np.asarray(params[j], dtype=float).reshape(-1)
             theta = tmpl.clip(drawn.reshape(1, -1))[0]
             span = tmpl.upper - tmpl.lower

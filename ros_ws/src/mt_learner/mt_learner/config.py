@@ -68,18 +68,10 @@ SETTINGS = {
     'eta': Setting('target summed activation of Eq. 8 for u (paper: 1)', 0, 1e6, above=True),
     'eta_exp': Setting('target summed activation for u_exp, the weights of the exploration '
                        'covariance (paper: 20; 25 for the 2-link tasks)', 0, 1e6, above=True),
-    'eta_exp_final': Setting('0: eta_exp in every update; above 0: eta_exp moves geometrically '
-                             'from eta_exp (first update) to this (update eta_exp_updates) and '
-                             'stays there', 0, 1e6),
-    'eta_exp_updates': Setting('the update (counted from 1) that reaches eta_exp_final', 1,
-                               10**6),
     'n_opt': Setting('projected gradient steps on Eq. 8 per FQI iteration', 0, 10**6),
     'm_opt': Setting('V is re-estimated (and the trees refitted) every m_opt steps', 1, 10**6),
     'n_opt_exp': Setting('gradient steps for u_exp per update', 0, 10**6),
     'fqi_iterations': Setting('SMDP fitted Q-iterations (Eq. 4) per update', 1, 10**4),
-    'cold_fqi_iterations': Setting('FQI iterations of an update without a warm start (the run\'s '
-                                   'first), at least fqi_iterations (0: fqi_iterations)', 0,
-                                   10**4),
     'n_trees': Setting('M: Extra-Trees of the tree kernel', 1, 10**4),
     'k_splits': Setting('K: candidate splits per tree node', 1, 10**4),
     'n_min': Setting('n_min: fewest samples a tree node needs to be split', 2, 10**6),
@@ -105,21 +97,9 @@ SETTINGS = {
     'cov_floor': Setting('floor of the exploration standard deviation, a fraction of each '
                          'parameter range', 0, 1),
     'max_samples': Setting('keep at most this many most recent rows per template', 1, 10**9),
-    'param_margin': Setting('exploration draws may pass a parameter bound by this fraction of '
-                            'its range: the template runs them clipped, the data keeps the '
-                            'draw (0: draws clipped to the bounds, the paper)', 0, 1),
-    'u_trust': Setting('trust region: the weight u of a row the previous policy knew moves at '
-                       'most this far in one update (0: no bound)', 0, 1),
-    'warm_start': Setting('start each update from the previous policy (V, u, u_exp, trees)'),
     'double_estimator': Setting('the max of Eq. 4 by a double estimator: V from each half of '
                                 'a template\'s rows, one half picks the next template, the '
                                 'other gives its value'),
-    'mc_lambda': Setting('weight of the episode\'s own continuation in every FQI target (a '
-                         'lambda-return; 0: Eq. 4, the paper)', 0, 1),
-    'mc_optimistic': Setting('with mc_lambda: the continuation counts only where it beats '
-                             'the estimate V(s\')'),
-    'learn_from_greedy': Setting('learn from the greedy episodes of each batch too (false: they '
-                                 'only evaluate the policy)'),
     'independent_starts': Setting('S: the run begins S times from the initial distributions, '
                                   'start_batches batches each, and goes on from the best policy '
                                   'a start evaluated (1: one start, the paper)', 1, 1000),
@@ -176,26 +156,11 @@ class LearnerConfig:
             is the spread of all neighbouring parameters, which narrows as the data
             concentrate around the learned means. A smaller eta_exp (between eta and
             ~n_min/2) makes the covariance use only the better neighbours.
-        eta_exp_final, eta_exp_updates: an exploration schedule (not in the paper; 0, the
-            default: none). Update k (0 = the run's first) uses eta_exp *
-            (eta_exp_final / eta_exp) ** min(k / (eta_exp_updates - 1), 1): broad exploration
-            while the plan is still open, then exploration that stays near the learned
-            means. See :meth:`at_update`.
         n_opt: projected gradient steps on Eq. 8 per FQI iteration (paper total: 1000).
         m_opt: V(s_i) is re-estimated (and the tree kernel refitted to it) every m_opt steps,
             counted over the whole update (paper: 100; here 150, see above).
         n_opt_exp: gradient steps for u_exp, once per update after the FQI loop.
         fqi_iterations: SMDP fitted Q-iterations (Eq. 4) per learner update.
-        cold_fqi_iterations: the FQI iterations of an update without a warm start (the run's
-            first), if more than ``fqi_iterations`` (0, the default: ``fqi_iterations``). A
-            cold start begins with V = 0, and k iterations carry an episode's later rewards
-            back only k decisions: an episode of templates m0 m3 m4 m5 needs 4 before m0's
-            targets hold the balancer's cost. With 3, swingup2's first policy valued the
-            start at -11.7 where its episodes had returned -40 to -48, so m0's rows were ranked
-            by the reward spent in m0 alone and its mean moved to the shortest pushes. Later
-            updates start from the previous V and are not affected. Off by default: with
-            the first values right, swingup2's tuning seeds did worse (README, "A learner
-            that keeps its policy").
         n_trees, k_splits, n_min, exact_k: tree kernel M, K, n_min (see module docstring).
         template_n_min: n_min per template id where an entry is not 0 (the others, and
             templates beyond the list, use n_min). Why: a template whose states lie on a line
@@ -236,20 +201,6 @@ class LearnerConfig:
         max_samples: keep at most this many most recent rows per template.
         cov_floor: the exploration covariance gets (cov_floor * (upper - lower))^2 added on
             its diagonal so it stays positive definite with few neighbours.
-        param_margin: how far the exploration draws may pass a parameter bound, a fraction
-            of its range (0, the default: draws are clipped to the bounds; not in the paper).
-            The template always runs its parameters clipped to the bounds; the transition
-            keeps the draw. Why: where the best value lies at a bound (a peak at the torque
-            limit, a rise as steep as allowed), clipped draws pile up at the bound and Eq. 8's
-            weighted mean of them stays inside it as long as any neighbour with weight lies
-            inside; with the draws kept, the good ones lie beyond the bound, the mean can
-            reach it, and the greedy mean is clipped there (README, "A learner that keeps
-            its policy").
-        warm_start: reuse the previous policy (V for the first targets, u, u_exp, trees).
-        u_trust: a trust region between successive policies: with a warm start, the goodness
-            weight u_i of a row the previous policy knew stays within +-u_trust of its
-            previous value during the update (0: only the box [0, 1]). The policy's mean and
-            V are u-weighted averages, so they move less from one policy to the next.
         double_estimator: the max over the next templates in Eq. 4 by a double estimator
             (van Hasselt 2010; not in the paper): each template's V from its even and from its
             odd rows alone (the same u and kernel), one estimate picks the template, the other
@@ -257,21 +208,6 @@ class LearnerConfig:
             picks whichever template it happens to overestimate (swingup1: the greedy plan
             switched to a longer pumping plan for one update now and then); on by swingup1's
             and swingup2's task files (README).
-        mc_lambda: 0 (default): the FQI targets of Eq. 4. Above 0 (not in the paper): a
-            lambda-return over the decisions that followed in the same episode, so that one
-            good episode credits its first decisions at once (:mod:`mt_learner.fqi`).
-        mc_optimistic: with ``mc_lambda``, the continuation is max(V(s'), the episode's own
-            return from s'), a lower bound of the optimum for deterministic dynamics, instead
-            of the episode's return alone (Peng's Q(lambda)).
-        learn_from_greedy: True (default): the greedy episodes of each batch are data like the
-            exploration episodes. False: they only evaluate the policy. Where every episode
-            starts in the same state this changes little; with a distribution of starts
-            (``*_random`` tasks) the greedy episodes repeat the same few start states batch
-            after batch, with the policy's mean as their parameters, and the tree kernel cannot
-            split identical states: their leaves then hold only past greedy rows, which freeze
-            mu there and shrink the exploration covariance to the spread of past means. On
-            balance2_random leaving them out did worse all the same (README), and a larger
-            ``template_n_min`` for m1 dissolves those leaves instead.
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
         independent_starts, start_batches: S starts of a run from the initial
@@ -286,13 +222,10 @@ class LearnerConfig:
     lam: float = 0.025
     eta: float = 1.0
     eta_exp: float = 20.0
-    eta_exp_final: float = 0.0
-    eta_exp_updates: int = 50
     n_opt: int = 100
     m_opt: int = 150
     n_opt_exp: int = 100
     fqi_iterations: int = 3
-    cold_fqi_iterations: int = 0
     n_trees: int = 80
     k_splits: int = 20
     n_min: int = 7
@@ -311,13 +244,7 @@ class LearnerConfig:
     tau: float = 4.0
     max_samples: int = 50_000
     cov_floor: float = 0.01
-    param_margin: float = 0.0
-    u_trust: float = 0.0
-    warm_start: bool = True
     double_estimator: bool = False
-    mc_lambda: float = 0.0
-    mc_optimistic: bool = False
-    learn_from_greedy: bool = True
     tree_target: str = 'value'
     independent_starts: int = 1
     start_batches: int = 10
@@ -363,12 +290,6 @@ class LearnerConfig:
         base.update(overrides)
         return cls(**base)
 
-    @property
-    def needs_successors(self) -> bool:
-        """Whether the data must link each row to its episode's next decision
-        (``build_datasets(..., successors=True)``): only the episode returns need them."""
-        return self.mc_lambda > 0
-
     def replace(self, **changes) -> 'LearnerConfig':
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
@@ -381,17 +302,6 @@ class LearnerConfig:
             out[f.name] = [list(x) if x is not None else None for x in v] \
                 if f.name == 'gauss_bandwidth' and v is not None else v
         return out
-
-    def at_update(self, update: int) -> 'LearnerConfig':
-        """The settings of the run's update ``update`` (0 = the first): ``eta_exp`` on its
-        schedule (``eta_exp_final``), the rest unchanged."""
-        if isinstance(update, bool) or not isinstance(update, (int, np.integer)) or update < 0:
-            raise ValueError(f'update must be a non-negative int, got {update!r}')
-        if self.eta_exp_final == 0:
-            return self
-        progress = min(update / max(self.eta_exp_updates - 1, 1), 1.0)
-        eta_exp = self.eta_exp * (self.eta_exp_final / self.eta_exp) ** progress
-        return self.replace(eta_exp=float(eta_exp))
 
     def for_template(self, p: int) -> 'LearnerConfig':
         """The settings template ``p`` is learned with (its ``template_n_min`` entry)."""

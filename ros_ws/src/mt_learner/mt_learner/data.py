@@ -19,9 +19,6 @@ Conventions (shared with the executor, see ``DESIGN.md``):
   is read only where ``next_allowed[i, q]`` holds (other rows may hold anything).
 * Rows are in arrival order (oldest first); ``LearnerConfig.max_samples`` keeps the most
   recent ones (:func:`keep_recent`).
-* ``successor[i] = (q, j)`` (optional) links row i to the next decision of the same episode,
-  row j of H^q; (-1, -1) where there is none (terminal, last logged decision, or a row that
-  was dropped). Only ``LearnerConfig.mc_lambda`` > 0 reads it.
 """
 from __future__ import annotations
 
@@ -107,8 +104,6 @@ class TemplateData:
         next_allowed: (N, P) bool, A(sigma_{k+1}) (all False where terminal).
         next_states: q -> (N, ds_q), the next state in template q's state space, for every q
             that some row allows.
-        successor: None, or (N, 2) int: (template q, row j of H^q) of the episode's next
-            decision, (-1, -1) where there is none.
     """
 
     states: np.ndarray
@@ -118,7 +113,6 @@ class TemplateData:
     terminal: np.ndarray
     next_allowed: np.ndarray
     next_states: dict[int, np.ndarray] = field(default_factory=dict)
-    successor: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(np.shape(self.states)[0])
@@ -130,8 +124,7 @@ class TemplateData:
                    np.zeros(0), np.zeros(0, bool), np.zeros((0, n_templates), bool), {})
 
     def rows(self, index) -> 'TemplateData':
-        """The rows selected by ``index`` (a slice, index array or bool mask); without the
-        successor links, whose row numbers would no longer hold (see :func:`keep_recent`)."""
+        """The rows selected by ``index`` (a slice, index array or bool mask)."""
         return TemplateData(self.states[index], self.params[index], self.rewards[index],
                             self.durations[index], self.terminal[index],
                             self.next_allowed[index],
@@ -145,21 +138,8 @@ class TemplateData:
 
 
 def keep_recent(datasets, n: int) -> list[TemplateData]:
-    """The most recent ``n`` rows of every data set, successor links renumbered (a link to a
-    dropped row becomes (-1, -1))."""
-    dropped = [max(0, len(d) - n) for d in datasets]
-    out = []
-    for d in datasets:
-        t = d.tail(n)
-        if d.successor is not None:
-            succ = d.successor[len(d) - len(t):].copy()
-            has = succ[:, 0] >= 0
-            succ[has, 1] -= np.take(dropped, succ[has, 0])
-            succ[succ[:, 1] < 0] = -1
-            t = TemplateData(t.states, t.params, t.rewards, t.durations, t.terminal,
-                             t.next_allowed, t.next_states, succ)
-        out.append(t)
-    return out
+    """The most recent ``n`` rows of every data set."""
+    return [d.tail(n) for d in datasets]
 
 
 def _as_float(name, value, shape):
@@ -237,31 +217,6 @@ def validate_datasets(datasets, specs) -> list[TemplateData]:
             nxt[~allowed[:, q]] = 0.0   # never read; keep the arrays finite
             next_states[q] = nxt
         out.append(TemplateData(states, params, rewards, durations, terminal.copy(),
-                                allowed, next_states, data.successor))
-    sizes = [len(d) for d in out]
-    for p, d in enumerate(out):
-        if d.successor is not None:
-            d.successor = _checked_successor(f'datasets[{p}] ({specs[p].name})', d, sizes)
+                                allowed, next_states))
     return out
 
-
-def _checked_successor(where, data, sizes) -> np.ndarray:
-    succ = np.asarray(data.successor)
-    n = len(data)
-    if succ.shape != (n, 2) or not np.issubdtype(succ.dtype, np.integer):
-        raise ValueError(f'{where}.successor must be an int array of shape ({n}, 2) '
-                         f'(template, row), got {succ.dtype} {succ.shape}')
-    succ = succ.astype(np.int64)
-    succ[data.terminal] = -1   # absorbing: nothing follows
-    q, j = succ[:, 0], succ[:, 1]
-    has = q >= 0
-    size = np.take(sizes, np.clip(q, 0, len(sizes) - 1))
-    bad = np.where(has, (q >= len(sizes)) | (j < 0) | (j >= size), (q != -1) | (j != -1))
-    if np.any(bad):
-        i = int(np.argmax(bad))
-        raise ValueError(f'{where}.successor[{i}] = {succ[i].tolist()} links to no row; give '
-                         '(template, row) of an existing row or (-1, -1)')
-    if not np.all(data.next_allowed[np.nonzero(has)[0], q[has]]):
-        raise ValueError(f'{where}.successor links a row to a template its next_allowed does '
-                         'not allow')
-    return succ

@@ -17,24 +17,7 @@ Number of iterations: ``LearnerConfig.fqi_iterations`` (3) per learner update. O
 start the first targets use the previous policy's V (r + exp(-beta d) V_prev(s')), so
 values keep propagating across updates (3 more decisions per update) instead of being
 recomputed from zero every time. A cold start begins with V = 0 (Q~ = r, the one-template
-return); ``LearnerConfig.cold_fqi_iterations`` gives it enough iterations to reach the end of
-the longest template chain.
-
-Episode returns in the target (``LearnerConfig.mc_lambda``, not in the paper; 0 by default,
-which is Eq. 4 exactly). With the successor links of the data (the next decision of the same
-episode, row j of H^q), the target becomes a lambda-return over the episode's own decisions:
-
-    G_i = r_i + exp(-beta d_i) [(1 - lambda) V(s'_i) + lambda C_i],
-    C_i = G_succ(i)                  (``mc_optimistic`` False: Peng's Q(lambda))
-    C_i = max(V(s'_i), G_succ(i))    (``mc_optimistic`` True)
-
-and C_i = V(s'_i) where no successor is known (the last decision of a truncated episode).
-lambda = 1 with ``mc_optimistic`` is the best of "bootstrap here" and "follow the episode"
-at every step: for deterministic dynamics both are returns some policy achieves, so the
-target stays a lower bound of the optimum wherever V is one. Why: one good exploration
-episode otherwise raises its first decision's target only through V(s'), a weighted average
-of its neighbours' values, and needs several updates to reach the start (README, "A learner
-that keeps its policy").
+return).
 """
 from __future__ import annotations
 
@@ -42,7 +25,7 @@ import time
 
 import numpy as np
 
-__all__ = ['smdp_targets', 'episode_targets', 'NextStateQueries', 'fitted_q_iteration']
+__all__ = ['smdp_targets', 'dataset_targets', 'NextStateQueries', 'fitted_q_iteration']
 
 
 def smdp_targets(rewards, durations, terminal, next_values, beta) -> np.ndarray:
@@ -52,36 +35,10 @@ def smdp_targets(rewards, durations, terminal, next_values, beta) -> np.ndarray:
     return rewards + np.where(np.asarray(terminal, bool), 0.0, cont)
 
 
-def episode_targets(datasets, next_values, beta, mc_lambda=0.0, optimistic=False) -> list:
-    """Per data set the targets of Eq. 4, with the episode's continuation mixed in by
-    ``mc_lambda`` (see the module docstring); ``next_values[p]`` is V(s'_i) of H^p's rows."""
-    targets = [smdp_targets(d.rewards, d.durations, d.terminal, v, beta)
-               for d, v in zip(datasets, next_values)]
-    if mc_lambda == 0 or all(d.successor is None for d in datasets):
-        return targets
-    start = np.cumsum([0] + [len(d) for d in datasets])
-    value = np.concatenate([np.asarray(v, float) for v in next_values])
-    reward = np.concatenate([np.asarray(d.rewards, float) for d in datasets])
-    discount = np.concatenate([np.where(d.terminal, 0.0, np.exp(-beta * d.durations))
-                               for d in datasets])
-    succ = np.concatenate([np.full(len(d), -1) if d.successor is None else
-                           np.where(d.successor[:, 0] >= 0,
-                                    start[np.maximum(d.successor[:, 0], 0)] + d.successor[:, 1],
-                                    -1) for d in datasets])
-    has = succ >= 0
-    g = np.concatenate(targets)
-    # Chains of successors end after at most len(g) links: one sweep per link settles G.
-    for _ in range(g.size + 1):
-        cont = np.where(has, g[np.maximum(succ, 0)], value)
-        if optimistic:
-            cont = np.maximum(value, cont)
-        new = reward + discount * ((1 - mc_lambda) * value + mc_lambda * cont)
-        if np.array_equal(new, g):
-            break
-        g = new
-    else:
-        raise ValueError('successor links form a cycle; a decision cannot follow itself')
-    return [g[a:b] for a, b in zip(start[:-1], start[1:])]
+def dataset_targets(datasets, next_values, beta) -> list:
+    """Eq. 4 for every data set; ``next_values[p]`` is V(s'_i) of H^p's rows."""
+    return [smdp_targets(d.rewards, d.durations, d.terminal, v, beta)
+            for d, v in zip(datasets, next_values)]
 
 
 class NextStateQueries:
@@ -141,8 +98,7 @@ class NextStateQueries:
 
 
 def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_targets=None,
-                       warm=None, progress=None, map_fn=map, mc_lambda=0.0,
-                       mc_optimistic=False):
+                       warm=None, progress=None, map_fn=map):
     """Run ``n_iterations`` of Eq. 4 with one :class:`TemplateLAWER` per template.
 
     Args:
@@ -157,7 +113,6 @@ def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_tar
         map_fn: how the templates' estimates are advanced and evaluated, each template
             alone: ``map`` one after the other, a thread pool's ``map`` several at once
             (each template has its own random state, so the result is the same).
-        mc_lambda, mc_optimistic: the episode returns in the targets (module docstring).
 
     Returns:
         (models, targets): fitted models and the last targets per template.
@@ -194,7 +149,7 @@ def fitted_q_iteration(datasets, scales, models, beta, n_iterations, initial_tar
         if k == 0 and initial_targets is not None:
             targets = [np.asarray(t, dtype=float) for t in initial_targets]
         else:
-            targets = episode_targets(datasets, vnext, beta, mc_lambda, mc_optimistic)
+            targets = dataset_targets(datasets, vnext, beta)
         targets = [np.zeros(0) if m is None else t for m, t in zip(models, targets)]
         list(map_fn(lambda p: advance(p, k), live))
         if progress is not None:

@@ -185,7 +185,6 @@ class TemplateLAWER:
                              f'Z has {Z.shape[0]}')
         self._set_kernel(kernel)
         self.u_ = self._initial(u_init, self.config.eta, 'u_init')
-        self._u_box = self._trust_region(u_init)
         self._u_exp_init = self._initial(u_exp_init, self.config.eta_exp, 'u_exp_init')
         self.u_exp_ = None
         self.targets_ = None
@@ -205,18 +204,6 @@ class TemplateLAWER:
         if self.config.weighting == 'optimized':
             out = np.clip(out, 0.0, 1.0)
         return out
-
-    def _trust_region(self, u0):
-        """(lower, upper) bounds of u in this update: [0, 1], and within +-u_trust of the
-        previous policy's u on the rows it knew."""
-        trust = self.config.u_trust
-        if u0 is None or not trust > 0 or self.config.weighting != 'optimized':
-            return 0.0, 1.0
-        u0 = np.asarray(u0, dtype=float)
-        known = ~np.isnan(u0)
-        lower = np.where(known, np.clip(u0 - trust, 0.0, 1.0), 0.0)
-        upper = np.where(known, np.clip(u0 + trust, 0.0, 1.0), 1.0)
-        return lower, upper
 
     def update(self, q) -> 'TemplateLAWER':
         """Continue with new FQI targets ``q`` (N,) (one FQI iteration)."""
@@ -257,8 +244,7 @@ class TemplateLAWER:
             chunk = min(remaining, m_opt - step % m_opt)
             self.u_ = projected_gradient_ascent(self.u_, self.W_, adv, self.z_,
                                                 self.config.lam, self.config.eta, chunk,
-                                                WT=self.WT_, rowsum=self.rowsum_,
-                                                lower=self._u_box[0], upper=self._u_box[1])
+                                                WT=self.WT_, rowsum=self.rowsum_)
             self.n_gradient_steps_ += chunk
             remaining -= chunk
             first = False

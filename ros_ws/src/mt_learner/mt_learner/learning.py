@@ -51,7 +51,7 @@ import numpy as np
 
 from .config import LearnerConfig
 from .data import TemplateData, TemplateSpec, keep_recent, validate_datasets
-from .fqi import NextStateQueries, episode_targets, fitted_q_iteration
+from .fqi import NextStateQueries, dataset_targets, fitted_q_iteration
 from .kernels.tree import TreeKernel
 from .lawer import TemplateLAWER
 from .policy import Policy, TemplateModel
@@ -105,13 +105,11 @@ def _warm_start(previous, datasets, scales, config, map_fn=map):
            for q in range(len(datasets))]
     vnext = NextStateQueries(datasets).max_over_templates(fns, previous.value_unexplored,
                                                            map_fn)
-    return warm, episode_targets(datasets, vnext, config.beta, config.mc_lambda,
-                                 config.mc_optimistic)
+    return warm, dataset_targets(datasets, vnext, config.beta)
 
 
 def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: LearnerConfig,
-          seed: int, previous: Policy | None = None, progress=None,
-          update: int = 0) -> Policy:
+          seed: int, previous: Policy | None = None, progress=None) -> Policy:
     """One learner update.
 
     Args:
@@ -119,12 +117,9 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
         specs: one :class:`TemplateSpec` per template.
         config: hyper-parameters.
         seed: int seed; the same inputs and seed give an identical policy.
-        previous: the last policy of this run for the warm start (ignored if
-            ``config.warm_start`` is False).
+        previous: the last policy of this run, for the warm start (None: a cold start).
         progress: optional callable, called with a dict (``stage``, ``iteration``,
             ``iterations``, ``elapsed_s``) after every FQI iteration and at the end.
-        update: which update of the run this is (0 = the first), for the schedules of
-            ``config`` (:meth:`LearnerConfig.at_update`).
 
     Returns:
         The new policy; ``policy.info`` records sizes and work done,
@@ -133,15 +128,10 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     t0 = time.perf_counter()
     if not isinstance(config, LearnerConfig):
         raise ValueError(f'config must be a LearnerConfig, got {type(config).__name__}')
-    config = config.at_update(update)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f'seed must be a non-negative int, got {seed!r}')
     specs = list(specs)
     datasets = keep_recent(validate_datasets(datasets, specs), config.max_samples)
-    if config.needs_successors and any(d.successor is None for d in datasets if len(d)):
-        raise ValueError('mc_lambda > 0 needs the successor links of every data set (the next '
-                         'decision of each row\'s episode): build them with '
-                         'build_datasets(..., successors=True), or set mc_lambda=0')
     n_t = len(specs)
     if config.gauss_bandwidth is not None and len(config.gauss_bandwidth) != n_t:
         raise ValueError(f'gauss_bandwidth has {len(config.gauss_bandwidth)} entries for '
@@ -158,14 +148,12 @@ def learn(datasets: list[TemplateData], specs: list[TemplateSpec], config: Learn
     with ThreadPoolExecutor(config.template_threads) as pool:
         map_fn = map if config.template_threads == 1 else pool.map
         warm = initial = None
-        if previous is not None and config.warm_start:
+        if previous is not None:
             _check_previous(previous, specs)
             warm, initial = _warm_start(previous, datasets, scales, config, map_fn)
-        iterations = config.fqi_iterations if warm is not None else \
-            max(config.fqi_iterations, config.cold_fqi_iterations)
+        iterations = config.fqi_iterations
         models, targets = fitted_q_iteration(datasets, scales, models, config.beta,
-                                             iterations, initial, warm, progress,
-                                             map_fn, config.mc_lambda, config.mc_optimistic)
+                                             iterations, initial, warm, progress, map_fn)
         list(map_fn(lambda m: m.fit_exploration(), [m for m in models if m is not None]))
     entries = []
     for p, (d, spec, model) in enumerate(zip(datasets, specs, models)):

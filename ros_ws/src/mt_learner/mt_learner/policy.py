@@ -8,10 +8,8 @@ pi(m_p, theta_p | s) = pi(m_p | s) pi_p(theta_p | s) (paper section 2.1):
   temperature). Greedy takes the argmax (lowest index on ties) among the templates with
   data; where no allowed template has data it draws uniformly, as the executor's initial
   policy (`mt_executor.rollout.InitialPolicy`) does.
-* Parameters: theta ~ N(mu_p(s), Sigma_p(s)) clipped to the template's bounds, widened by
-  ``param_margin`` of each range (0 unless set; the template runs its parameters clipped
-  to the bounds, the data keeps the draw, see `mt_learner.config`); greedy theta = mu_p(s)
-  clipped to the bounds. mu_p is the advantage-weighted LWR of the parameters (weights
+* Parameters: theta ~ N(mu_p(s), Sigma_p(s)) clipped to the template's bounds; greedy
+  theta = mu_p(s) clipped to the bounds. mu_p is the advantage-weighted LWR of the parameters (weights
   w_i(s) u_i); Sigma_p the u_exp-weighted covariance of the neighbouring parameters around
   mu_p(s), plus (cov_floor * (upper - lower))^2 on the diagonal. Sampling uses an eigen
   decomposition, so a singular covariance (a parameter with zero range) is fine.
@@ -86,7 +84,7 @@ class Policy:
 
     def __init__(self, entries, *, kernel='tree', weighting='optimized', temperature=1.0,
                  value_unexplored=0.0, ridge=1.0, min_activation=1e-2, cov_floor=0.01,
-                 param_margin=0.0, interpolate=False,
+                 interpolate=False,
                  gauss_cutoff=1e-3, max_neighbors=0, info=None):
         self._entries = list(entries)
         self.kernel = kernel
@@ -97,7 +95,6 @@ class Policy:
         self.min_activation = float(min_activation)
         self.interpolate = bool(interpolate)
         self.cov_floor = float(cov_floor)
-        self.param_margin = float(param_margin)
         self.gauss_cutoff = float(gauss_cutoff)
         self.max_neighbors = int(max_neighbors)
         self.info = dict(info or {})
@@ -125,7 +122,7 @@ class Policy:
                    temperature=temperature, value_unexplored=value_unexplored,
                    ridge=config.ridge, min_activation=config.min_activation,
                    interpolate=config.interpolate,
-                   cov_floor=config.cov_floor, param_margin=config.param_margin,
+                   cov_floor=config.cov_floor,
                    gauss_cutoff=config.gauss_cutoff, max_neighbors=config.max_neighbors,
                    info=info)
 
@@ -205,14 +202,12 @@ class Policy:
         return self.evaluate(p, states, covariance=True)['cov']
 
     def sample_params(self, p: int, mean, cov, rng) -> np.ndarray:
-        """theta ~ N(mean, cov) row-wise, clipped to template p's bounds widened by
-        ``param_margin`` of each range (the template clips them to its bounds when it runs)."""
+        """theta ~ N(mean, cov) row-wise, clipped to template p's bounds."""
         spec = self.specs[p]
         lam, vec = np.linalg.eigh(cov)
         eps = rng.standard_normal(mean.shape)
         theta = mean + np.einsum('bij,bj->bi', vec, np.sqrt(np.maximum(lam, 0.0)) * eps)
-        margin = self.param_margin * (spec.param_upper - spec.param_lower)
-        return np.clip(theta, spec.param_lower - margin, spec.param_upper + margin)
+        return np.clip(theta, spec.param_lower, spec.param_upper)
 
     def select(self, states_by_template: dict, allowed, greedy, rng):
         """Choose a template and its parameters for every row of a batch.
@@ -302,7 +297,7 @@ class Policy:
                 'temperature': self.temperature, 'value_unexplored': self.value_unexplored,
                 'ridge': self.ridge, 'min_activation': self.min_activation,
                 'interpolate': self.interpolate,
-                'cov_floor': self.cov_floor, 'param_margin': self.param_margin,
+                'cov_floor': self.cov_floor,
                 'gauss_cutoff': self.gauss_cutoff,
                 'max_neighbors': self.max_neighbors,
                 'info': self.info, 'templates': []}
@@ -359,13 +354,16 @@ class Policy:
         if weighting not in ('optimized', 'tau'):
             raise ValueError(f"meta['weighting'] must be 'optimized' or 'tau', got "
                              f"{weighting!r}")
+        if meta.get('param_margin', 0.0) != 0.0:
+            # written with an option since removed: its draws passed the parameter bounds
+            raise ValueError(f"meta['param_margin'] = {meta['param_margin']!r}: this policy "
+                             'draws parameters past their bounds, which this version no longer '
+                             'does; learn it again (a policy file with param_margin 0 or none '
+                             'still loads)')
         settings = dict(kernel=kernel, weighting=weighting,
                         temperature=num('temperature', 1e-300),
                         value_unexplored=num('value_unexplored'), ridge=num('ridge', 0),
                         min_activation=num('min_activation', 0), cov_floor=num('cov_floor', 0),
-                        # policies written before the option existed clipped their draws
-                        param_margin=num('param_margin', 0, 1) if 'param_margin' in meta
-                        else 0.0,
                         # policies written before the option existed did not interpolate
                         interpolate=bool(meta.get('interpolate', False)),
                         gauss_cutoff=num('gauss_cutoff', 1e-300, 1),

@@ -191,15 +191,14 @@ class RunStore:
     def num_episodes(self) -> int:
         return len(self.episodes)
 
-    def records_by_template(self, greedy: bool = True, batches=None) -> dict[int, list[dict]]:
-        """The transitions to learn from (not diverged; ``greedy`` False: not of greedy
-        episodes either; ``batches``: only of the batch ids it accepts, a predicate), per
-        template id, in (episode, decision) order: one sort for all templates."""
+    def records_by_template(self, batches=None) -> dict[int, list[dict]]:
+        """The transitions to learn from (not diverged; ``batches``: only of the batch ids it
+        accepts, a predicate), per template id, in (episode, decision) order: one sort for all
+        templates."""
         out = {}
         for key in sorted(self.transitions):
             r = self.transitions[key]
-            if not r['diverged'] and (greedy or not r['greedy']) and \
-                    (batches is None or batches(r['batch_id'])):
+            if not r['diverged'] and (batches is None or batches(r['batch_id'])):
                 out.setdefault(r['template_id'], []).append(r)
         return out
 
@@ -209,26 +208,19 @@ class RunStore:
             f.close()
 
 
-def build_datasets(store: RunStore, specs, greedy: bool = True,
-                   successors: bool = False, batches=None) -> list:
-    """One `TemplateData` per template from the logged transitions (``greedy`` False: without
-    those of greedy episodes, `LearnerConfig.learn_from_greedy`).
+def build_datasets(store: RunStore, specs, batches=None) -> list:
+    """One `TemplateData` per template from the logged transitions, those of the greedy
+    episodes included.
 
     ``specs`` are the task's `TemplateSpec` (from the executor's /mt/templates): a record's
     ``next_states`` holds its end state in each ``next_allowed`` template's state space, in
     that order, so ``spec.state_dim`` splits it and the learner needs nothing of the task.
-    ``successors``: link every row to the next decision of its episode
-    (``TemplateData.successor``; only ``LearnerConfig.mc_lambda`` > 0 needs them).
     ``batches``: a predicate on batch ids, the batches to learn from (None: all).
     """
     from mt_learner.data import TemplateData
 
     datasets = []
-    by_template = store.records_by_template(greedy, batches)
-    place = {}  # (episode, decision) -> (template, row), for the successor links
-    if successors:
-        place = {(r['episode_id'], r['decision_index']): (p, i)
-                 for p, rows in by_template.items() for i, r in enumerate(rows)}
+    by_template = store.records_by_template(batches)
     for p, spec in enumerate(specs):
         rows = by_template.get(p, [])
         if not rows:
@@ -246,20 +238,9 @@ def build_datasets(store: RunStore, specs, greedy: bool = True,
             [r[name] for r in rows], dtype=float).reshape(len(rows), width)
         terminal = np.array([r['terminal'] for r in rows], dtype=bool)
         allowed[terminal] = False
-        successor = None   # terminal rows: validate_datasets cuts their links
-        if successors:
-            successor = np.array([place.get((r['episode_id'], r['decision_index'] + 1),
-                                            (-1, -1)) for r in rows], dtype=np.int64)
         datasets.append(TemplateData(
             column('state', spec.state_dim), column('params', spec.param_dim),
             column('reward', 1)[:, 0], column('duration', 1)[:, 0], terminal, allowed,
-            {k: v for k, v in next_states.items() if allowed[:, k].any()}, successor))
+            {k: v for k, v in next_states.items() if allowed[:, k].any()}))
     return datasets
 
-
-def datasets_for(store: RunStore, specs, config, batches=None) -> list:
-    """The data sets a `LearnerConfig` learns from: `build_datasets` with its
-    ``learn_from_greedy``, the successor links where it needs them and only the ``batches``
-    accepted (a predicate on batch ids; None: all)."""
-    return build_datasets(store, specs, config.learn_from_greedy,
-                          successors=config.needs_successors, batches=batches)

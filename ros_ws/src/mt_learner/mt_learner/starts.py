@@ -29,7 +29,7 @@ from .config import LearnerConfig
 from .learning import learn
 from .policy import Policy
 from .policy_folder import PolicyFolder
-from .run_store import RunStore, datasets_for
+from .run_store import RunStore, build_datasets
 
 __all__ = ['RUN_PROCEDURE', 'Starts', 'learn_batch']
 
@@ -69,15 +69,6 @@ class Starts:
 
     def batches_of(self, start: int) -> range:
         return range(start * self.batches, (start + 1) * self.batches)
-
-    def update_index(self, batch_id: int) -> int:
-        """Which update of its own line of policies the update after ``batch_id`` is
-        (0 = the first), for the schedules of `LearnerConfig.at_update`."""
-        if self.choosing_batches == 0:
-            return batch_id
-        if self.start_of(batch_id) is not None:
-            return batch_id % self.batches
-        return batch_id - self.choosing_batches + self.batches
 
     def learns_from(self, batch_id: int, chosen: int | None):
         """The batches the update after ``batch_id`` learns from, as a predicate on batch
@@ -126,7 +117,6 @@ def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_
             raise ValueError(f'{policies.dir / "starts.json"} is missing or unreadable: it '
                              'names the kept independent start; start the run again')
         chosen = choice['chosen']
-    datasets = datasets_for(store, specs, config, starts.learns_from(batch_id, chosen))
+    datasets = build_datasets(store, specs, starts.learns_from(batch_id, chosen))
     return learn(datasets, specs, config, seed=seed + batch_id,
-                 previous=None if starts.cold(batch_id) else previous,
-                 update=starts.update_index(batch_id))
+                 previous=None if starts.cold(batch_id) else previous)

@@ -80,14 +80,13 @@ def activation_gradient(u, W, advantages, Z, lam, eta, WT=None, rowsum=None) -> 
 
 
 def projected_gradient_ascent(u, W, advantages, Z, lam, eta, n_steps, max_change=0.01,
-                              WT=None, rowsum=None, lower=0.0, upper=1.0) -> np.ndarray:
+                              WT=None, rowsum=None) -> np.ndarray:
     """``n_steps`` steps of projected gradient ascent on Eq. 8 from ``u``; returns the new u.
 
-    Each step: g = Eq. 9; u <- clip(u + max_change * g / max|g|, lower, upper), the box
-    [0, 1] by default (``lower``, ``upper``: scalars or (N,) arrays within it).
+    Each step: g = Eq. 9; u <- clip(u + max_change * g / max|g|, 0, 1).
     """
     W, WT, rowsum = _prep(W, WT, rowsum)
-    u = np.clip(np.asarray(u, dtype=float), lower, upper).copy()
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0).copy()
     a = np.asarray(advantages, dtype=float) / Z
     c = 2.0 * lam
     inv_rowsum = 1.0 / rowsum
@@ -97,7 +96,7 @@ def projected_gradient_ascent(u, W, advantages, Z, lam, eta, n_steps, max_change
         if not gmax > 0:
             break
         u += (max_change / gmax) * g
-        np.clip(u, lower, upper, out=u)
+        np.clip(u, 0.0, 1.0, out=u)
     return u
 
 
