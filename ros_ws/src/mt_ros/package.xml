@@ -3,11 +3,12 @@
 <package format="3">
   <name>mt_ros</name>
   <version>0.1.0</version>
-  <description>ROS 2 plumbing shared by the nodes: topic names and QoS, spinning, diagnostics, in-process topics.</description>
+  <description>ROS 2 plumbing shared by the nodes: topic names and QoS, parameter declaration, spinning, diagnostics, in-process topics.</description>
   <maintainer email="dev@motion-templates.invalid">Motion Templates developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>mt_msgs</exec_depend>
 

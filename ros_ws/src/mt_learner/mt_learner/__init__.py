@@ -11,6 +11,9 @@ The pure library (no rclpy; scikit-learn only for fitting trees):
 * :mod:`mt_learner.fqi` -- SMDP fitted Q-iteration over templates (Eq. 4).
 * :mod:`mt_learner.policy` -- the evaluable, serialisable policy.
 * :mod:`mt_learner.learning` -- ``learn(...)``, one learner update.
+* :mod:`mt_learner.batch_step` -- ``BatchLearner``: a run folder's data log, one update per
+  complete batch, its policy files and learning curve (the learner node and the pure loop).
+* :mod:`mt_learner.message_checks` -- why a Transition or EpisodeSummary is refused.
 
 ``from mt_learner import learn, Policy, TemplateData, TemplateSpec, LearnerConfig`` works;
 the names are imported lazily so that ``import mt_learner.policy`` (the executor's need)

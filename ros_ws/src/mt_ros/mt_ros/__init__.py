@@ -1,2 +1,2 @@
-"""ROS 2 plumbing shared by every node: topic names and QoS, spinning, diagnostics, and the
-in-process topics that link composed nodes without DDS."""
+"""ROS 2 plumbing shared by every node: topic names and QoS, parameter declaration, spinning,
+diagnostics, and the in-process topics that link composed nodes without DDS."""

@@ -2,20 +2,21 @@
 
 What each node does per batch, called directly: the simulator's `mt_sim.batch.BatchSim`, the
 executor's `mt_executor.schedule.BatchSchedule` and `mt_executor.rollout.BatchRollout`, the
-learner's `RunStore` + `mt_learner.starts.learn_batch` (`mt_learner.learn`, seed + k,
-warm-started from the previous policy; independent starts where configured), and the
-executor's final evaluation (`mt_executor.evaluation`). The executor acts with the policy as it arrives over ROS, rebuilt from its arrays. So for a seed
+learner's `mt_learner.batch_step.BatchLearner` (its data log, one update a batch with
+`mt_learner.learn`, seed + k, warm-started from the previous policy, independent starts where
+configured, the policy files and the curve), and the executor's final evaluation
+(`mt_executor.evaluation`). The executor acts with the policy as it arrives over ROS, rebuilt
+from its arrays. So for a seed
 and a parameter file this gives the same transitions, learning curve and final rollout as
 `run_graph.py` (tests/test_graph.py checks it against the real graph), without the
 messaging: benchmarks with many runs (`bench_compare.py`) use it.
 
 The run folder has the graph's layout: learning_curve.csv, greedy_rollout*.csv,
 evaluation.json, summary.json, data/, policy/ (with best.npz), timing.jsonl (learn and
-rollout seconds per iteration).
+rollout seconds and data sizes per iteration).
 """
 from __future__ import annotations
 
-import json
 import pathlib
 import time
 
@@ -28,12 +29,10 @@ from mt_executor.policy_check import policy_from_file
 from mt_executor.rollout import BatchRollout, InitialPolicy, write_rollouts
 from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, task_parameters
+from mt_learner.batch_step import BatchLearner
 from mt_learner.config import config_from_parameters
-from mt_learner.curve import append_row, start_curve
 from mt_learner.policy import Policy
-from mt_learner.policy_folder import PolicyFolder
 from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, RunStore, message_to_record
-from mt_learner.starts import learn_batch
 from mt_sim.batch import BatchSim
 from mt_sim.robots import robot_from_parameters
 
@@ -118,13 +117,13 @@ def run(params: dict, run_dir, progress=None) -> dict:
     seed, iterations = int(params['seed']), int(params['max_batches'])
     task, sim = _task_and_sim(params)
     config = config_from_parameters(params, task.flat, task.beta)
-    store = RunStore(run_dir)
-    policies = PolicyFolder(run_dir, task.name, int(params.get('keep_policy_every', 10)))
+    learner = BatchLearner(run_dir, task.name, config, seed,
+                           int(params.get('keep_policy_every', 10)))
+    started = learner.started
     specs = task.template_specs()
-    learned, version = None, 0
+    version = 0
     held = {0: InitialPolicy(task)}  # the policies by version that a later batch may run with
-    start_curve(run_dir)
-    rows, learn_s, rollout_s, started = [], 0.0, 0.0, time.monotonic()
+    rows, learn_s, rollout_s = [], 0.0, 0.0
     try:
         schedule = BatchSchedule(0, iterations, policy_lag=int(params.get('policy_lag', 0)))
         schedule.next()
@@ -135,24 +134,16 @@ def run(params: dict, run_dir, progress=None) -> dict:
             rollout = collect(sim, schedule.rollout(task, held[acting], acting, seed,
                                                     sim.control_period))
             held = {v: p for v, p in held.items() if v >= acting}
-            _store(store, rollout)
+            _store(learner.store, rollout)
             t1 = time.monotonic()
-            learned = learn_batch(store, specs, config, seed, k, learned, policies)
-            t2 = time.monotonic()
-            version = k + 1
-            greedy, mean = store.batch_returns(k)
-            policies.record(store.batch_policy_version(k), greedy)
-            meta, arrays = learned.to_arrays()
-            held[version] = Policy.from_arrays(meta, arrays)  # what the executor receives
-            policies.save(meta, arrays, version)
-            row = {'iteration': version, 'episodes': store.num_episodes(),
-                   'greedy_return': greedy, 'mean_return': mean,
-                   'wall_s': time.monotonic() - started}
-            append_row(run_dir, version, row['episodes'], greedy, mean, row['wall_s'])
-            with open(run_dir / 'timing.jsonl', 'a') as f:
-                f.write(json.dumps({'iteration': version, 'update_s': round(t2 - t1, 3),
-                                    'rollout_s': round(t1 - t0, 3)}) + '\n')
-            learn_s, rollout_s = learn_s + t2 - t1, rollout_s + t1 - t0
+            step = learner.step(specs, k)
+            version = step.version
+            held[version] = Policy.from_arrays(step.meta, step.arrays)  # what the executor gets
+            learner.save(step, rollout_s=round(t1 - t0, 3))
+            row = {'iteration': version, 'episodes': step.episodes,
+                   'greedy_return': step.greedy, 'mean_return': step.mean,
+                   'wall_s': step.wall_s}
+            learn_s, rollout_s = learn_s + step.seconds, rollout_s + t1 - t0
             rows.append(row)
             if progress is not None:
                 progress(row)
@@ -162,7 +153,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
                                                 sim.control_period))
         rollout_s += time.monotonic() - t0
     finally:
-        store.close()
+        learner.close()
     evaluation = write_final_evaluation(task, rollout, version, run_dir)
     summary = write_summary(run_dir, task.name, params, time.monotonic() - started)
     return {'task': task.name, 'seed': seed, 'flat': task.flat, 'kernel': config.kernel,

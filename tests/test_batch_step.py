@@ -1,0 +1,101 @@
+"""One learner step a batch (mt_learner.batch_step): the policy first, its files after."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mt_learner.batch_step import BatchLearner
+from mt_learner.config import LearnerConfig
+from mt_learner.data import TemplateSpec
+
+SPECS = [TemplateSpec('m0', 1, [-1.0], [1.0], [0.0], [0.5], [1.0])]
+CONFIG = LearnerConfig(kernel='gauss', fqi_iterations=1, n_opt=5, n_opt_exp=5)
+
+
+def fill(learner, batch, episodes=3):
+    """A batch of one-decision episodes (the last one greedy) in the learner's data log."""
+    for k in range(episodes):
+        e = batch * episodes + k
+        learner.store.add_transition(dict(
+            batch_id=batch, episode_id=e, env_index=k, decision_index=0, policy_version=batch,
+            template_id=0, greedy=k == episodes - 1, state=[0.1 * k], params=[0.2 * k],
+            reward=-1.0 - k, duration=0.5, start_time=0.0, next_position=[0.0],
+            next_velocity=[0.0], next_last_effort=[0.0], next_allowed=[], next_states=[],
+            terminal=True, truncated=False, fallen=False, diverged=False))
+        learner.store.add_episode(dict(
+            batch_id=batch, episodes_in_batch=episodes, episode_id=e, env_index=k,
+            policy_version=batch, greedy=k == episodes - 1, condition='start',
+            episode_return=-1.0 - k, duration=0.5, template_sequence=[0], params=[0.2 * k],
+            params_offsets=[0, 1], num_transitions=1, fallen=False, diverged=False))
+
+
+def curve(run_dir):
+    with open(run_dir / 'learning_curve.csv', newline='') as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_step_writes_nothing_until_it_is_saved_and_then_the_file_before_the_curve(tmp_path):
+    learner = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3)
+    assert not learner.ready(0), 'no data yet'
+    fill(learner, 0)
+    assert learner.ready(0)
+    step = learner.step(SPECS, 0)
+    assert (step.version, learner.version) == (1, 1) and not learner.ready(0)
+    assert not (tmp_path / 'policy' / 'policy_0001.npz').exists() and curve(tmp_path) == []
+    learner.save(step, rollout_s=0.5)
+    assert (tmp_path / 'policy' / 'policy_0001.npz').exists()
+    assert [(r['iteration'], r['episodes'], r['greedy_return']) for r in curve(tmp_path)] == \
+        [('1', '3', '-3')]
+    assert (step.greedy, step.mean, step.sizes) == (-3.0, -1.5, [3])
+    timing = json.loads((tmp_path / 'timing.jsonl').read_text())
+    assert timing['iteration'] == 1 and timing['sizes'] == [3] and timing['rollout_s'] == 0.5
+    assert step.summary().startswith('policy 1: greedy return -3.00, exploration mean -1.50')
+    assert learner.start_note(0) is None
+    learner.close()
+
+    again = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3)  # a resumed learner
+    assert again.version == 1 and again.policy is None
+    meta, arrays = again.latest()
+    np.testing.assert_array_equal(arrays['t0/q'], step.arrays['t0/q'])
+    assert again.policy is not None and not again.ready(0)
+    again.close()
+
+
+def test_a_refused_update_changes_nothing(tmp_path, monkeypatch):
+    learner = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3)
+    fill(learner, 0)
+
+    def refuse(*args, **kwargs):
+        raise ValueError('bad data')
+    monkeypatch.setattr(sys.modules['mt_learner.batch_step'], 'learn_batch', refuse)
+    with pytest.raises(ValueError, match='bad data'):
+        learner.step(SPECS, 0)
+    assert learner.version == 0 and learner.policy is None and learner.ready(0)
+    learner.close()
+
+
+def test_the_end_of_an_independent_start_is_told(tmp_path):
+    config = LearnerConfig(independent_starts=2, start_batches=2)
+    learner = BatchLearner(tmp_path, 'swingup1', config, seed=0)
+    assert learner.start_note(0) is None and learner.start_note(4) is None
+    assert learner.start_note(1) == ('independent start 0 ended; start 1 begins from the '
+                                     'initial distributions')
+    learner.policies.record_starts(0, [-5.0, None], 2)
+    assert learner.start_note(3) == ('independent start 1 ended; start 0 is kept, its best '
+                                     'policy published (best greedy returns of the starts: '
+                                     '-5.00, none)')
+    learner.close()
+
+
+def test_the_learner_s_cores_import_without_rclpy():
+    code = ('import sys\n'
+            'import mt_learner.batch_step, mt_learner.message_checks\n'
+            'assert "rclpy" not in sys.modules, "rclpy imported"\n')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
