@@ -146,7 +146,7 @@ def test_a_new_policy_changes_the_parameters_chosen(graph_factory):
     g = graph_factory(max_batches=2, wait_for_policy=True, policy_timeout=15.0)
     B = g.task.batch_size()
     assert g.spin_until(lambda: len(g.episodes_of(0)) == B), 'batch 0 did not finish'
-    assert g.node.batch_id == 1 and g.node._phase == 'waiting'  # waits for version 1
+    assert g.node.batch_id == 1 and g.node.phase == 'waiting'  # waits for version 1
     new_mean = [2.0, 0.6, 0.3]
     g.publish_policy(make_policy_msg(g.task, 1, m0_mean=new_mean))
     assert g.spin_until(lambda: len(g.episodes_of(1)) == B), 'batch 1 did not finish'
@@ -171,7 +171,7 @@ def test_with_a_policy_lag_batch_k_runs_with_version_k_minus_1_even_when_newer_o
         np.testing.assert_allclose(greedy_m0(g, batch), mean)
         assert {t.policy_version for t in g.transitions if t.batch_id == batch} == {version}
     # the evaluation waits for the final version (3 = max_batches), however many lag
-    assert g.node._phase == 'waiting' and not g.node.finished.done()
+    assert g.node.phase == 'waiting' and not g.node.finished.done()
     g.publish_policy(make_policy_msg(g.task, 3, m0_mean=means[3]))
     assert g.spin_until(g.node.finished.done), 'the executor did not finish'
     assert g.node.evaluation['policy_version'] == 3

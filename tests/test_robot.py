@@ -149,7 +149,7 @@ def test_robot_node_swings_the_free_running_simulator_through_the_ros2_control_c
         assert result['return'] == pytest.approx(expected.episode_return, rel=0.05)
         assert sim.counts['applied'] >= result['ticks'] - 1, 'the commands reached the robot'
         assert (tmp_path / 'greedy_rollout.csv').exists()
-        assert spin_until(executor, lambda: np.all(sim._held == 0.0), timeout=2.0), \
+        assert spin_until(executor, lambda: np.all(sim.stepping.held == 0.0), timeout=2.0), \
             'zero torque is left commanded at the end'
     finally:
         executor.shutdown()
@@ -220,7 +220,7 @@ def test_free_running_simulator_refuses_a_malformed_command_and_keeps_the_last(c
         for bad in ([1.0], [float('nan'), 0.0]):  # one torque too few, a NaN
             pub.publish(Float64MultiArray(data=bad))
         assert spin_until(executor, lambda: sim.counts['malformed'] == 2)
-        assert sim._held.tolist() == [[1.0, -0.5]], 'the last valid command is held'
+        assert sim.stepping.held.tolist() == [[1.0, -0.5]], 'the last valid command is held'
     finally:
         executor.shutdown()
         sim.destroy_node()

@@ -6,18 +6,8 @@ travel as ``array.array`` so that no element is converted on its own.
 """
 from __future__ import annotations
 
-import array
-
-import numpy as np
-
 from mt_msgs.msg import EpisodeSummary, Transition
-from mt_ros.topics import doubles  # noqa: F401  (re-exported for the executor's nodes)
-
-
-def as_array(values) -> np.ndarray:
-    if isinstance(values, array.array):
-        return np.frombuffer(values, dtype=np.float64)
-    return np.asarray(values, dtype=np.float64)
+from mt_ros.arrays import as_array, doubles  # noqa: F401  (re-exported for the executor)
 
 
 def transition_to_msg(t) -> Transition:

@@ -11,7 +11,7 @@ import json
 import numpy as np
 
 from mt_msgs.msg import NamedArray, Policy as PolicyMsg
-from mt_ros.topics import doubles
+from mt_ros.arrays import doubles
 
 
 def _int_names(arrays: dict[str, np.ndarray]) -> list[str]:

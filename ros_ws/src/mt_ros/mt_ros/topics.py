@@ -10,15 +10,14 @@ without crosstalk). Compare or print the resolved name: ``node.resolve_topic_nam
 The simulated clock is namespaced too (``/a/clock``): a ``use_sim_time`` node outside the
 graph listens on ``/clock`` and needs ``-r /clock:=/a/clock``.
 
-How arrays travel on them: `doubles` fills a float64[] field.
+How arrays travel on them: `doubles` fills a float64[] field, `as_array` reads one
+(`mt_ros.arrays`, importable without rclpy).
 """
 from __future__ import annotations
 
-import array
-
-import numpy as np
-
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from mt_ros.arrays import as_array, doubles  # noqa: F401  (the nodes use them from here)
 
 # simulator <-> executor, one message per control tick
 STATE_BATCH = 'mt/state_batch'         #: mt_msgs/StateBatch, simulator -> executor
@@ -90,9 +89,3 @@ def create_publisher(node, msg_type, topic: str, **kwargs):
     records as offered: no publisher of the graph picks its own."""
     return node.create_publisher(msg_type, topic, TOPIC_QOS[topic], **kwargs)
 
-
-def doubles(values) -> array.array:
-    """A float64[] field value: the array.array('d') rclpy stores, made from the numpy bytes,
-    so no element is converted or checked on its own (a list of a policy's 3.5 million
-    floats took 0.5 s)."""
-    return array.array('d', np.asarray(values, dtype=np.float64).tobytes())  # C order

@@ -1,0 +1,41 @@
+"""The links of one environment as visualization_msgs markers, for RViz or Foxglove (no rclpy).
+
+A line strip through the joints and the tip (``mt_links``) and a sphere at each of them
+(``mt_joints``), in the fixed frame ``world``: x horizontal, z up; angle 0 = upright, each
+joint angle relative to the link before (q2 is relative to link 1).
+"""
+from __future__ import annotations
+
+import math
+
+from geometry_msgs.msg import Point
+from visualization_msgs.msg import Marker, MarkerArray
+
+__all__ = ['link_points', 'link_markers']
+
+
+def link_points(q, link_length) -> list[Point]:
+    """The base, every joint after it and the tip [m] for joint angles ``q`` [rad]."""
+    points, angle, x, z = [Point()], 0.0, 0.0, 0.0
+    for qj, length in zip(q, link_length):
+        angle += float(qj)  # q2 is relative to link 1
+        x, z = x + length * math.sin(angle), z + length * math.cos(angle)
+        points.append(Point(x=x, y=0.0, z=z))
+    return points
+
+
+def link_markers(q, link_length, stamp) -> MarkerArray:
+    """The markers of joint angles ``q`` [rad] at time ``stamp`` (builtin_interfaces/Time)."""
+    points = link_points(q, link_length)
+    links = Marker(ns='mt_links', id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
+                   points=points)
+    joints = Marker(ns='mt_joints', id=1, type=Marker.SPHERE_LIST, action=Marker.ADD,
+                    points=points)
+    for marker, width, rgb in ((links, 0.06, (0.12, 0.47, 0.71)),
+                               (joints, 0.12, (0.2, 0.2, 0.2))):
+        marker.header.frame_id, marker.header.stamp = 'world', stamp
+        marker.pose.orientation.w = 1.0
+        marker.scale.x = marker.scale.y = marker.scale.z = width
+        marker.color.r, marker.color.g, marker.color.b = rgb
+        marker.color.a = 1.0
+    return MarkerArray(markers=[links, joints])
