@@ -12,6 +12,10 @@ they live here:
   than ``max_missed`` control periods is a fault: the episode stops, torques go to zero.
 - `RobotEpisode`: a fall is seen from the robot's joint limits (there is no simulator to
   report it), and a fault ends the episode without a transition (nothing to learn from).
+- `RobotRun`: the node's sequence around them: wait for the first state, reset the robot to
+  the start condition if it can be (and skip the one state that may predate the reset),
+  act on every newer state, end on the episode's end or a fault with zero torque, and write
+  ``robot_result.json`` and ``greedy_rollout*.csv``.
 
 Time inside the episode counts ticks (one per state), as in the simulator; the torque
 really applied (``JointState.effort``, when the robot reports it) enters the reward, so a
@@ -19,12 +23,18 @@ command that came too late is paid for as what the robot did.
 """
 from __future__ import annotations
 
+import json
 import math
-from typing import Optional, Sequence
+import pathlib
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from mt_executor.rollout import BatchRollout, GreedyTrajectory, batch_rng
+from mt_executor.policy_check import policy_from_file
+from mt_executor.rollout import (BatchRollout, GreedyTrajectory, InitialPolicy, batch_rng,
+                                 write_rollout_csv)
 from mt_executor.tasks.task import EpisodeSpec, Task
 
 
@@ -159,3 +169,138 @@ class RobotEpisode:
         if self.last_state is not None:
             out['last_q'], out['last_dq'] = self.last_state
         return out
+
+
+def robot_episode(task: Task, policy_file: str, joint_names, condition: str, joint_lower,
+                  joint_upper, model) -> tuple[RobotEpisode, int]:
+    """(the episode, its policy's version) the robot node's parameters ask for: the saved
+    policy (empty: the initial distributions), the start condition (empty: the task's
+    first), the joint limits (empty: those of the robot ``model``); ValueError naming the
+    parameter that is wrong."""
+    if len(joint_names) != task.num_joints:
+        raise ValueError(f"parameter 'joint_names' has {len(joint_names)} names; "
+                         f'{task.name} drives {task.num_joints} joint(s)')
+    if condition and condition not in task.conditions:
+        raise ValueError(f"parameter 'condition' is {condition!r}; {task.name} has "
+                         f'{", ".join(task.conditions)}')
+    if policy_file:
+        try:
+            policy, version = policy_from_file(task, policy_file)
+        except ValueError as error:
+            raise ValueError(f"parameter 'policy_file': {error}") from None
+    else:
+        policy, version = InitialPolicy(task), 0
+    if bool(joint_lower) != bool(joint_upper) or (
+            joint_lower and not len(joint_lower) == len(joint_upper) == task.num_joints):
+        raise ValueError(f"parameters 'joint_lower' and 'joint_upper' need "
+                         f'{task.num_joints} value(s) each, or neither')
+    return RobotEpisode(task, policy, condition or None,
+                        joint_lower=joint_lower or model.joint_lower,
+                        joint_upper=joint_upper or model.joint_upper), version
+
+
+@dataclass
+class RobotPorts:
+    """What a `RobotRun` asks of the node."""
+
+    reset: Optional[Callable]   #: (position, velocity, push) -> None; None: no reset service
+    reset_ready: Callable[[], bool]
+    command: Callable           #: (torques (n,) [N m]) -> None
+    stop: Callable              #: (0 or the reason) -> None, once
+
+
+class RobotRun:
+    """One greedy episode on the robot, from the first joint state to zero torque
+    (module docstring). ``log``: the node's logger."""
+
+    def __init__(self, episode: RobotEpisode, joints: JointMap, watchdog: StateWatchdog,
+                 policy_version: int, rollout_dir: str, log, counts, ports: RobotPorts,
+                 reset_service: str = ''):
+        self.episode, self.joints, self.watchdog = episode, joints, watchdog
+        self.task = episode.task
+        self.policy_version, self.rollout_dir = policy_version, rollout_dir
+        self.log, self.counts, self.ports = log, counts, ports
+        self.reset_service = reset_service
+        self.phase = 'waiting'  # waiting | resetting | running | done
+        self._newest_stamp = -1  # [ns] states not newer than this are repeats or stale
+        self._skip_states = 0    # after a reset: one state published before it may still come
+
+    def on_state(self, stamp_ns: int, names, position, velocity, effort) -> None:
+        """A JointState's header stamp [ns] and fields."""
+        if stamp_ns <= self._newest_stamp:
+            return  # a repeat, or a reordered old state
+        self._newest_stamp = stamp_ns
+        try:
+            q, dq, applied = self.joints.pick(names, position, velocity, effort)
+        except (ValueError, TypeError) as error:
+            self.counts['malformed_state'] += 1
+            self.log.error(f'ignored joint state: {error}', throttle_duration_sec=1.0)
+            return
+        self.watchdog.seen(time.monotonic())
+        if self.phase == 'waiting':
+            self._begin()
+        if self.phase != 'running':
+            return
+        if self._skip_states:
+            self._skip_states -= 1
+            return
+        u = self.episode.act(q, dq, applied)
+        self.counts['state'] += 1
+        self.ports.command(u)
+        if self.episode.done:
+            self._end()
+
+    def _begin(self) -> None:
+        if self.ports.reset is None:
+            self.phase = 'running'
+            return
+        if not self.ports.reset_ready():
+            self.log.info(f'waiting for {self.reset_service}', throttle_duration_sec=5.0)
+            return
+        self.phase = 'resetting'
+        self.ports.reset(*self.episode.start_state())
+
+    def on_reset_result(self, success: bool, message: str) -> None:
+        """The reset service's answer (``success`` False: refused or no response)."""
+        if not success:
+            self.stop(f'reset refused: {message}')
+            return
+        # A reset takes no simulated time, so the state it publishes has the stamp of the
+        # one before it: the first newer state may be either. The one after it is not.
+        self._skip_states = 1
+        self.phase = 'running'
+        self.watchdog.seen(time.monotonic())
+
+    def on_watchdog(self) -> None:
+        """Every control period: a fault once states stopped coming while running."""
+        if self.phase == 'running' and self.watchdog.expired(time.monotonic()):
+            missed = self.watchdog.missed(time.monotonic())
+            self.episode.fault(f'no joint state for {missed} control periods (more than '
+                               f'state_timeout_ticks = {self.watchdog.max_missed})')
+            self._end()
+
+    def _end(self) -> None:
+        self.ports.command(np.zeros(self.task.num_joints))  # safe: the controller holds zeros
+        result = self.episode.result()
+        result['policy_version'] = self.policy_version
+        if self.rollout_dir:
+            folder = pathlib.Path(self.rollout_dir)
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / 'robot_result.json').write_text(json.dumps(result, indent=1))
+            if self.episode.trajectory is not None:
+                write_rollout_csv(folder / self.task.rollout_file_name(self.episode.condition),
+                                  self.episode.trajectory)
+        if result['fault']:
+            self.stop(f'fault: {result["fault"]}; zero torque commanded')
+            return
+        names = ' '.join(self.task.template_names[p] for p in result['template_sequence'])
+        self.log.info(f'episode done: return {result["return"]:.3f} in {result["ticks"]} '
+                      f'ticks, templates {names}{", fell" if result["fallen"] else ""}; zero '
+                      'torque commanded')
+        self.phase = 'done'
+        self.ports.stop(0)
+
+    def stop(self, why: str) -> None:
+        self.phase = 'done'
+        self.log.error(why)
+        self.ports.stop(why)
