@@ -6,10 +6,9 @@ learner's `mt_learner.batch_step.BatchLearner` (its data log, one update a batch
 `mt_learner.learn`, seed + k, warm-started from the previous policy, independent starts where
 configured, the policy files and the curve), and the executor's final evaluation
 (`mt_executor.evaluation`). The executor acts with the policy as it arrives over ROS, rebuilt
-from its arrays. So for a seed
-and a parameter file this gives the same transitions, learning curve and final rollout as
-`run_graph.py` (tests/test_graph.py checks it against the real graph), without the
-messaging: benchmarks with many runs (`bench_compare.py`) use it.
+from its arrays. So for a seed and a parameter file this gives the same transitions, learning
+curve and final rollout as `run_graph.py` (tests/test_graph.py checks it against the real
+graph), without the messaging: benchmarks with many runs (`bench_compare.py`) use it.
 
 The run folder has the graph's layout: learning_curve.csv, greedy_rollout*.csv,
 evaluation.json, summary.json, data/, policy/ (with best.npz), timing.jsonl (learn and
