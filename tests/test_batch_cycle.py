@@ -6,7 +6,6 @@ import sys
 from collections import Counter
 from types import SimpleNamespace
 
-
 from mt_executor.batch_cycle import BatchCycle, Ports
 from mt_executor.rollout import InitialPolicy
 from mt_executor.schedule import BatchSchedule
