@@ -35,8 +35,8 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
+from mt_run import parameters  # noqa: E402
 from mt_run import run_folder as _report  # noqa: E402
-import run_graph  # noqa: E402
 
 ROOT = _env.ROOT
 METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}
@@ -50,12 +50,8 @@ def one_run(task_spec: str, method: str, seed: int, out: str, iterations: int | 
     """Learn one (task, method, seed) in this process; returns the pure loop's summary."""
     from mt_run import pure_loop as _pure_loop
     name, sets = _report.parse_task_spec(task_spec)
-    argv = [name, '--seed', str(seed), '--out', out, *METHODS[method],
-            *[x for s in sets + extra for x in ('--set', s)]]
-    if iterations is not None:
-        argv += ['--iterations', str(iterations)]
-    params = run_graph._flat_parameters(
-        run_graph.build_parameters(run_graph.parse_args(argv), pathlib.Path(out)))
+    params = parameters.run_parameters(ROOT / 'config', name, seed=seed, iterations=iterations,
+                                       sets=sets + extra, **parameters.METHODS[method])
     result = _pure_loop.run(params, out)
     result.update(task_spec=task_spec, method=method)
     return result

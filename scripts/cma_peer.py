@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 
 from mt_run import pure_loop as _pure_loop  # noqa: E402
 from mt_run import run_folder as _report  # noqa: E402
-import run_graph  # noqa: E402
+from mt_run import parameters  # noqa: E402
 from mt_executor.open_loop import PlanSpace, SequencePolicy, swapped_plans  # noqa: E402
 from mt_executor.rollout import BatchRollout, batch_rng  # noqa: E402
 from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
@@ -246,9 +246,7 @@ def oracle_search(params: dict, sequence, out: pathlib.Path, episodes: int | Non
 def peer_parameters(task: str, seed: int, sets, out: pathlib.Path) -> dict:
     """A run's merged parameters, as run_graph.py would give the nodes (``sets``: NAME=VALUE
     items, validated the same way)."""
-    argv = [task, '--seed', str(seed), '--out', str(out), *[x for s in sets for x in ('--set', s)]]
-    return run_graph._flat_parameters(run_graph.build_parameters(run_graph.parse_args(argv),
-                                                                 pathlib.Path(out)))
+    return parameters.run_parameters(_env.ROOT / 'config', task, seed=seed, sets=sets)
 
 
 def start_plan(run_dir: pathlib.Path, task: str):
@@ -264,7 +262,7 @@ def start_plan(run_dir: pathlib.Path, task: str):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('task', choices=run_graph.tasks())
+    ap.add_argument('task', choices=parameters.task_names(_env.ROOT / 'config'))
     ap.add_argument('--sequence', metavar='m0,m3,m4,m5',
                     help='the fixed template sequence (names or ids), ending the episode')
     ap.add_argument('--start', type=pathlib.Path, metavar='RUN_DIR',
@@ -289,7 +287,7 @@ def main(argv=None) -> int:
     if args.attribute and (args.start is None or args.oracle):
         raise SystemExit('--attribute compares the plan of --start RUN_DIR with the best plan '
                          'found; give --start (and not --oracle)')
-    out = args.out or run_graph.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
+    out = args.out or _env.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
     params = peer_parameters(args.task, args.seed, args.set, out)
     start = None
     if args.start is not None:

@@ -23,26 +23,24 @@ from mt_run import run_folder as _report  # noqa: E402
 
 def replay_parameters(policy: pathlib.Path, out: pathlib.Path, sets: list[str]) -> dict:
     """The merged node parameters that replay ``policy`` as `run_graph.py --policy` would."""
-    import run_graph
     from mt_learner.policy import read_policy_file
+    from mt_run import parameters
     try:
         _, _, info = read_policy_file(policy)
     except ValueError as error:
         raise SystemExit(f'plot_run.py: {error}') from None
     run_params = policy.parent.parent / 'params.yaml'
     if policy.parent.name == 'policy' and run_params.is_file() and not sets:
-        params = run_graph._flat_parameters(yaml.safe_load(run_params.read_text()))
+        params = parameters.flat_parameters(yaml.safe_load(run_params.read_text()))
         params.update(policy_file=str(policy), max_batches=0, wait_for_policy=False)
         return params
     task = str(info.get('task', '')) if isinstance(info, dict) else ''
     base, flat = task.removesuffix('_flat'), task.endswith('_flat')
-    if base not in run_graph.tasks():
+    if base not in parameters.task_names(_env.ROOT / 'config'):
         raise SystemExit(f'plot_run.py: {policy} names no known task ({task!r}); replay it '
                          f'with `python scripts/run_graph.py TASK --policy {policy}` instead')
-    argv = [base, '--policy', str(policy), '--out', str(out), *(['--flat'] if flat else []),
-            *[x for s in sets for x in ('--set', s)]]
-    args = run_graph.parse_args(argv)
-    return run_graph._flat_parameters(run_graph.build_parameters(args, out))
+    return parameters.run_parameters(_env.ROOT / 'config', base, policy=policy, flat=flat,
+                                     sets=sets)
 
 
 if __name__ == '__main__':

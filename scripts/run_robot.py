@@ -30,15 +30,12 @@ _env.ensure()
 
 import yaml  # noqa: E402
 
-from mt_run import animation as _animate  # noqa: E402
-from mt_run import run_folder as _report  # noqa: E402
-import run_graph  # noqa: E402
-from mt_executor.policy_check import policy_from_file  # noqa: E402
+from mt_run import animation, launcher, parameters, run_folder  # noqa: E402
 from mt_executor.robot_node import command_topic  # noqa: E402
-from mt_executor.tasks import make_task, task_parameters  # noqa: E402
 from mt_ros import topics  # noqa: E402
-from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters  # noqa: E402
 
+ROOT = _env.ROOT
+CONFIG = ROOT / 'config'
 NODES = {'mt_sim': 'mt_sim.sim_node', 'mt_robot': 'mt_executor.robot_node'}
 
 
@@ -46,7 +43,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description='Run a saved motion-template policy on a ros2_control robot (joint_states '
                     'in, <controller>/commands out), by default against mt_sim in real time.')
-    parser.add_argument('task', choices=run_graph.tasks(), help='task (a file in config/)')
+    parser.add_argument('task', choices=parameters.task_names(CONFIG),
+                        help='task (a file in config/)')
     parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
                         help='saved policy (RUN/policy/best.npz); default: the task\'s initial '
                              'distributions')
@@ -76,62 +74,18 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def build_parameters(args: argparse.Namespace) -> dict:
     """The task file's common parameters, the --set changes, and the two nodes' sections."""
-    params = yaml.safe_load((run_graph.CONFIG / f'{args.task}.yaml').read_text())
-    for item in args.set:
-        name, sep, text = item.partition('=')
-        if not sep or not name:
-            raise SystemExit(f'--set expects NAME=VALUE, got {item!r}')
-        known = [*params['/**']['ros__parameters'], *ROBOT_PARAMETERS]
-        if name.strip() not in known:
-            raise SystemExit(f'unknown task or robot parameter {name.strip()!r}; known: '
-                             f'{", ".join(known)}')
-        run_graph._set(params, name.strip(), run_graph._parse_value(text.strip()))
-    common = params['/**']['ros__parameters']
-    try:
-        task = make_task(args.task, **{k: v for k, v in common.items()
-                                       if k in task_parameters(args.task)})
-    except ValueError as error:
-        raise SystemExit(f'bad task parameter: {error}') from None
-    try:  # the robot exactly as the simulator will build it
-        model = robot_from_parameters(task.robot, {**common, **params['mt_sim']['ros__parameters'],
-                                                   'torque_limit': task.torque_limit})
-    except ValueError as error:
-        raise SystemExit(f'bad robot parameter: {error}') from None
-    if args.condition and args.condition not in task.conditions:
-        raise SystemExit(f'--condition {args.condition!r}: {args.task} has '
-                         f'{", ".join(task.conditions)}')
-    if args.policy:
-        try:
-            policy_from_file(task, args.policy)
-        except ValueError as error:
-            raise SystemExit(f'--policy: {error}') from None
-    sim = dict(params['mt_sim']['ros__parameters'], mode='free_running', num_envs=1,
-               joint_state_env=0, command_topic=command_topic(args.controller))
-    if args.joint_names:
-        names = [n.strip() for n in args.joint_names.split(',')]
-        if len(names) != task.num_joints or not all(names):
-            raise SystemExit(f'--joint-names needs {task.num_joints} name(s) for {args.task}, '
-                             f'got {args.joint_names!r}')
-        if not args.no_sim:
-            raise SystemExit('--joint-names is for --no-sim: mt_sim names its joints itself')
-    robot = {'policy_file': str(args.policy or ''), 'controller': args.controller,
-             'condition': args.condition or '', 'rollout_dir': '.',
-             'state_timeout_ticks': args.state_timeout_ticks,
-             'reset_service': '' if args.no_sim else topics.RESET_ENVS}
-    if args.joint_names:
-        robot['joint_names'] = names
-    if model.has_limits:  # a fall is leaving them (no simulator reports it to mt_robot)
-        robot['joint_lower'], robot['joint_upper'] = list(model.joint_lower), list(model.joint_upper)
-    return {'/**': params['/**'], 'mt_sim': {'ros__parameters': sim},
-            'mt_robot': {'ros__parameters': robot}}
+    return parameters.robot_parameters(
+        CONFIG, args.task, sets=args.set, condition=args.condition, policy=args.policy,
+        controller=args.controller, joint_names=args.joint_names, no_sim=args.no_sim,
+        state_timeout_ticks=args.state_timeout_ticks)
 
 
 def run(args: argparse.Namespace) -> int:
-    env, domain = run_graph.ros_environment(args.domain_id)
+    env, domain = launcher.ros_environment(args.domain_id)
     params = build_parameters(args)
-    lock = None if args.no_sim else run_graph.lock_domain(domain)  # noqa: F841 -- held
-    run_dir = args.out or run_graph.ROOT / 'runs' / f'robot-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
-    run_graph.check_writable(run_dir)
+    lock = None if args.no_sim else launcher.lock_domain(domain)  # noqa: F841 -- held
+    run_dir = args.out or ROOT / 'runs' / f'robot-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
+    launcher.check_writable(run_dir)
     params_file = run_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
 
@@ -142,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     # SIGINT too, explicitly: a shell starts background jobs with SIGINT ignored, and Python
     # then installs no KeyboardInterrupt handler (a job scheduler's or a test's SIGINT counts)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    graph = run_graph.Graph(run_dir, params_file, env, nodes=NODES, finisher='mt_robot')
+    graph = launcher.Graph(run_dir, params_file, env, nodes=NODES, finisher='mt_robot')
     names = ['mt_robot'] if args.no_sim else ['mt_sim', 'mt_robot']
     controller = command_topic(args.controller)
     print(f'run folder: {run_dir}\nstarting {", ".join(names)} in ROS_DOMAIN_ID {domain}: '
@@ -172,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     if not result_file.exists():
         return code or 1
     result = json.loads(result_file.read_text())
-    for path in _report.write_plots(run_dir) + _animate.write_animations(run_dir):
+    for path in run_folder.write_plots(run_dir) + animation.write_animations(run_dir):
         print(f'plot: {path}', file=sys.stderr)
     print(json.dumps({k: result.get(k) for k in ('task', 'condition', 'return', 'ticks',
                                                  'fallen', 'fault')}), flush=True)
@@ -180,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main() -> int:
-    return run_graph.refusing_main('run_robot.py', run, parse_args)
+    return launcher.refusing_main('run_robot.py', run, parse_args)
 
 
 if __name__ == '__main__':

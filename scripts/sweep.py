@@ -222,12 +222,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def check_grid(args: argparse.Namespace) -> None:
     """Every grid point's parameters are valid: refuse the sweep before any run starts."""
-    import run_graph
+    from mt_run import parameters
     for point in grid_points(args.task_names, args.methods, args.seeds[:1], args.grid_values):
-        argv = [point['task'], *METHODS[point['method']],
-                *[x for s in point['settings'] for x in ('--set', s)]]
         try:
-            run_graph.build_parameters(run_graph.parse_args(argv), ROOT)
+            parameters.build_parameters(ROOT / 'config', point['task'], sets=point['settings'],
+                                        **parameters.METHODS[point['method']])
         except SystemExit as error:
             raise SystemExit(f'grid point {folder_name(point)}: {error}') from None
 

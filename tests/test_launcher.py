@@ -1,90 +1,90 @@
-"""run_graph.py's parameter handling, without starting nodes."""
+"""run_graph.py's parameter handling (mt_run/parameters.py) and what its launcher does around
+the nodes (mt_run/launcher.py), without starting nodes."""
 import os
 import pathlib
 import sys
 
 import pytest
 
+from mt_learner.config import config_from_parameters
+from mt_run import launcher, parameters
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
-
-import run_graph  # noqa: E402
-from mt_learner.config import config_from_parameters  # noqa: E402
+CONFIG = ROOT / 'config'
 
 
-def learner_config(argv, tmp_path):
-    params = run_graph.build_parameters(run_graph.parse_args(argv), tmp_path)
-    flat = run_graph._flat_parameters(params)
+def build(task, **choices):
+    return parameters.build_parameters(CONFIG, task, **choices)
+
+
+def learner_config(task, **choices):
+    flat = parameters.run_parameters(CONFIG, task, **choices)
     return config_from_parameters(flat, bool(flat['flat']), flat['beta'])
 
 
-def test_flat_gets_flat_lawer_settings_whatever_the_task_file_says(tmp_path):
+def test_flat_gets_flat_lawer_settings_whatever_the_task_file_says():
     # config/swingup1.yaml's learner section asks for the tree kernel and interpolation
-    mt = learner_config(['swingup1'], tmp_path)
+    mt = learner_config('swingup1')
     assert mt.kernel == 'tree' and mt.interpolate and mt.weighting == 'optimized'
-    flat = learner_config(['swingup1', '--flat'], tmp_path)
+    flat = learner_config('swingup1', flat=True)
     assert flat.kernel == 'gauss' and flat.weighting == 'tau' and flat.tau == 4.0
     assert not flat.interpolate
 
 
-def test_flat_gets_the_task_file_s_run_procedure_too(tmp_path):
+def test_flat_gets_the_task_file_s_run_procedure_too():
     # config/swingup2.yaml begins each run with independent starts: flat LAWER as well
-    mt = learner_config(['swingup2'], tmp_path)
-    flat = learner_config(['swingup2', '--flat'], tmp_path)
+    mt = learner_config('swingup2')
+    flat = learner_config('swingup2', flat=True)
     assert mt.independent_starts > 1 and flat.weighting == 'tau' and not flat.double_estimator
     assert (flat.independent_starts, flat.start_batches) == (mt.independent_starts,
                                                              mt.start_batches)
 
 
-def test_a_run_shorter_than_the_task_file_s_starts_has_one_start(tmp_path, capsys):
+def test_a_run_shorter_than_the_task_file_s_starts_has_one_start(capsys):
     """The task file's starts need S N iterations; a shorter run (a quick look, a test) has
     one start and says so, as does one with --overlap (each batch of a start must run the
     policy learned just before it); a run of exactly S N ends with the choice (its final
     policy is the kept start's best); starts given with --set are refused instead (below)."""
-    full = learner_config(['swingup2'], tmp_path)
+    full = learner_config('swingup2')
     needed = full.independent_starts * full.start_batches
     assert full.independent_starts > 1
-    assert learner_config(['swingup2', '--iterations', str(needed)], tmp_path) \
-        .independent_starts == full.independent_starts
+    assert learner_config('swingup2', iterations=needed).independent_starts == \
+        full.independent_starts
     capsys.readouterr()
-    short = learner_config(['swingup2', '--iterations', str(needed - 1)], tmp_path)
+    short = learner_config('swingup2', iterations=needed - 1)
     assert short.independent_starts == 1
     assert f'need {needed} iterations; this run of {needed - 1} has one start' in \
         capsys.readouterr().err
-    overlapping = learner_config(['swingup2', '--overlap'], tmp_path)
+    overlapping = learner_config('swingup2', overlap=True)
     assert overlapping.independent_starts == 1
     assert 'need a run without --overlap; this one has one start' in capsys.readouterr().err
 
 
-def test_explicit_choices_still_win_over_the_flat_settings(tmp_path):
-    cfg = learner_config(['swingup1', '--flat', '--kernel', 'tree', '--set', 'n_min=5'],
-                         tmp_path)
+def test_explicit_choices_still_win_over_the_flat_settings():
+    cfg = learner_config('swingup1', flat=True, kernel='tree', sets=['n_min=5'])
     assert cfg.kernel == 'tree' and cfg.n_min == 5 and cfg.weighting == 'tau'
 
 
-def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it(tmp_path):
-    cfg = learner_config(['swingup1', '--set', 'warm_start=false', '--set', 'n_opt=1000',
-                          '--set', 'eta=2'], tmp_path)
+def test_any_learner_setting_can_be_set_even_if_the_task_file_does_not_list_it():
+    cfg = learner_config('swingup1', sets=['warm_start=false', 'n_opt=1000', 'eta=2'])
     assert cfg.warm_start is False and cfg.n_opt == 1000 and cfg.eta == 2.0
 
 
-def test_an_integer_list_setting_stays_integers_when_set(tmp_path):
+def test_an_integer_list_setting_stays_integers_when_set():
     """template_n_min is a ROS integer array: --set must not turn it into doubles."""
-    cfg = learner_config(['balance2_random', '--set', 'template_n_min=[0,40]'], tmp_path)
+    cfg = learner_config('balance2_random', sets=['template_n_min=[0,40]'])
     assert cfg.template_n_min == (0, 40)
-    params = run_graph.build_parameters(
-        run_graph.parse_args(['balance2_random', '--set', 'template_n_min=[0,40]']), tmp_path)
+    params = build('balance2_random', sets=['template_n_min=[0,40]'])
     assert params['mt_learner']['ros__parameters']['template_n_min'] == [0, 40]
     assert all(type(v) is int for v in params['mt_learner']['ros__parameters']['template_n_min'])
 
 
-def test_overlap_gives_the_executor_a_policy_lag_of_1_and_the_default_none(tmp_path):
-    def executor(argv):
-        params = run_graph.build_parameters(run_graph.parse_args(argv), tmp_path)
-        return params['mt_executor']['ros__parameters']
-    assert 'policy_lag' not in executor(['swingup1'])  # the node's default: 0, the paper's
-    assert executor(['swingup1', '--overlap'])['policy_lag'] == 1
-    assert executor(['swingup1', '--set', 'policy_lag=2'])['policy_lag'] == 2
+def test_overlap_gives_the_executor_a_policy_lag_of_1_and_the_default_none():
+    def executor(**choices):
+        return build('swingup1', **choices)['mt_executor']['ros__parameters']
+    assert 'policy_lag' not in executor()  # the node's default: 0, the paper's
+    assert executor(overlap=True)['policy_lag'] == 1
+    assert executor(sets=['policy_lag=2'])['policy_lag'] == 2
 
 
 def refused(argv, cwd=ROOT):
@@ -97,82 +97,87 @@ def refused(argv, cwd=ROOT):
     return result.returncode, result.stderr.strip().splitlines()[-1]
 
 
-def refused_in_process(argv, capsys, monkeypatch):
-    """As `refused`, without a process start per case: the launcher's own main, with the
-    graph of nodes replaced by a failure (a refusal must come before it) and no DDS listen
-    for a running graph (its refusal has its own test)."""
-    def no_graph(*args, **kwargs):
-        raise AssertionError(f'{argv}: nodes would start')
-    monkeypatch.setattr(run_graph, 'Graph', no_graph)
-    monkeypatch.setattr(run_graph, 'nodes_already_running', lambda *args, **kwargs: [])
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(1 + (os.getpid() + 29) % 100))
-    capsys.readouterr()
-    try:
-        code = run_graph.refusing_main('run_graph.py', run_graph.run,
-                                       lambda: run_graph.parse_args(argv))
-    except SystemExit as stop:   # argparse's own refusals
-        code = stop.code
-    return code, capsys.readouterr().err.strip().splitlines()[-1]
+def refusal(call) -> str:
+    """The one line a refused choice exits with (SystemExit, or ValueError from a check of the
+    command line). run_graph.py prints it as ``run_graph.py: error: LINE`` with exit status 2
+    (`launcher.refusing_main`, argparse), and every refusal comes before run_graph.run starts
+    a node (the command-line cases above check that end to end)."""
+    with pytest.raises((SystemExit, ValueError)) as stop:
+        call()
+    line = stop.value.code if isinstance(stop.value, SystemExit) else str(stop.value)
+    assert isinstance(line, str) and '\n' not in line, line
+    return line
 
 
-def test_a_refusal_is_one_line_and_exit_status_2_from_the_command_line():
+def test_a_refusal_is_one_line_and_exit_status_2_from_the_command_line(tmp_path):
+    old = tmp_path / 'old'
+    (old / 'data').mkdir(parents=True)
     for argv, text in [(['swingup1', '--seed', '-1'], '--seed must be in 0'),
-                       (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam')]:
+                       (['swingup1', '--domain-id', '300'], '--domain-id must be in 0 .. 101'),
+                       (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam'),
+                       (['swingup1', '--out', str(old)], 'holds the data of another run')]:
         code, line = refused(argv)
         assert code == 2 and line.startswith('run_graph.py: error:') and text in line, line
 
 
-def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(
-        tmp_path, capsys, monkeypatch):
+def test_a_refused_input_becomes_one_line_and_exit_status_2(capsys):
+    def refuse(args):
+        raise SystemExit('bad choice')
+    assert launcher.refusing_main('run_graph.py', refuse, lambda: None) == 2
+    assert capsys.readouterr().err == 'run_graph.py: error: bad choice\n'
+    with pytest.raises(SystemExit) as stop:  # an exit with a status (argparse's) is kept
+        launcher.refusing_main('run_graph.py', lambda args: sys.exit(3), lambda: None)
+    assert stop.value.code == 3
+
+
+def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_path):
     bad_npz = tmp_path / 'bad.npz'
     bad_npz.write_bytes(b'not a policy')
     old = tmp_path / 'old'
     (old / 'data').mkdir(parents=True)
-    cases = [(['swingup1', '--seed', '-1'], '--seed must be in 0'),
-             (['swingup1', '--domain-id', '-1'], '--domain-id must be in 0 .. 101'),
-             (['swingup1', '--domain-id', '300'], '--domain-id must be in 0 .. 101'),
-             (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam'),
-             (['swingup1', '--set', 'kernel=bogus'], 'bad learner parameter: kernel'),
-             (['swingup1', '--set', 'n_min=-5'], 'bad learner parameter: n_min'),
-             (['swingup1', '--set', 'template_n_min=[0,1]'],
+    cases = [(lambda: parameters.check_choices(seed=-1), '--seed must be in 0'),
+             (lambda: launcher.check_domain_id(-1), '--domain-id must be in 0 .. 101'),
+             (lambda: launcher.check_domain_id(300), '--domain-id must be in 0 .. 101'),
+             (lambda: build('swingup1', sets=['lam=abc']), 'bad learner parameter: lam'),
+             (lambda: build('swingup1', sets=['kernel=bogus']), 'bad learner parameter: kernel'),
+             (lambda: build('swingup1', sets=['n_min=-5']), 'bad learner parameter: n_min'),
+             (lambda: build('swingup1', sets=['template_n_min=[0,1]']),
               'bad learner parameter: template_n_min entries must be 0'),
-             (['swingup1', '--policy', str(bad_npz)], '--policy:'),
-             (['swingup1', '--iterations', '20', '--set', 'independent_starts=3', '--set',
-               'start_batches=10'],
+             (lambda: build('swingup1', policy=bad_npz), '--policy:'),
+             (lambda: build('swingup1', iterations=20,
+                            sets=['independent_starts=3', 'start_batches=10']),
               'max_batches 20 ends the run before it chooses among its 3 independent starts'),
-             (['swingup1', '--overlap', '--set', 'independent_starts=2', '--set',
-               'start_batches=2'], 'drop --overlap'),
-             (['swingup1', '--out', str(old)], 'holds the data of another run'),
-             (['swingup1', '--set', 'episodes=0'], 'episodes'),
-             (['swingup1', '--set', 'joint_state_env=51'], 'joint_state_env must be'),
-             (['swingup1', '--out', str(bad_npz / 'run')], 'cannot write the run folder'),
-             (['swingup1', '--set', 'link_mass=[-1.5]'],
+             (lambda: build('swingup1', overlap=True,
+                            sets=['independent_starts=2', 'start_batches=2']), 'drop --overlap'),
+             (lambda: launcher.prepare_run_dir(tmp_path, 'swingup1', old, False, None),
+              'holds the data of another run'),
+             (lambda: build('swingup1', sets=['episodes=0']), 'episodes'),
+             (lambda: build('swingup1', sets=['joint_state_env=51']), 'joint_state_env must be'),
+             (lambda: launcher.check_writable(bad_npz / 'run'), 'cannot write the run folder'),
+             (lambda: build('swingup1', sets=['link_mass=[-1.5]']),
               'bad robot parameter: pendulum1: link_mass must be > 0'),
-             (['swingup2', '--set', 'link_length=[1.0]'],
+             (lambda: build('swingup2', sets=['link_length=[1.0]']),
               'bad robot parameter: pendulum2: link_length must have 2 entries'),
-             (['swingup1', '--set', 'joint_lower=[-1.0]'], 'continuous joints'),
-             (['swingup1', '--set', 'policy_lag=-1'], 'policy_lag must be an integer >= 0'),
-             (['swingup1', '--namespace', '2a'], '--namespace must be a ROS name')]
-    for argv, text in cases:
-        code, line = refused_in_process(argv, capsys, monkeypatch)
-        assert code == 2, (argv, code, line)
-        assert text in line, (argv, line)
+             (lambda: build('swingup1', sets=['joint_lower=[-1.0]']), 'continuous joints'),
+             (lambda: build('swingup1', sets=['policy_lag=-1']),
+              'policy_lag must be an integer >= 0'),
+             (lambda: launcher.normal_namespace('2a'), '--namespace must be a ROS name')]
+    for k, (call, text) in enumerate(cases):
+        line = refusal(call)
+        assert text in line, (k, line)
 
 
-def test_the_robot_is_set_from_the_command_line_and_listed_when_a_name_is_unknown(
-        tmp_path, capsys, monkeypatch):
-    params = run_graph.build_parameters(
-        run_graph.parse_args(['swingup2', '--set', 'link_mass=[1.5,1]', '--set', 'link_com=0.3']),
-        tmp_path)
+def test_the_robot_is_set_from_the_command_line_and_listed_when_a_name_is_unknown():
+    params = build('swingup2', sets=['link_mass=[1.5,1]', 'link_com=0.3'])
     sim = params['mt_sim']['ros__parameters']
     assert sim['link_mass'] == [1.5, 1.0] and sim['link_com'] == [0.3, 0.3]
     assert 'link_inertia' not in sim, 'left to the simulator: the rods of the given masses'
-    code, line = refused_in_process(['swingup1', '--set', 'mass=2'], capsys, monkeypatch)
-    assert code == 2 and all(name in line for name in ('link_mass', 'link_inertia', 'link_com'))
+    line = refusal(lambda: build('swingup1', sets=['mass=2']))
+    assert all(name in line for name in ('link_mass', 'link_inertia', 'link_com'))
 
 
 def test_a_second_launcher_in_a_locked_domain_is_refused_at_once(tmp_path):
-    lock = run_graph.lock_domain('97')
+    lock = launcher.lock_domain('97')
     try:
         code, line = refused(['swingup1', '--domain-id', '97', '--out', str(tmp_path / 'r')])
         assert code == 2 and 'another run_graph.py runs in ROS_DOMAIN_ID 97' in line
@@ -182,47 +187,45 @@ def test_a_second_launcher_in_a_locked_domain_is_refused_at_once(tmp_path):
 
 
 def test_namespaces_are_ros_names_and_a_resumed_run_keeps_its_own(tmp_path):
-    assert [run_graph.normal_namespace(s) for s in ('a', '/a', 'a_1/b', '', '/')] == \
+    assert [launcher.normal_namespace(s) for s in ('a', '/a', 'a_1/b', '', '/')] == \
         ['/a', '/a', '/a_1/b', '', '']
     for bad in ('1a', 'a-b', 'a b', 'a//b', 'ä'):
         with pytest.raises(ValueError, match='letters, digits and underscores'):
-            run_graph.normal_namespace(bad)
+            launcher.normal_namespace(bad)
     run = tmp_path / 'run'
     run.mkdir()
     (run / 'params.yaml').write_text('run_graph:\n  ros__parameters:\n    namespace: /a\n')
-    resumed = run_graph.parse_args(['swingup1', '--resume', str(run)])
-    assert run_graph.run_namespace(resumed) == '/a'
-    moved = run_graph.parse_args(['swingup1', '--resume', str(run), '--namespace', 'b'])
-    assert run_graph.run_namespace(moved) == '/b'
-    assert run_graph.run_namespace(run_graph.parse_args(['swingup1'])) == ''
+    assert launcher.run_namespace(None, run) == '/a'  # --resume RUN
+    assert launcher.run_namespace(launcher.normal_namespace('b'), run) == '/b'
+    assert launcher.run_namespace(None, None) == ''
 
 
 def test_the_domain_lock_and_probe_are_per_namespace():
     import rclpy
     from rclpy.context import Context
     domain = os.environ['ROS_DOMAIN_ID']  # this test process's own (conftest.py)
-    lock = run_graph.lock_domain('96', '/a')
+    lock = launcher.lock_domain('96', '/a')
     try:
-        other = run_graph.lock_domain('96', '/b')  # another namespace: not refused
+        other = launcher.lock_domain('96', '/b')  # another namespace: not refused
         other.close()
         with pytest.raises(SystemExit, match='96 under namespace /a .*--namespace NS'):
-            run_graph.lock_domain('96', '/a')
+            launcher.lock_domain('96', '/a')
     finally:
         lock.close()
     context = Context()
     rclpy.init(context=context)
     try:
         sim = rclpy.create_node('mt_sim', namespace='/a', context=context)
-        assert run_graph.nodes_already_running(domain, '/a') == ['mt_sim']
-        assert run_graph.nodes_already_running(domain, '/b') == []
-        assert run_graph.nodes_already_running(domain, '') == []
+        assert launcher.nodes_already_running(domain, '/a') == ['mt_sim']
+        assert launcher.nodes_already_running(domain, '/b') == []
+        assert launcher.nodes_already_running(domain, '') == []
         sim.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
 
 
 def test_the_launcher_sums_up_the_nodes_refusals_from_their_exit_lines(tmp_path):
-    graph = run_graph.Graph(tmp_path, tmp_path / 'params.yaml', {})
+    graph = launcher.Graph(tmp_path, tmp_path / 'params.yaml', {})
     graph.procs = {'mt_sim': None, 'mt_learner': None}
     (tmp_path / 'logs' / 'mt_sim.log').write_text(
         '[mt_sim] step 9: ...\n[mt_sim] counts {"counts": {"applied": 9}, "rejected": {}}\n')
@@ -233,9 +236,9 @@ def test_the_launcher_sums_up_the_nodes_refusals_from_their_exit_lines(tmp_path)
 
 
 def test_a_composed_process_reports_both_nodes_and_the_time_split_adds_up(tmp_path):
-    graph = run_graph.Graph(tmp_path, tmp_path / 'params.yaml', {})
-    graph.procs = {run_graph.COMPOSED: None, 'mt_learner': None}
-    (tmp_path / 'logs' / f'{run_graph.COMPOSED}.log').write_text(
+    graph = launcher.Graph(tmp_path, tmp_path / 'params.yaml', {})
+    graph.procs = {launcher.COMPOSED: None, 'mt_learner': None}
+    (tmp_path / 'logs' / f'{launcher.COMPOSED}.log').write_text(
         '[mt_executor] counts {"counts": {}, "rejected": {"malformed_state": 1}, '
         '"seconds": {"templates": 2.5}}\n'
         '[mt_sim] counts {"counts": {}, "rejected": {"stale": 4}, "seconds": {"physics": 1.5}}\n')

@@ -78,12 +78,10 @@ def test_balance2_random_holds_out_pushes_between_its_nominal_ones():
 
 def test_a_learning_run_evaluates_the_held_out_starts_it_never_learned_from(tmp_path):
     from mt_run import pure_loop as _pure_loop
-    import run_graph
+    from mt_run.parameters import run_parameters
     out = tmp_path / 'run'
-    argv = ['swingup1_random', '--seed', '3', '--iterations', '2', '--episodes', '3',
-            '--out', str(out), '--set', 'held_out=6']
-    params = run_graph._flat_parameters(run_graph.build_parameters(run_graph.parse_args(argv),
-                                                                   out))
+    params = run_parameters(ROOT / 'config', 'swingup1_random', seed=3, iterations=2, episodes=3,
+                            sets=['held_out=6'])
     _pure_loop.run(params, out)
     evaluation = json.loads((out / 'evaluation.json').read_text())
     held = evaluation['held_out']

@@ -81,11 +81,11 @@ def test_a_sweep_on_a_local_ray_instance(tmp_path):
 
 def test_the_refusal_a_sweep_retries_on_is_the_launchers():
     """sweep.py moves to the next domain when run_graph.py says the domain is taken."""
-    import run_graph
+    from mt_run.launcher import lock_domain
     with pytest.raises(SystemExit) as first:
-        handle = run_graph.lock_domain('97')
+        handle = lock_domain('97')
         try:
-            run_graph.lock_domain('97')
+            lock_domain('97')
         finally:
             handle.close()
     assert sweep.DOMAIN_BUSY in str(first.value)
