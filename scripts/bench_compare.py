@@ -5,9 +5,9 @@
 
 Default grid: swingup1 with c2 = 0.025 and 0.075 and swingup2 (c2 = 0.025), each learned by
 MT-Tree (the task file's settings), MT-Gauss (``--kernel gauss``) and flat LAWER
-(``--flat``), seeds 0-2, the task files' iteration counts. Every run goes through
-`_pure_loop` (the graph's cores in one process; tests/test_graph.py checks it reproduces
-the graph's run exactly), ``--jobs`` at a time.
+(``--flat``), seeds 0-2, the task files' iteration counts. Every run goes through the pure
+loop (`mt_run.benchmarks.one_run`: the graph's cores in one process; tests/test_graph.py
+checks it reproduces the graph's run exactly), ``--jobs`` at a time.
 
 Prints per task and method, over the seeds (mean +- standard deviation, and the worst seed):
 - best and final greedy return, and the worst greedy return of the last 10 policies (what
@@ -22,7 +22,6 @@ into runs/compare-<time>/.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import json
 import os
 import pathlib
@@ -35,49 +34,25 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-from mt_run import parameters  # noqa: E402
-from mt_run import run_folder as _report  # noqa: E402
+from mt_run import benchmarks, parameters, run_folder  # noqa: E402
 
 ROOT = _env.ROOT
-METHODS = {'mt-tree': [], 'mt-gauss': ['--kernel', 'gauss'], 'flat': ['--flat']}
+CONFIG = ROOT / 'config'
 DEFAULT_TASKS = ['swingup1:c2=0.025', 'swingup1:c2=0.075', 'swingup2']
 PAPER_RATIO = {'swingup1:c2=0.075': 0.79, 'swingup2': 0.54}
-LAST = _report.LAST
-
-
-def one_run(task_spec: str, method: str, seed: int, out: str, iterations: int | None,
-            extra: list[str]) -> dict:
-    """Learn one (task, method, seed) in this process; returns the pure loop's summary."""
-    from mt_run import pure_loop as _pure_loop
-    name, sets = _report.parse_task_spec(task_spec)
-    params = parameters.run_parameters(ROOT / 'config', name, seed=seed, iterations=iterations,
-                                       sets=sets + extra, **parameters.METHODS[method])
-    result = _pure_loop.run(params, out)
-    result.update(task_spec=task_spec, method=method)
-    return result
-
-
-def episodes_to_90(curve: list[dict], final: float) -> int | None:
-    """Episodes until the greedy return first got 90 % of the way from its first value to
-    ``final`` (returns are negative: 'closer to 0' is better)."""
-    first = curve[0]['greedy_return']
-    target = first + 0.9 * (final - first)
-    for row in curve:
-        if row['greedy_return'] >= target:
-            return int(row['episodes'])
-    return None
+LAST = run_folder.LAST
 
 
 def greedy_returns(run: dict) -> list[float]:
-    return _report.policy_returns([r['greedy_return'] for r in run['curve']],
-                                  run['evaluation']['mean_return'])
+    return run_folder.policy_returns([r['greedy_return'] for r in run['curve']],
+                                     run['evaluation']['mean_return'])
 
 
 def row_stats(runs: list[dict]) -> dict:
     best = [max(greedy_returns(run)) for run in runs]
     final = [run['evaluation']['mean_return'] for run in runs]
     worst_last = [min(greedy_returns(run)[-LAST:]) for run in runs]
-    to90 = [episodes_to_90(run['curve'], f) for run, f in zip(runs, final)]
+    to90 = [benchmarks.episodes_to_90(run['curve'], f) for run, f in zip(runs, final)]
     return {'seeds': [run['seed'] for run in runs], 'best': best, 'final': final,
             'worst_last': worst_last, 'episodes_to_90': to90,
             'success': sum(bool(run['evaluation']['success']) for run in runs),
@@ -122,7 +97,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--tasks', nargs='*', default=DEFAULT_TASKS,
                         help='task[:NAME=VALUE,...] (default: %(default)s)')
-    parser.add_argument('--methods', nargs='*', default=list(METHODS), choices=list(METHODS))
+    parser.add_argument('--methods', nargs='*', default=list(parameters.METHODS),
+                        choices=list(parameters.METHODS))
     parser.add_argument('--seeds', nargs='*', type=int, default=[0, 1, 2])
     parser.add_argument('--iterations', type=int, help='learner updates (default: task file)')
     parser.add_argument('--jobs', type=int, default=2, help='runs at a time (default 2)')
@@ -130,6 +106,16 @@ def main() -> int:
                         help='a parameter for every run (e.g. --set max_neighbors=200)')
     parser.add_argument('--out', type=pathlib.Path, help='folder (default runs/compare-<time>)')
     args = parser.parse_args()
+    known = parameters.task_names(CONFIG)
+    try:  # what run_graph.py refuses of these choices, refused before any run starts
+        for t in args.tasks:
+            if run_folder.parse_task_spec(t)[0] not in known:
+                raise ValueError(f'unknown task in {t!r}; known: {", ".join(known)}')
+        parameters.check_choices(iterations=args.iterations)
+        for seed in args.seeds:
+            parameters.check_choices(seed=seed)
+    except ValueError as error:
+        parser.error(str(error))
     folder = args.out or ROOT / 'runs' / f'compare-{time.strftime("%Y%m%d-%H%M%S")}'
     folder.mkdir(parents=True, exist_ok=True)
     command = 'python scripts/bench_compare.py ' + ' '.join(sys.argv[1:])
@@ -138,25 +124,22 @@ def main() -> int:
     jobs = [(t, m, s) for t in args.tasks for m in args.methods for s in args.seeds]
     results = []
     started = time.monotonic()
-    with cf.ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = {}
-        for t, m, s in jobs:
-            out = folder / t.replace(':', '-').replace('=', '').replace(',', '-') / f'{m}-s{s}'
-            futures[pool.submit(one_run, t, m, s, str(out), args.iterations, args.set)] = \
-                (t, m, s, out)
-        for future in cf.as_completed(futures):
-            t, m, s, out = futures[future]
-            try:
-                result = future.result()
-            except Exception as error:  # noqa: BLE001 -- report it, keep the other runs
-                print(f'FAILED {t} {m} seed {s}: {type(error).__name__}: {error}', flush=True)
-                continue
-            result['run_dir'] = str(out)
-            results.append(result)
-            print(f'[{time.monotonic() - started:7.0f} s] {t:22} {m:9} seed {s}: final '
-                  f'{result["evaluation"]["mean_return"]:8.2f}, best '
-                  f'{max(r["greedy_return"] for r in result["curve"]):8.2f}, '
-                  f'{result["wall_s"]:6.0f} s', flush=True)
+    runs = []
+    for t, m, s in jobs:
+        out = folder / t.replace(':', '-').replace('=', '').replace(',', '-') / f'{m}-s{s}'
+        runs.append(((t, m, s, out), (CONFIG, t, m, s, str(out), args.iterations, args.set)))
+    for (t, m, s, out), future in benchmarks.in_pool(runs, benchmarks.one_run, args.jobs):
+        try:
+            result = future.result()
+        except Exception as error:  # noqa: BLE001 -- report it, keep the other runs
+            print(f'FAILED {t} {m} seed {s}: {type(error).__name__}: {error}', flush=True)
+            continue
+        result['run_dir'] = str(out)
+        results.append(result)
+        print(f'[{time.monotonic() - started:7.0f} s] {t:22} {m:9} seed {s}: final '
+              f'{result["evaluation"]["mean_return"]:8.2f}, best '
+              f'{max(r["greedy_return"] for r in result["curve"]):8.2f}, '
+              f'{result["wall_s"]:6.0f} s', flush=True)
 
     table = {}
     print(f'\n{"task":22} {"method":9} {"best (mean +- sd)":>19} {"final":>19} '

@@ -23,7 +23,7 @@ import _env
 
 _env.ensure()
 
-import bench_tasks  # noqa: E402
+from mt_run import benchmarks  # noqa: E402
 
 ROOT = _env.ROOT
 
@@ -70,7 +70,8 @@ def main() -> int:
         folders = {}
         for kind, spec in specs.items():  # one after the other, so that neither shares the cores
             folders[kind] = folder / f'{kind}-s{seed}'
-            row = bench_tasks.run_one(spec, seed, False, folders[kind], [], 50 + seed % 50)
+            row = benchmarks.graph_run(ROOT / 'scripts' / 'run_graph.py', spec, seed, False,
+                                       folders[kind], [], 50 + seed % 50)
             if 'error' in row:
                 print(f'{kind} seed {seed} FAILED: {row["error"][-500:]}', file=sys.stderr)
                 return 1

@@ -29,8 +29,6 @@ import argparse
 import concurrent.futures as cf
 import json
 import os
-import pathlib
-import subprocess
 import sys
 import time
 
@@ -38,58 +36,12 @@ import _env
 
 _env.ensure()
 
-from mt_run import run_folder as _report  # noqa: E402
+from mt_run import benchmarks  # noqa: E402
 
 ROOT = _env.ROOT
+LAUNCHER = ROOT / 'scripts' / 'run_graph.py'
 DEFAULT = [('swingup1', s) for s in (0, 1, 2)] + [('swingup2', s) for s in (0, 1, 2)] + \
     [('balance2', 0)]
-
-
-def strategy(data: dict, torque_limit) -> dict:
-    hip = max(abs(v) for v in data['q2'])
-    effort = [sum(abs(v) for v in data[f'u{j + 1}']) / torque_limit[j] for j in range(2)]
-    return {'max_hip_rad': round(hip, 3), 'hip_torque_share': round(effort[1] / sum(effort), 3),
-            'strategy': _report.strategy_of(hip)}
-
-
-def run_one(spec: str, seed: int, flat: bool, out: pathlib.Path, extra: list[str],
-            domain_id: int) -> dict:
-    task, sets = _report.parse_task_spec(spec)
-    # A domain of its own, so that other graphs on this machine cannot cross-talk with it.
-    domain = ['--domain-id', str(domain_id)] if '--domain-id' not in extra else []
-    cmd = [sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), task, '--seed', str(seed),
-           '--out', str(out), *(['--flat'] if flat else []), *domain,
-           *[x for s in sets for x in ('--set', s)], *extra]
-    print(f'$ {" ".join(cmd[1:])}', flush=True)
-    started = time.monotonic()
-    result = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    wall = time.monotonic() - started
-    if result.returncode != 0:
-        return {'task': spec, 'seed': seed, 'error': result.stdout[-2000:]}
-    summary = json.loads((out / 'summary.json').read_text())
-    evaluation = summary['final_evaluation']['conditions']
-    rollouts = _report.read_rollouts(out)
-    split = summary['time_split']  # measured by the nodes themselves
-    row = {'task': spec, 'seed': seed, 'flat': flat, 'iterations': summary['iterations'],
-           'c2': summary['parameters'].get('c2'),
-           'final_return': summary['final_greedy_return'],
-           'best_return': summary['best_greedy_return'],
-           'worst_last': summary[f'worst_of_last_{_report.LAST}'],
-           'optimal_return': summary['optimal_return'],
-           'fraction': summary['final_fraction_of_optimum'], 'wall_s': round(wall, 1),
-           'learning_s': split['learning_s'],
-           'rollouts_s': round(split['simulation_s'] + split['templates_s'], 1),
-           'messaging_s': split['messaging_and_waiting_s'], 'conditions': {}}
-    limits = summary['parameters']['torque_limit']
-    for condition, info in evaluation.items():
-        data = rollouts['' if len(evaluation) == 1 else condition]
-        entry = {'return': round(info['return'], 3), 'fallen': info['fallen'],
-                 'success': info['success']}
-        if task == 'balance2':
-            entry.update(strategy(data, limits))
-        row['conditions'][condition] = entry
-    row['success'] = all(c['success'] for c in row['conditions'].values())
-    return row
 
 
 def _number(value, width: int, digits: int = 2) -> str:
@@ -135,7 +87,7 @@ def main() -> int:
     suffix = '-flat' if args.flat else ''
     with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futures = [pool.submit(
-            run_one, spec, seed, args.flat,
+            benchmarks.graph_run, LAUNCHER, spec, seed, args.flat,
             folder / f'{spec.replace(":", "-").replace("=", "").replace(",", "-")}{suffix}-s{seed}',
             args.extra, 50 + (os.getpid() + i) % 50) for i, (spec, seed) in enumerate(runs)]
         rows = []

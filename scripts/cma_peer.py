@@ -23,7 +23,6 @@ plus plan.json: the final mean plan and the best plan seen, per template.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 import time
@@ -32,237 +31,16 @@ import _env
 
 _env.ensure()
 
-import numpy as np  # noqa: E402
+from mt_run import parameters, pure_loop  # noqa: E402
+from mt_run.cma_peer import oracle_search, search, start_plan  # noqa: E402
+from mt_executor.open_loop import PlanSpace  # noqa: E402
 
-from mt_run import pure_loop as _pure_loop  # noqa: E402
-from mt_run import run_folder as _report  # noqa: E402
-from mt_run import parameters  # noqa: E402
-from mt_executor.open_loop import PlanSpace, SequencePolicy, swapped_plans  # noqa: E402
-from mt_executor.rollout import BatchRollout, batch_rng  # noqa: E402
-from mt_executor.tasks.task import EpisodeSpec  # noqa: E402
-from mt_learner.curve import append_row, start_curve  # noqa: E402
-from mt_sim.batch import BatchSim  # noqa: E402
-from mt_sim.robots import robot_from_parameters  # noqa: E402
-
-
-class PlanEvaluator:
-    """Returns of plans: one batch of ``popsize + 1`` episodes per start condition (the
-    task's, or ``conditions``, e.g. held-out ones), the last of each the mean plan's.
-    A ``*_random`` task draws the candidates' starts from the batch's stream (seed, batch),
-    as in a learning run."""
-
-    def __init__(self, params: dict, sequence, popsize: int, conditions=None):
-        self.task = _pure_loop.task_from_parameters(params)
-        self.space = PlanSpace(self.task, sequence)
-        self.conditions = list(conditions or self.task.conditions)
-        self.popsize = int(popsize)
-        self.seed = int(params['seed'])
-        model = robot_from_parameters(self.task.robot,
-                                      {**params, 'torque_limit': self.task.torque_limit})
-        self.batch = (self.popsize + 1) * len(self.conditions)
-        self.sim = BatchSim(model, max(self.batch, len(self.task.evaluation_specs())),
-                            self.task.control_period, int(params.get('substeps', 4)))
-
-    def _collect(self, specs, plans: np.ndarray, batch_id: int, record: bool) -> BatchRollout:
-        rollout = BatchRollout(self.task, SequencePolicy(self.space, plans), specs,
-                               batch_rng(self.seed, batch_id), batch_id=batch_id,
-                               first_episode_id=batch_id * self.batch, record_greedy=record)
-        _pure_loop.collect(self.sim, rollout)
-        if rollout.policy_errors:
-            raise RuntimeError(f'{rollout.policy_errors} decisions broke the sequence '
-                               f'{" ".join(self.space.names)}')
-        return rollout
-
-    def run_each(self, plans: np.ndarray, means: np.ndarray, batch_id: int):
-        """Per condition c its own candidates ``plans[c]`` (popsize, dim) and mean
-        ``means[c]``: (returns (C, popsize), the means' returns (C,))."""
-        specs = [EpisodeSpec(c, greedy=(i == self.popsize)) for c in self.conditions
-                 for i in range(self.popsize + 1)]
-        per_env = np.concatenate([np.vstack([p, m[None]]) for p, m in zip(plans, means)])
-        rollout = self._collect(specs, per_env, batch_id, record=False)
-        episodes = sorted(rollout.pop_episodes(), key=lambda e: e.episode_id)
-        returns = np.array([e.episode_return for e in episodes]).reshape(
-            len(self.conditions), self.popsize + 1)
-        return returns[:, :-1], returns[:, -1]
-
-    def run(self, plans: np.ndarray, mean: np.ndarray, batch_id: int):
-        """One plan set for every condition: (candidate returns (popsize,) and the mean's
-        return, each averaged over the conditions)."""
-        C = len(self.conditions)
-        returns, mean_returns = self.run_each(np.broadcast_to(plans, (C,) + plans.shape),
-                                              np.broadcast_to(mean, (C,) + mean.shape), batch_id)
-        return returns.mean(axis=0), float(mean_returns.mean())
-
-    def evaluate(self, plan: np.ndarray, out: pathlib.Path, specs=None) -> dict:
-        """The final evaluation of one plan (dim,), or one per episode (E, dim), as a
-        learning run's (``specs`` default `Task.evaluation_specs`: each start condition, then
-        each held-out one): greedy_rollout*.csv and evaluation.json in ``out``; returns the
-        evaluation."""
-        specs = self.task.evaluation_specs() if specs is None else specs
-        rollout = self._collect(specs, np.broadcast_to(plan, (len(specs), plan.shape[-1])), 0,
-                                record=True)
-        return _pure_loop.write_final_evaluation(self.task, rollout, 0, out)
-
-
-def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
-           popsize: int | None = None, progress=None, start=None, step: float = 1.0,
-           attribute: bool = False) -> dict:
-    """CMA-ES on the plan of ``sequence``; writes the run folder ``out``; returns its summary.
-
-    ``start``: the plan to start from (default: the templates' initial means); ``step``: the
-    initial step sizes as a multiple of the templates' initial standard deviations;
-    ``attribute`` (with ``start``): also :func:`attribution` of the start plan against the
-    best plan found, in the summary's ``attribution``."""
-    if attribute and start is None:
-        raise ValueError('attribute=True compares the start plan with the best one: give start')
-    import cma
-    seed = int(params['seed'])
-    popsize = int(popsize or params['episodes'])
-    ev = PlanEvaluator(params, sequence, popsize)
-    space = ev.space
-    budget = int(episodes or int(params['max_batches']) * ev.batch)
-    generations = max(1, budget // ev.batch)
-    width = space.upper - space.lower
-    x0 = (np.concatenate(space.split(start)) if start is not None else space.init_mean)
-    options = {'popsize': popsize, 'seed': seed + 1,  # cma: seed 0 means "from the clock"
-               'bounds': [0.0, 1.0], 'CMA_stds': space.init_std / width, 'verbose': -9}
-    es = cma.CMAEvolutionStrategy((x0 - space.lower) / width, float(step), options)
-    out.mkdir(parents=True, exist_ok=True)
-    start_curve(out)
-    best = (-np.inf, None)
-    started = time.monotonic()
-    for g in range(generations):
-        xs = np.array(es.ask())
-        theta = space.lower + np.clip(xs, 0.0, 1.0) * width
-        mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
-        returns, mean_return = ev.run(theta, mean, g)
-        es.tell(list(xs), list(-returns))  # cma minimises
-        i = int(np.argmax(returns))
-        if returns[i] > best[0]:
-            best = (float(returns[i]), theta[i])
-        row = {'iteration': g + 1, 'episodes': (g + 1) * ev.batch,
-               'greedy_return': mean_return, 'mean_return': float(returns.mean()),
-               'best_return': best[0]}
-        append_row(out, g + 1, row['episodes'], mean_return, row['mean_return'],
-                   time.monotonic() - started)
-        if progress is not None:
-            progress(row, generations)
-    mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
-    final = ev.evaluate(mean, out)['mean_return']
-
-    names = np.split(np.array([n.split('.', 1)[1] for n in space.param_names]),
-                     np.cumsum(space.sizes)[:-1])
-
-    def per_template(plan):
-        return [{'template': template, **dict(zip(keys, np.round(theta, 6).tolist()))}
-                for template, keys, theta in zip(space.names, names, space.split(plan))]
-    (out / 'plan.json').write_text(json.dumps({
-        'sequence': space.names, 'generations': generations, 'popsize': popsize,
-        'episodes': generations * ev.batch, 'final_return': final, 'mean_plan':
-        per_template(mean), 'best_return': best[0], 'best_plan': per_template(best[1])},
-        indent=2))
-    summary = _report.write_summary(out, ev.task.name, {**params, 'method': 'cma-es',
-                                                        'sequence': space.names},
-                                    time.monotonic() - started)
-    _report.write_plots(out)
-    if attribute:
-        summary['attribution'] = attribution(params, sequence, start, best[1], out,
-                                             summary.get('optimal_return'))
-    return summary
-
-
-def attribution(params: dict, sequence, start, best, out: pathlib.Path, optimum=None) -> list:
-    """Which templates' parameters make ``start`` worse than ``best`` (two plans of
-    ``sequence``): the returns of `open_loop.swapped_plans`, all in one batch, written to
-    ``out/attribution.json``; rows of label, return, gain over ``start`` and, with
-    ``optimum``, the fraction of it."""
-    ev = PlanEvaluator(params, sequence, 2 * len(sequence) + 2)   # swapped_plans' count
-    space = ev.space
-    labelled = swapped_plans(space, start, best)
-    plans = np.array([plan for _, plan in labelled])
-    returns, _ = ev.run(plans, plans[0], 0)
-    rows = [{'plan': label, 'return': float(r), 'gain': float(r - returns[0]),
-             'fraction_of_optimum': None if optimum is None else float(optimum / r)}
-            for (label, _), r in zip(labelled, returns)]
-    (out / 'attribution.json').write_text(json.dumps({'sequence': space.names, 'rows': rows},
-                                                     indent=2))
-    return rows
-
-
-def oracle_search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
-                  popsize: int | None = None, progress=None) -> dict:
-    """The per-condition oracle of a ``*_random`` task: CMA-ES on the plan of ``sequence``,
-    once per held-out condition, each with ``episodes`` of its own (default: a whole
-    learning run's budget, so the oracle spends that many times more in all, one per
-    held-out condition). All conditions step together in one batch. Writes
-    ``out/oracle.json`` and the evaluation of each condition's best plan (evaluation.json
-    ``held_out``); returns the oracle's record."""
-    import cma
-    seed = int(params['seed'])
-    task = _pure_loop.task_from_parameters(params)
-    if not task.held_out:
-        raise SystemExit(f'--oracle: {task.name} has no held-out conditions; take a *_random '
-                         'task')
-    popsize = int(popsize or params['episodes'])
-    ev = PlanEvaluator(params, sequence, popsize, conditions=list(task.held_out))
-    space, C = ev.space, len(ev.conditions)
-    run_budget = int(params['max_batches']) * task.batch_size()
-    budget = int(episodes or run_budget)
-    generations = max(1, budget // (popsize + 1))
-    width = space.upper - space.lower
-    options = {'popsize': popsize, 'bounds': [0.0, 1.0], 'CMA_stds': space.init_std / width,
-               'verbose': -9}
-    strategies = [cma.CMAEvolutionStrategy((space.init_mean - space.lower) / width, 1.0,
-                                           {**options, 'seed': seed * 1000 + c + 1})
-                  for c in range(C)]
-    best = np.full(C, -np.inf)
-    best_plan = np.tile(space.init_mean, (C, 1))
-    started = time.monotonic()
-    out.mkdir(parents=True, exist_ok=True)
-    for g in range(generations):
-        xs = np.array([es.ask() for es in strategies])
-        theta = space.lower + np.clip(xs, 0.0, 1.0) * width
-        means = space.lower + np.clip(np.array([es.mean for es in strategies]), 0.0, 1.0) * width
-        returns, mean_returns = ev.run_each(theta, means, g)
-        for c, es in enumerate(strategies):
-            es.tell(list(xs[c]), list(-returns[c]))
-            for value, plan in ((returns[c].max(), theta[c, returns[c].argmax()]),
-                                (mean_returns[c], means[c])):
-                if value > best[c]:
-                    best[c], best_plan[c] = value, plan
-        if progress is not None:
-            progress({'iteration': g + 1, 'mean_best': float(best.mean())}, generations)
-    specs = [EpisodeSpec(c, greedy=True) for c in ev.conditions]
-    evaluation = ev.evaluate(best_plan, out, specs)
-    record = {'task': task.name, 'sequence': space.names, 'seed': seed, 'popsize': popsize,
-              'generations': generations, 'episodes_per_condition': generations * (popsize + 1),
-              'learning_run_episodes': run_budget, 'conditions': C,
-              'budget_multiple': generations * (popsize + 1) * C / run_budget,
-              'held_out': evaluation['held_out'], 'wall_s': round(time.monotonic() - started, 1)}
-    (out / 'oracle.json').write_text(json.dumps(record, indent=2))
-    return record
-
-
-def peer_parameters(task: str, seed: int, sets, out: pathlib.Path) -> dict:
-    """A run's merged parameters, as run_graph.py would give the nodes (``sets``: NAME=VALUE
-    items, validated the same way)."""
-    return parameters.run_parameters(_env.ROOT / 'config', task, seed=seed, sets=sets)
-
-
-def start_plan(run_dir: pathlib.Path, task: str):
-    """(template ids, concatenated parameters) of a run folder's final greedy episode."""
-    from mt_executor.evaluation import read_evaluation
-    evaluation = read_evaluation(run_dir)
-    if evaluation.get('task') != task or len(evaluation.get('conditions', {})) != 1:
-        raise SystemExit(f'--start: {run_dir} has no final evaluation of {task} with one '
-                         f'start condition (evaluation.json)')
-    episode = next(iter(evaluation['conditions'].values()))
-    return episode['template_sequence'], np.concatenate(episode['params'])
+CONFIG = _env.ROOT / 'config'
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('task', choices=parameters.task_names(_env.ROOT / 'config'))
+    ap.add_argument('task', choices=parameters.task_names(CONFIG))
     ap.add_argument('--sequence', metavar='m0,m3,m4,m5',
                     help='the fixed template sequence (names or ids), ending the episode')
     ap.add_argument('--start', type=pathlib.Path, metavar='RUN_DIR',
@@ -288,7 +66,11 @@ def main(argv=None) -> int:
         raise SystemExit('--attribute compares the plan of --start RUN_DIR with the best plan '
                          'found; give --start (and not --oracle)')
     out = args.out or _env.ROOT / 'runs' / f'cma-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
-    params = peer_parameters(args.task, args.seed, args.set, out)
+    try:  # run_graph.py's range of seeds
+        parameters.check_choices(seed=args.seed)
+    except ValueError as error:
+        ap.error(str(error))
+    params = parameters.run_parameters(CONFIG, args.task, seed=args.seed, sets=args.set)
     start = None
     if args.start is not None:
         sequence, start = start_plan(args.start, params['task'])
@@ -298,7 +80,7 @@ def main(argv=None) -> int:
         raise SystemExit('give the template sequence (--sequence m0,m3,m4,m5) or a run '
                          'folder to start from (--start RUN_DIR)')
     try:
-        space = PlanSpace(_pure_loop.task_from_parameters(params), sequence)
+        space = PlanSpace(pure_loop.task_from_parameters(params), sequence)
         if start is not None:
             space.split(start)
     except ValueError as error:

@@ -1,7 +1,9 @@
-"""Open-loop template plans (`mt_executor.open_loop`) and the CMA-ES peer (scripts/cma_peer.py)."""
+"""Open-loop template plans (`mt_executor.open_loop`) and the CMA-ES peer (mt_run/cma_peer.py,
+scripts/cma_peer.py)."""
 import csv
 import json
 import pathlib
+import subprocess
 import sys
 
 import numpy as np
@@ -15,7 +17,19 @@ from mt_sim.batch import BatchSim
 from mt_sim.robots import make_robot
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
+SHORT = ['balance_duration=1.0', 'episodes=6']  #: swingup1, a small batch of short episodes
+
+
+def peer_parameters(sets=SHORT):
+    from mt_run.parameters import run_parameters
+    return run_parameters(ROOT / 'config', 'swingup1', seed=0, sets=sets)
+
+
+def refused(*argv):
+    """scripts/cma_peer.py's exit status and last line of stderr for ``argv``."""
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'cma_peer.py'), *argv],
+                            capture_output=True, text=True, timeout=120)
+    return result.returncode, result.stderr.strip().splitlines()[-1]
 
 
 def play(task, policy, num_envs):
@@ -74,11 +88,9 @@ def test_plan_space_refuses_what_the_task_does_not_allow():
 def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
     """A tiny CMA-ES search: one batch of a run's size per generation (candidates plus the
     mean), the curve, the mean plan's rollout, plan.json and the summary, the same twice."""
-    import cma_peer
-    argv = ['swingup1', '--sequence', 'm0,m3,m4,m5', '--set', 'balance_duration=1.0',
-            '--set', 'episodes=6', '--episodes', '21']
+    from mt_run.cma_peer import search
     for name in ('a', 'b'):
-        assert cma_peer.main(argv + ['--out', str(tmp_path / name)]) == 0
+        search(peer_parameters(), ['m0', 'm3', 'm4', 'm5'], tmp_path / name, episodes=21)
     a, b = tmp_path / 'a', tmp_path / 'b'
     with open(a / 'learning_curve.csv', newline='') as f:
         rows = list(csv.DictReader(f))
@@ -99,8 +111,8 @@ def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
     assert summary['parameters']['method'] == 'cma-es'
     for name in ('greedy_rollout.csv', 'evaluation.json', 'learning_curve.png', 'torques.png'):
         assert (a / name).exists(), name
-    with pytest.raises(SystemExit, match='m1 may not be template 2'):
-        cma_peer.main(['swingup1', '--sequence', 'm0,m1,m2,m5', '--out', str(tmp_path / 'c')])
+    code, line = refused('swingup1', '--sequence', 'm0,m1,m2,m5', '--out', str(tmp_path / 'c'))
+    assert code == 1 and 'm1 may not be template 2' in line, line
 
 
 def test_swapped_plans_take_one_template_at_a_time_from_the_other_plan():
@@ -123,12 +135,11 @@ def test_swapped_plans_take_one_template_at_a_time_from_the_other_plan():
 def test_cma_peer_attributes_a_start_plans_loss_to_its_templates(tmp_path):
     """--attribute replays the start plan exactly (its return is the run's final return),
     and the 'all' row is the best plan the search found."""
-    import cma_peer
-    base = ['swingup1', '--set', 'balance_duration=1.0', '--set', 'episodes=6']
-    assert cma_peer.main(base + ['--sequence', 'm0,m3,m4,m5', '--episodes', '14',
-                                 '--out', str(tmp_path / 'run')]) == 0
-    assert cma_peer.main(base + ['--start', str(tmp_path / 'run'), '--episodes', '14',
-                                 '--attribute', '--out', str(tmp_path / 'refined')]) == 0
+    from mt_run.cma_peer import search, start_plan
+    search(peer_parameters(), ['m0', 'm3', 'm4', 'm5'], tmp_path / 'run', episodes=14)
+    sequence, start = start_plan(tmp_path / 'run', 'swingup1')  # cma_peer.py --start RUN
+    search(peer_parameters(), sequence, tmp_path / 'refined', episodes=14, start=start,
+           attribute=True)
     rows = json.loads((tmp_path / 'refined' / 'attribution.json').read_text())['rows']
     by_plan = {r['plan']: r for r in rows}
     start = json.loads((tmp_path / 'run' / 'evaluation.json').read_text())
@@ -138,5 +149,5 @@ def test_cma_peer_attributes_a_start_plans_loss_to_its_templates(tmp_path):
     assert len(rows) == 10 and by_plan['start']['gain'] == 0.0
     for r in rows:
         assert r['gain'] == pytest.approx(r['return'] - by_plan['start']['return'])
-    with pytest.raises(SystemExit, match='give --start'):
-        cma_peer.main(base + ['--sequence', 'm0,m3,m4,m5', '--attribute'])
+    code, line = refused('swingup1', '--sequence', 'm0,m3,m4,m5', '--attribute')
+    assert code == 1 and 'give --start' in line, line

@@ -1,8 +1,7 @@
 """The *_random task variants: exploration from a draw, held-out conditions in the final
-evaluation only, and the peers that the generalisation benchmark compares (cma_peer)."""
+evaluation only, and the peers that the generalisation benchmark compares (mt_run.cma_peer)."""
 import json
 import pathlib
-import sys
 
 import numpy as np
 import pytest
@@ -12,7 +11,6 @@ from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
 
 
 def test_exploration_starts_are_drawn_inside_the_box_and_greedy_ones_are_nominal():
@@ -120,18 +118,19 @@ def test_held_out_optima_are_found_by_start_state(tmp_path):
 
 
 def test_the_per_condition_oracle_tunes_each_held_out_start_on_its_own(tmp_path):
-    import cma_peer
-    params = cma_peer.peer_parameters('swingup1_random', 0, ['held_out=3'], tmp_path)
-    record = cma_peer.oracle_search(params, ['m0', 'm3', 'm4', 'm5'], tmp_path / 'o',
-                                    episodes=24, popsize=7)
+    from mt_run.cma_peer import oracle_search
+    from mt_run.parameters import run_parameters
+    params = run_parameters(ROOT / 'config', 'swingup1_random', seed=0, sets=['held_out=3'])
+    record = oracle_search(params, ['m0', 'm3', 'm4', 'm5'], tmp_path / 'o', episodes=24,
+                           popsize=7)
     assert record['generations'] == 3 and record['episodes_per_condition'] == 24
     assert record['budget_multiple'] == pytest.approx(3 * 24 / (30 * 51))
     held = record['held_out']
     assert held['count'] == 3 and set(held['conditions']) == {'H01', 'H02', 'H03'}
     sequences = {tuple(e['template_sequence']) for e in held['conditions'].values()}
     assert sequences == {(0, 3, 4, 5)}
-    again = cma_peer.oracle_search(params, ['m0', 'm3', 'm4', 'm5'], tmp_path / 'p',
-                                   episodes=24, popsize=7)
+    again = oracle_search(params, ['m0', 'm3', 'm4', 'm5'], tmp_path / 'p', episodes=24,
+                          popsize=7)
     assert again['held_out']['mean_return'] == held['mean_return'], 'deterministic for a seed'
 
 

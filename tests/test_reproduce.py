@@ -1,4 +1,5 @@
-"""scripts/reproduce.py end to end at its tiny scale: every figure and every claim row."""
+"""scripts/reproduce.py (mt_run/report.py) end to end at its tiny scale: every figure and every
+claim row."""
 import json
 import pathlib
 import re
@@ -56,12 +57,9 @@ def test_tiny_report_has_every_figure_and_claim_and_resumes(tmp_path):
 def test_full_scale_runs_swingup1_as_the_paper_s_single_run():
     """The report's swingup1 figures are the paper's single learning runs: one start of 30
     iterations at every scale, while other tasks keep their task files' sizes."""
-    sys.path.insert(0, str(ROOT / 'scripts'))
-    import reproduce
-    swingup1 = reproduce.Run('swingup1', ('c2=0.025',), 'mt-tree', 0)
-    assert reproduce.size_sets(swingup1, reproduce.FULL) == ['max_batches=30',
-                                                              'independent_starts=1']
-    assert reproduce.size_sets(reproduce.Run('swingup2', (), 'mt-tree', 0),
-                               reproduce.FULL) == []
-    assert reproduce.size_sets(swingup1, reproduce.QUICK)[:2] == ['max_batches=12',
-                                                                   'independent_starts=1']
+    from mt_run import report
+    swingup1 = report.Run('swingup1', ('c2=0.025',), 'mt-tree', 0)
+    assert report.size_sets(swingup1, report.FULL) == ['max_batches=30', 'independent_starts=1']
+    assert report.size_sets(report.Run('swingup2', (), 'mt-tree', 0), report.FULL) == []
+    assert report.size_sets(swingup1, report.QUICK)[:2] == ['max_batches=12',
+                                                             'independent_starts=1']
