@@ -4,14 +4,15 @@
     python scripts/bench_sweep.py --jobs 2 -- --iterations 10
 
 Prints the wall time of each and the ratio (parallel / serial; below 1 is faster). Both
-sweeps run the same grid through `scripts/sweep.py`, so their results must agree too: the
-benchmark says whether every run's final return is the same (each run is deterministic for
-its seed, whoever runs beside it).
+sweeps run the same grid as `scripts/sweep.py` would (`mt_run.sweep`), so their results must
+agree too: the benchmark says whether every run's final return is the same (each run is
+deterministic for its seed, whoever runs beside it).
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import pathlib
 import sys
 import tempfile
 import time
@@ -20,7 +21,9 @@ import _env
 
 _env.ensure()
 
-import sweep  # noqa: E402
+from mt_run import sweep  # noqa: E402
+
+LAUNCHER = _env.ROOT / 'scripts' / 'run_graph.py'
 
 
 def main() -> int:
@@ -28,21 +31,24 @@ def main() -> int:
     parser.add_argument('--jobs', type=int, default=2)
     parser.add_argument('extra', nargs='*', help='after --: for every run_graph.py')
     args = parser.parse_args()
+    if args.jobs < 1:  # as sweep.py refuses it
+        parser.error(f'--jobs must be >= 1, got {args.jobs}')
     extra = args.extra or ['--iterations', '5']
-    grid = ['--tasks', 'swingup1', '--methods', 'mt-tree', 'flat', '--seeds', '0', '1', '2']
+    points = sweep.grid_points(['swingup1'], ['mt-tree', 'flat'], [0, 1, 2], {})
     walls, finals = {}, {}
     with tempfile.TemporaryDirectory() as scratch:
         for jobs in (1, args.jobs):
             out = f'{scratch}/jobs{jobs}'
             started = time.monotonic()
-            code = sweep.main([*grid, '--jobs', str(jobs), '--out', out, '--', *extra])
+            code = sweep.run_sweep(LAUNCHER, points, pathlib.Path(out).resolve(), extra, jobs)
             walls[jobs] = time.monotonic() - started
             if code != 0:
                 print(f'the sweep with --jobs {jobs} failed ({out}/sweep.csv)', file=sys.stderr)
                 return 1
             with open(f'{out}/sweep.csv', newline='') as f:
                 finals[jobs] = {r['run_dir']: r['final_return'] for r in csv.DictReader(f)}
-    print(f'\n2 x 3 grid ({" ".join(grid[1:])}; run_graph.py {" ".join(extra)}):')
+    print(f'\n2 x 3 grid (swingup1 --methods mt-tree flat --seeds 0 1 2; run_graph.py '
+          f'{" ".join(extra)}):')
     print(f'  serial      {walls[1]:7.1f} s')
     print(f'  --jobs {args.jobs}    {walls[args.jobs]:7.1f} s   ratio {walls[args.jobs] / walls[1]:.2f}')
     same = finals[1] == finals[args.jobs]

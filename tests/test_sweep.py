@@ -1,4 +1,5 @@
-"""scripts/sweep.py: the grid, and tiny sweeps of real graph runs (local jobs; Ray if installed)."""
+"""scripts/sweep.py (mt_run/sweep.py): the grid, and tiny sweeps of real graph runs (local jobs;
+Ray if installed)."""
 import csv
 import json
 import os
@@ -8,10 +9,9 @@ import sys
 
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
+from mt_run import sweep
 
-import sweep  # noqa: E402
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 TINY = ['--', '--iterations', '1', '--episodes', '2']
 
@@ -34,10 +34,12 @@ def test_the_grid_is_the_product_with_one_folder_each():
 
 
 def test_a_task_specs_settings_join_the_grid_and_bad_points_are_refused_up_front(tmp_path):
-    args = sweep.parse_args(['--tasks', 'swingup1:c2=0.075', '--grid', 'lam=0.01,0.05'])
-    assert args.grid_values == {'lam': ['0.01', '0.05'], 'c2': ['0.075']}
-    code = sweep.main(['--tasks', 'swingup1', '--grid', 'c2=0.025,-1', '--out', str(tmp_path)])
-    assert code == 2 and not list(tmp_path.iterdir()), 'refused before any run started'
+    tasks, grid = sweep.parse_grid(['swingup1:c2=0.075'], ['lam=0.01,0.05'])
+    assert tasks == ['swingup1'] and grid == {'lam': ['0.01', '0.05'], 'c2': ['0.075']}
+    result = sweep_run('--tasks', 'swingup1', '--grid', 'c2=0.025,-1', '--out', str(tmp_path))
+    assert result.returncode == 2 and not list(tmp_path.iterdir()), 'refused before any run'
+    assert 'sweep.py: error: grid point swingup1-mt-tree-c2-1-s0: bad task parameter' in \
+        result.stderr
 
 
 def sweep_run(*args, timeout=600):
