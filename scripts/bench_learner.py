@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import pathlib
 import resource
 import subprocess
 import sys
@@ -36,9 +35,6 @@ import time
 import _env
 
 _env.ensure()  # the project's virtual environment (scikit-learn), as every script
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'ros_ws' / 'src' / 'mt_learner'))
 
 
 def synthetic(sizes, rng, dims, params, successors):

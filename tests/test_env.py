@@ -1,6 +1,7 @@
 """The set-up's numerics pin (scripts/_env.py numerics_env): the same kernels on every x86-64
 machine with AVX2, so that a seed gives the same run there."""
 import ast
+import importlib.util
 import os
 import pathlib
 import platform
@@ -10,9 +11,11 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
-
-import _env  # noqa: E402
+# _env.py runs before any package is built, so it is a script, not a package module: load it
+# from its file (without putting scripts/ on the path, which would let tests import scripts)
+_spec = importlib.util.spec_from_file_location('_env', ROOT / 'scripts' / '_env.py')
+_env = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_env)
 
 AVX2 = {'sse4_2', 'avx', 'avx2', 'fma'}
 
