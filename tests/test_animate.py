@@ -1,13 +1,8 @@
 """mt_run/animation.py: one GIF per greedy rollout of a run folder, read from the folder alone."""
 import json
 import math
-import pathlib
-import sys
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
-
-from mt_run import animation as _animate  # noqa: E402
+from mt_run import animation as _animate
 
 
 def test_one_gif_per_push_with_a_frame_every_tenth_of_a_second(tmp_path):

@@ -116,7 +116,6 @@ def pure_loop_files(out, pure):
     """The run folder ``out`` repeated by mt_run/pure_loop.py (the same cores, no ROS) from
     its own params.yaml into ``pure``; returns {file: (graph text, pure text)} of the data."""
     import yaml
-    sys.path.insert(0, str(ROOT / 'scripts'))
     from mt_run import pure_loop as _pure_loop
     params = {}
     for name, section in yaml.safe_load((out / 'params.yaml').read_text()).items():
@@ -210,7 +209,6 @@ def test_pure_loop_gives_the_graphs_data_curve_and_rollout(short_run, tmp_path):
     """mt_run/pure_loop.py (used by the comparison benchmarks) runs the same cores without
     ROS: with the graph's own params.yaml it reproduces its run exactly."""
     import yaml
-    sys.path.insert(0, str(ROOT / 'scripts'))
     from mt_run import pure_loop as _pure_loop
     out, _ = short_run
     params = {}

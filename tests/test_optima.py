@@ -1,12 +1,10 @@
 """mt_run/optima.py: the stored optima are found for the problems they solve, and only those."""
 import pathlib
-import sys
+
+from mt_run import optima as _optima
+from mt_executor.tasks import make_task
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
-
-from mt_run import optima as _optima  # noqa: E402
-from mt_executor.tasks import make_task  # noqa: E402
 
 
 def test_default_tasks_have_their_optimum_and_changed_problems_do_not():

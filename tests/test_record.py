@@ -13,11 +13,10 @@ import time
 import pytest
 import yaml
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'scripts'))
+from mt_run import bag as _bag
+from mt_ros import topics
 
-from mt_run import bag as _bag  # noqa: E402
-from mt_ros import topics  # noqa: E402
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 MSG_DIR = ROOT / 'ros_ws' / 'src' / 'mt_msgs' / 'msg'
 GRAPH_TOPICS = {name: value for name, value in vars(topics).items()
@@ -284,7 +283,6 @@ def test_every_node_publishes_with_the_qos_the_bag_records(context, tmp_path):
 
 STALLED_LISTENER = """
 import sys, time
-sys.path.insert(0, 'scripts')
 import rclpy
 from mt_run import recorder as _record
 from mt_msgs.msg import StateBatch

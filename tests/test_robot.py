@@ -1,9 +1,7 @@
 """The ros2_control robot mode: the pure core (`mt_executor.robot_loop`) and the robot node
 against the free-running simulator, in process (one Context, one executor, bounded waits)."""
 import json
-import pathlib
 import re
-import sys
 import time
 
 import numpy as np
@@ -25,7 +23,6 @@ from mt_sim.batch import BatchSim
 from mt_sim.robots import make_robot
 from mt_sim.sim_node import SimNode
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'scripts'))
 TIMEOUT = 20.0  #: [s] cap of every wait
 SHORT = dict(balance_duration=0.5)  #: swingup1 episodes of about 2 s of real time
 
