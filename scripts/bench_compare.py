@@ -72,12 +72,7 @@ def plot(task_spec: str, groups: dict, path: pathlib.Path, command: str) -> None
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for method, runs in groups.items():
-        n = min(len(r['curve']) for r in runs)
-        episodes = np.array([row['episodes'] for row in runs[0]['curve'][:n]])
-        g = np.array([[row['greedy_return'] for row in r['curve'][:n]] for r in runs])
-        line, = ax.plot(episodes, g.mean(axis=0), label=f'{method} (mean of {len(runs)})')
-        ax.fill_between(episodes, g.min(axis=0), g.max(axis=0), color=line.get_color(),
-                        alpha=0.2)
+        benchmarks.plot_curves(ax, runs, method)
     ax.set_xlabel('episodes')
     ax.set_ylabel(f'greedy return (discounted, first {groups_horizon(groups):g} s)')
     ax.set_title(f'{task_spec}: greedy return over seeds (band: min-max)', fontsize=10)

@@ -124,13 +124,7 @@ def run(args: argparse.Namespace) -> int:
     iterations = int(flat_params.get('max_batches', 0))
     overlap = int(flat_params.get('policy_lag', 0)) > 0
 
-    def terminated(signum, frame):  # SIGTERM (kill, a job scheduler): stop like Ctrl-C
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, terminated)
-    # SIGINT too, explicitly: a shell starts background jobs with SIGINT ignored, and Python
-    # then installs no KeyboardInterrupt handler (a job scheduler's or a test's SIGINT counts)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    launcher.interrupt_on_signals()
     # a recorded replay starts the simulator first: the executor steps as soon as it sees the
     # simulator, and the recorder must see both before (a learning run waits for the learner)
     separate = args.separate or (args.record and args.policy is not None)

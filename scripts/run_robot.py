@@ -89,13 +89,7 @@ def run(args: argparse.Namespace) -> int:
     params_file = run_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
 
-    def terminated(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, terminated)
-    # SIGINT too, explicitly: a shell starts background jobs with SIGINT ignored, and Python
-    # then installs no KeyboardInterrupt handler (a job scheduler's or a test's SIGINT counts)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    launcher.interrupt_on_signals()
     graph = launcher.Graph(run_dir, params_file, env, nodes=NODES, finisher='mt_robot')
     names = ['mt_robot'] if args.no_sim else ['mt_sim', 'mt_robot']
     controller = command_topic(args.controller)

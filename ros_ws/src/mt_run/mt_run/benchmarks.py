@@ -51,6 +51,17 @@ def episodes_to_90(curve: list[dict], final: float) -> int | None:
     return None
 
 
+def plot_curves(ax, runs: list[dict], label: str, colour=None) -> None:
+    """The runs' greedy return against episodes on ``ax``: the mean over the runs, and a band
+    from their min to their max (``colour``: the line's, default the next of the cycle)."""
+    import numpy as np
+    n = min(len(r['curve']) for r in runs)
+    episodes = np.array([row['episodes'] for row in runs[0]['curve'][:n]])
+    g = np.array([[row['greedy_return'] for row in r['curve'][:n]] for r in runs])
+    line, = ax.plot(episodes, g.mean(axis=0), color=colour, label=f'{label} (mean of {len(runs)})')
+    ax.fill_between(episodes, g.min(axis=0), g.max(axis=0), color=line.get_color(), alpha=0.2)
+
+
 def strategy(data: dict, torque_limit) -> dict:
     """balance2's strategy in a greedy rollout (its CSV columns): the largest |hip angle|, the
     hip's share of the summed |torque / torque limit|, and the strategy that makes."""

@@ -48,6 +48,18 @@ def refusing_main(script: str, run, parse_args) -> int:
         raise
 
 
+def interrupt_on_signals() -> None:
+    """Make SIGTERM (kill, a job scheduler) stop the launcher as Ctrl-C does: a
+    KeyboardInterrupt, so that it stops its nodes in order."""
+    def terminated(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, terminated)
+    # SIGINT too, explicitly: a shell starts background jobs with SIGINT ignored, and Python
+    # then installs no KeyboardInterrupt handler (a job scheduler's or a test's SIGINT counts)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 # --- where the graph runs -----------------------------------------------------------------
 
 def check_domain_id(domain_id: int | None) -> None:

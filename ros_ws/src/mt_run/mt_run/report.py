@@ -239,14 +239,6 @@ def _posture_strip(ax, r: dict, condition='') -> None:
     ax.axis('off')
 
 
-def _curves(ax, runs: list[dict], label: str, colour: str) -> None:
-    n = min(len(r['curve']) for r in runs)
-    episodes = np.array([row['episodes'] for row in runs[0]['curve'][:n]])
-    g = np.array([[row['greedy_return'] for row in r['curve'][:n]] for r in runs])
-    ax.plot(episodes, g.mean(axis=0), color=colour, label=f'{label} (mean of {len(runs)})')
-    ax.fill_between(episodes, g.min(axis=0), g.max(axis=0), color=colour, alpha=0.2)
-
-
 def _curve_axes(ax, runs: list[dict], title: str) -> None:
     optimum = runs[0]['summary'].get('optimal_return')
     if optimum is not None:
@@ -337,7 +329,7 @@ class Report:
         for ax, c2 in zip(axes, (0.025, 0.075)):
             for method in ('mt-tree', 'mt-gauss', 'flat'):
                 runs = self.runs(f'swingup1:c2={c2}', method)
-                _curves(ax, runs, method, METHOD_STYLE[method])
+                benchmarks.plot_curves(ax, runs, method, METHOD_STYLE[method])
                 to90[(method, c2)] = [benchmarks.episodes_to_90(
                     r['curve'], r['summary']['final_greedy_return']) for r in runs]
             _curve_axes(ax, runs, f'swingup1, c2 = {c2} (band: min-max over seeds)')
@@ -427,10 +419,10 @@ class Report:
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
         for method in ('mt-tree', 'flat'):
             runs = self.runs('swingup2', method)
-            _curves(axes[0], runs, method, METHOD_STYLE[method])
+            benchmarks.plot_curves(axes[0], runs, method, METHOD_STYLE[method])
         _curve_axes(axes[0], runs, '(a) swingup2')
         runs = self.runs('balance2', 'mt-tree')
-        _curves(axes[1], runs, 'mt-tree', METHOD_STYLE['mt-tree'])
+        benchmarks.plot_curves(axes[1], runs, 'mt-tree', METHOD_STYLE['mt-tree'])
         _curve_axes(axes[1], runs, '(b) balance2 (mean over the 4 pushes)')
         self.save(fig, 'fig5_curves_2link.png', 'Figure 5: 2-link learning curves',
                   'Greedy return of each batch against episodes.')
@@ -501,8 +493,8 @@ class Report:
                                             ('swingup2', 'swingup2'))):
             mt = self.runs(group, 'mt-tree')
             peer = [r for run, r in self.results['peer'] if run.task == task]
-            _curves(ax, mt, 'MT-Tree (LAWER)', METHOD_STYLE['mt-tree'])
-            _curves(ax, peer, f'CMA-ES over {PEER_SEQUENCE}', METHOD_STYLE['cma-es'])
+            benchmarks.plot_curves(ax, mt, 'MT-Tree (LAWER)', METHOD_STYLE['mt-tree'])
+            benchmarks.plot_curves(ax, peer, f'CMA-ES over {PEER_SEQUENCE}', METHOD_STYLE['cma-es'])
             _curve_axes(ax, mt, f'{group}: the peer (CMA-ES: its mean plan per generation)')
             f_mt = [r['summary']['final_greedy_return'] for r in mt]
             f_peer = [r['summary']['final_greedy_return'] for r in peer]
