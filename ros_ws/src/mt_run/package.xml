@@ -3,7 +3,7 @@
 <package format="3">
   <name>mt_run</name>
   <version>0.1.0</version>
-  <description>Run machinery: the pure loop, the run folder and summary, optima, plots, recording.</description>
+  <description>Run machinery: parameters, launcher, the pure loop, the run folder and summary, optima, plots, recording, benchmarks, the peer method, sweeps, the report.</description>
   <maintainer email="dev@motion-templates.invalid">Motion Templates developers</maintainer>
   <license>Apache-2.0</license>
 
