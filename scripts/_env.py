@@ -175,8 +175,8 @@ def _dsv_entries(prefix: pathlib.Path, dsv: pathlib.Path, seen: set):
     seen.add(dsv)
     for line in dsv.read_text().splitlines():
         kind, _, rest = line.partition(';')
-        if kind == 'source' and rest.endswith('.dsv'):
-            yield from _dsv_entries(prefix, (prefix / rest).resolve(), seen)
+        if kind == 'source':  # as colcon's setup does: a script with a .dsv beside it is that
+            yield from _dsv_entries(prefix, (prefix / rest).with_suffix('.dsv').resolve(), seen)
         elif kind.startswith('prepend') or kind.startswith('append'):
             variable, _, subpath = rest.partition(';')
             for part in subpath.split(';') if subpath else ['']:
