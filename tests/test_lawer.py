@@ -123,3 +123,27 @@ def test_bad_arguments_raise():
         TemplateLAWER(kernel='gauss').fit(s, q, kernel=other)
     with pytest.raises(ValueError, match='u_init'):
         TemplateLAWER(kernel='gauss').fit(s, q, u_init=np.ones(3))
+
+
+@pytest.mark.parametrize('kernel', ['gauss', 'tree'])
+def test_the_exploration_covariance_is_u_exp_weighted_around_the_u_weighted_mean(kernel):
+    """Sigma(s) = sum_i w_i(s) u_exp_i (theta_i - mu)(theta_i - mu)^T / sum_i w_i(s) u_exp_i
+    with mu(s) from the goodness u: the exploration weights, not u, weigh the spread."""
+    s, a, q = _bandit(500)
+    theta = np.concatenate([a, np.random.default_rng(1).uniform(-1, 1, (500, 1))], axis=1)
+    m = TemplateLAWER(kernel=kernel, n_trees=20, eta=1.0, eta_exp=20.0, n_opt=300,
+                      n_opt_exp=300, random_state=0).fit(s / 0.2, q).fit_exploration()
+    assert np.abs(m.u_exp_ / m.u_exp_.sum() - m.u_ / m.u_.sum()).max() > 1e-3
+    res = m.local_model(theta).evaluate(np.linspace(-0.8, 0.8, 9)[:, None] / 0.2,
+                                        covariance=True)
+    assert np.all(res['source'] == SOURCE_WEIGHTED)
+    W = res['weights']
+    W = np.asarray(W.todense() if hasattr(W, 'todense') else W @ np.eye(500))
+    for j, mu in enumerate(res['mean']):
+        w = W[j] * m.u_exp_
+        d = theta - mu
+        np.testing.assert_allclose(res['cov'][j], (w[:, None] * d).T @ d / w.sum(),
+                                   rtol=1e-9, atol=1e-12)
+        w_u = W[j] * m.u_
+        assert not np.allclose(res['cov'][j], (w_u[:, None] * d).T @ d / w_u.sum(),
+                               rtol=1e-3), 'the u-weighted covariance'

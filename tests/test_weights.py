@@ -117,3 +117,25 @@ def test_rows_without_similarity_are_rejected():
     W = sp.csr_matrix(np.array([[1.0, 0.0], [0.0, 0.0]]))
     with pytest.raises(ValueError, match='w_ii'):
         activation_gradient(np.ones(2), W, np.zeros(2), 1.0, 0.1, 1.0)
+
+
+def test_the_ascent_climbs_eq9_and_reaches_the_known_optimum_of_eq8_for_any_z():
+    """With Z != 1: a step from inside the box is max_change along Eq. 9's gradient (itself
+    checked against finite differences above), and with W = I (no neighbours) Eq. 8 is
+    separable, maximised at u_j = clip(eta + A_j / (2 lambda Z), 0, 1)."""
+    W = _kernels()['tree']
+    n = W.shape[0]
+    rng = np.random.default_rng(5)
+    u0 = rng.uniform(0.3, 0.7, n)
+    adv = rng.normal(0, 1, n)
+    Z, lam, eta = advantage_scale(rng.normal(-4, 1, n)), 0.025, 1.0
+    assert Z > 3
+    g = activation_gradient(u0, W, adv, Z, lam, eta)
+    step = projected_gradient_ascent(u0, W, adv, Z, lam, eta, n_steps=1, max_change=1e-3)
+    np.testing.assert_allclose(step - u0, 1e-3 * g / np.abs(g).max(), rtol=1e-9, atol=1e-15)
+
+    adv = np.linspace(-1.5, 1.5, 31)
+    Z, lam, eta = 4.0, 1.0, 0.5
+    u = projected_gradient_ascent(np.full(adv.size, eta), sp.identity(adv.size, format='csr'),
+                                  adv, Z, lam, eta, n_steps=400)
+    np.testing.assert_allclose(u, np.clip(eta + adv / (2 * lam * Z), 0, 1), atol=0.011)
