@@ -1,7 +1,8 @@
 """Shared test set-up: import the pure cores straight from the source tree and isolate ROS.
 
-The pure cores (dynamics, templates, LAWER) import without a build; node tests need the
-built workspace, which `python scripts/run_tests.py` provides.
+The tests need the environment `python scripts/run_tests.py` makes (the venv or a system ROS,
+the built workspace's overlay); plain `python -m pytest` is refused at once (see
+`pytest_configure`).
 """
 import os
 import pathlib
@@ -17,6 +18,17 @@ for package_dir in sorted((ROOT / 'ros_ws' / 'src').iterdir()):
 # Keep DDS traffic on loopback and away from other runs on this machine.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+
+#: set by scripts/_env.py once the environment is complete (its value: the repository root);
+#: without it, importing a script re-executes this process and pytest's output is lost
+ENV_READY = 'MT_ENV_READY'
+REFUSAL = 'run the tests with `python scripts/run_tests.py [pytest arguments]`: it sets up ' \
+          'the ROS 2 environment that plain pytest lacks'
+
+
+def pytest_configure(config):
+    if os.environ.get(ENV_READY) != str(ROOT):
+        raise pytest.UsageError(REFUSAL)
 
 
 @pytest.fixture
