@@ -7,10 +7,11 @@ tests/test_executor_node.py`.
 """
 import dataclasses
 import json
-import time
 
 import numpy as np
 import pytest
+
+from conftest import spin_until, task_sim_node
 
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 import mt_msgs  # noqa: F401
@@ -25,9 +26,7 @@ from mt_executor.executor_node import ExecutorNode  # noqa: E402
 from mt_ros.topics import (DATA_QOS as TRANSITION_QOS, EPISODE_QOS,  # noqa: E402
                            LATCHED_QOS as POLICY_QOS)
 from mt_executor.tasks import make_task  # noqa: E402
-from mt_sim.sim_node import SimNode  # noqa: E402
 
-TIMEOUT = 20.0  #: [s] cap of every wait
 TASK = dict(task='swingup1', episodes=2, balance_duration=0.3)
 
 
@@ -49,11 +48,7 @@ class Graph:
         params = {**TASK, 'wait_for_policy': False, 'max_batches': 1, **executor_params}
         task_params = {k: v for k, v in params.items() if k in ('episodes', 'balance_duration')}
         self.task = make_task(params['task'], **task_params)
-        self.sim = SimNode(context=context, parameter_overrides=[
-            Parameter('robot', value=self.task.robot),
-            Parameter('num_envs', value=self.task.batch_size()),
-            Parameter('torque_limit', value=[float(v) for v in self.task.torque_limit]),
-            Parameter('control_period', value=self.task.control_period)])
+        self.sim = task_sim_node(context, self.task, control_period=self.task.control_period)
         self.node = ExecutorNode(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()])
         self.learner = Node('fake_learner', context=context)
@@ -67,13 +62,8 @@ class Graph:
         for n in (self.sim, self.node, self.learner):
             self.executor.add_node(n)
 
-    def spin_until(self, predicate, timeout=TIMEOUT):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.01)
-        return bool(predicate())
+    def spin_until(self, predicate, **kwargs):
+        return spin_until(self.executor, predicate, **kwargs)
 
     def episodes_of(self, batch):
         return [e for e in self.episodes if e.batch_id == batch]

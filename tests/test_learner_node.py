@@ -2,10 +2,11 @@
 in one process (a Context per test, bounded waits)."""
 import csv
 import json
-import time
 
 import numpy as np
 import pytest
+
+from conftest import spin_until, task_sim_node
 
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 from rclpy.executors import SingleThreadedExecutor
@@ -22,9 +23,7 @@ from mt_learner import spec_msg
 from mt_learner.learner_node import LearnerNode
 from mt_learner.policy import Policy
 from mt_ros.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
-from mt_sim.sim_node import SimNode
 
-TIMEOUT = 60.0  #: [s] cap of every wait
 TASK = dict(task='swingup1', episodes=2, balance_duration=0.5)
 
 
@@ -47,15 +46,6 @@ class Watcher:
         self.transitions = self.node.create_publisher(Transition, '/mt/transitions', DATA_QOS)
 
 
-def spin_until(executor, predicate, timeout=TIMEOUT):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        executor.spin_once(timeout_sec=0.05)
-    return predicate()
-
-
 def wait_for_policies(executor, watcher, count):
     assert spin_until(executor, lambda: len(watcher.policies) >= count), \
         f'policies seen: {[p.version for p in watcher.policies]}'
@@ -65,9 +55,7 @@ def graph(context, run_dir, max_batches, settings=()):
     """Simulator, executor, learner and a watcher on one single-threaded executor."""
     task = make_task(TASK['task'], episodes=TASK['episodes'],
                      balance_duration=TASK['balance_duration'])
-    sim = SimNode(context=context, parameter_overrides=[
-        Parameter('robot', value=task.robot), Parameter('num_envs', value=task.batch_size()),
-        Parameter('torque_limit', value=[float(v) for v in task.torque_limit])])
+    sim = task_sim_node(context, task)
     executor_node = ExecutorNode(context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in {**TASK, 'max_batches': max_batches,
                                            'wait_for_policy': True,

@@ -10,6 +10,8 @@ import time
 import numpy as np
 import pytest
 
+from conftest import spin_until, task_sim_node
+
 import rclpy  # noqa: F401  (the node tests need the built workspace)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -22,16 +24,13 @@ from mt_ros.local_topics import connect
 from mt_sim.sim_node import SimNode
 from mt_ros.spin import make_ros_executor
 
-TIMEOUT = 20.0  #: [s] cap of every wait
 LOCKSTEP = (topics.STATE_BATCH, topics.EFFORT_BATCH)
 
 
 def run_batch(context, local, outsider=False, events=True):
     """One swingup1 batch (3 episodes, seed 4); returns (transitions, links, nodes)."""
     task = make_task('swingup1', episodes=2, balance_duration=0.3)
-    sim = SimNode(context=context, parameter_overrides=[
-        Parameter('robot', value=task.robot), Parameter('num_envs', value=task.batch_size()),
-        Parameter('torque_limit', value=[float(v) for v in task.torque_limit])])
+    sim = task_sim_node(context, task)
     node = ExecutorNode(context=context, parameter_overrides=[
         Parameter('task', value='swingup1'), Parameter('episodes', value=2),
         Parameter('balance_duration', value=0.3), Parameter('seed', value=4),
@@ -48,13 +47,9 @@ def run_batch(context, local, outsider=False, events=True):
         executor.add_node(n)
     links = connect(executor, [sim, node], LOCKSTEP) if local else []
     try:
-        deadline = time.monotonic() + TIMEOUT
-        while not node.finished.done() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
-        assert node.finished.done() and node.finished.result() == 0
-        end = time.monotonic() + 0.5  # the last transitions, and the outsider's states
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+        assert spin_until(executor, node.finished.done) and node.finished.result() == 0
+        # the last transitions, and the outsider's states
+        spin_until(executor, lambda: False, timeout=0.5)
         return transitions, links, dict(sim=sim, executor=node, states=states)
     finally:
         executor.shutdown()
@@ -119,12 +114,9 @@ def test_a_message_from_outside_the_link_still_arrives(context):
         executor.add_node(n)
     connect(executor, [sim, node], LOCKSTEP)
     try:
-        deadline = time.monotonic() + TIMEOUT
-        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: pub.get_subscription_count() >= 1)
         pub.publish(EffortBatch(step=0, num_envs=3, num_joints=1, effort=[np.nan] * 2))
-        while sim.counts['malformed'] < 1 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: sim.counts['malformed'] >= 1)
         assert sim.counts['malformed'] == 1
     finally:
         executor.shutdown()

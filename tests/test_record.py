@@ -13,6 +13,8 @@ import time
 import pytest
 import yaml
 
+from conftest import spin_until
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'scripts'))
 
@@ -174,13 +176,6 @@ def test_a_recorder_with_nothing_to_record_still_closes_a_valid_bag_on_ctrl_c(tm
 
 
 # --- the node in process ----------------------------------------------------------------
-
-def spin_until(executor, condition, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while not condition() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.05)
-    return condition()
-
 
 def test_the_recorder_node_writes_raw_messages_and_gets_the_latched_one(context, tmp_path):
     from mt_run import recorder as _record

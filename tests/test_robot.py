@@ -4,10 +4,11 @@ import json
 import pathlib
 import re
 import sys
-import time
 
 import numpy as np
 import pytest
+
+from conftest import spin_until
 
 import rclpy  # noqa: F401  (the node tests need the built workspace: scripts/run_tests.py)
 from rclpy.executors import SingleThreadedExecutor
@@ -26,7 +27,6 @@ from mt_sim.robots import make_robot
 from mt_sim.sim_node import SimNode
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'scripts'))
-TIMEOUT = 20.0  #: [s] cap of every wait
 SHORT = dict(balance_duration=0.5)  #: swingup1 episodes of about 2 s of real time
 
 
@@ -110,13 +110,6 @@ def test_leaving_the_joint_limits_is_a_fall_and_a_fault_has_no_return():
 
 
 # --- the nodes ----------------------------------------------------------------------------
-
-def spin_until(executor, predicate, timeout=TIMEOUT):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not predicate():
-        executor.spin_once(timeout_sec=0.005)
-    return predicate()
-
 
 def robot_node(context, tmp_path, **params):
     values = {'task': 'swingup1', 'rollout_dir': str(tmp_path), **SHORT, **params}

@@ -11,6 +11,8 @@ import time
 import numpy as np
 import pytest
 
+from conftest import spin_until
+
 import rclpy  # the node tests need the built workspace: python scripts/run_tests.py
 import mt_msgs  # noqa: F401
 
@@ -31,7 +33,6 @@ from mt_sim.sim_node import SimNode
 from mt_ros.spin import make_ros_executor
 from mt_ros.topics import TICK_QOS as BATCH_QOS  # noqa: E402
 
-TIMEOUT = 5.0  #: [s] cap of every wait
 
 
 def as_state(msg: StateBatch) -> np.ndarray:
@@ -60,13 +61,8 @@ class Harness:
         assert self.spin_until(lambda: self.states and self.effort_pub.get_subscription_count()
                                and self.reset_client.service_is_ready()), 'no initial state'
 
-    def spin_until(self, predicate, timeout=TIMEOUT):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return bool(predicate())
+    def spin_until(self, predicate, **kwargs):
+        return spin_until(self.executor, predicate, **kwargs)
 
     def spin_for(self, seconds):
         self.spin_until(lambda: False, timeout=seconds)
