@@ -334,23 +334,10 @@ def test_a_listener_stopped_for_a_moment_still_gets_every_tick(context):
 
 # --- real recorded runs -----------------------------------------------------------------
 
-def launch_env():
-    # domain ids 40-49 are this test's (the other launcher tests use pid-derived ones)
-    return dict(os.environ, ROS_DOMAIN_ID=str(40 + os.getpid() % 10))
-
-
-def launch(*args, timeout=300):
-    return subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), *args],
-                          capture_output=True, text=True, timeout=timeout, env=launch_env(),
-                          cwd=ROOT)
-
-
 @pytest.fixture(scope='module')
-def recorded_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp('record') / 'run'
-    result = launch('swingup1', '--iterations', '2', '--episodes', '3', '--seed', '1',
-                    '--record', '--out', str(out))
-    assert result.returncode == 0, f'launcher failed:\n{result.stderr[-4000:]}'
+def recorded_run(short_run):
+    """conftest.py's short run, recorded: swingup1, 2 batches of 3 + 1 episodes, seed 1."""
+    out, result = short_run
     messages, summary = read_bag(out / 'bag')
     return out, result, messages, summary
 
@@ -424,36 +411,23 @@ def test_rosbags_opens_the_bag_too(recorded_run):
     assert counts['/' + topics.TRANSITIONS] == len(messages['/' + topics.TRANSITIONS])
 
 
-def test_a_replay_is_recorded_without_a_learner(recorded_run, tmp_path):
-    out, _, _, _ = recorded_run
-    result = launch('swingup1', '--policy', str(out / 'policy' / 'policy_0002.npz'),
-                    '--record', '--out', str(tmp_path / 'replay'))
+def test_a_replay_is_recorded_without_a_learner(graph_runs):
+    replay, result = graph_runs['replay']  # the short run's best.npz, --record
     assert result.returncode == 0, result.stderr[-4000:]
-    messages, summary = read_bag(tmp_path / 'replay' / 'bag')
+    messages, summary = read_bag(replay / 'bag')
     counts = channel_counts(summary)
     # a replay is an evaluation: no learner, and no learning data is published
     for topic in (topics.POLICY, topics.LEARNER_PROGRESS, topics.TRANSITIONS, topics.EPISODES):
         assert counts['/' + topic] == 0, topic
-    rollout = (tmp_path / 'replay' / 'greedy_rollout.csv').read_text().splitlines()[1:]
+    rollout = (replay / 'greedy_rollout.csv').read_text().splitlines()[1:]
     steps = {s.step for s in messages['/' + topics.STATE_BATCH]}
     assert len(steps) >= len(rollout) > 100, 'every tick of the replayed episode'
     assert counts['/' + topics.JOINT_STATES] >= len(rollout)
 
 
-def test_ctrl_c_closes_the_bag(tmp_path):
-    out = tmp_path / 'run'
-    proc = subprocess.Popen([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'),
-                             'swingup1', '--iterations', '5', '--episodes', '2', '--record',
-                             '--out', str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=launch_env(), cwd=ROOT)
-    curve = out / 'learning_curve.csv'
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None and \
-            not (curve.exists() and len(curve.read_text().splitlines()) >= 2):
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=90)
-    assert proc.returncode == 130, err[-3000:]
+def test_ctrl_c_closes_the_bag(graph_runs):
+    out, result = graph_runs['interrupted']  # recorded, Ctrl-C after the first batch
+    assert result.returncode == 130, result.stderr[-3000:]
     info = bag_metadata(out / 'bag')
     messages, summary = read_bag(out / 'bag')
     assert info['message_count'] == sum(channel_counts(summary).values()) > 0
