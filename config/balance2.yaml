@@ -1,53 +1,47 @@
-# balance2: 2-link balancing after a push (paper section 5.2).
-# One ROS 2 parameter file read by every node (--ros-args --params-file).
-# Change values here or per run: python scripts/run_graph.py balance2 --set NAME=VALUE
+# balance2: keep the 2-link balancer upright after a push (paper section 5.2).
+# A ROS 2 parameter file for every node; change a value per run with --set NAME=VALUE.
+# The task section lists every task parameter, at its default in mt_executor/tasks, for --set.
 
 /**:
   ros__parameters:
     task: balance2
     seed: 0                      # [-] seed of the whole run
-    robot: balancer2               # robot model the simulator runs (mt_sim.robots)
-    flat: false                    # flat RL baseline: one constant-torque template of flat_dt instead of the motion templates
-    control_period: 0.01           # [s] control tick: one state and one torque command per period
-    beta: 0.2                      # [1/s] continuous-time discount rate
-    c1: 1.0                        # [1/rad^2/s] weight of |q - q_G|^2 in the reward rate
-    c2: 1.0e-05                    # [1/(N m)^2/s] weight of |u|^2 in the reward rate
-    torque_limit: [70.0, 500.0]    # [N m] symmetric torque limit per joint (executor and simulator)
-    episodes: 20                   # [-] L, exploration episodes per start condition and batch (plus one greedy episode each)
-    flat_dt: 0.05                  # [s] decision interval of the flat baseline (paper: 50 ms); a multiple of control_period
-    flat_horizon: 5.0              # [s] length of the flat baseline's exploration episodes (a time limit: the learner bootstraps)
-    eval_horizon: 7.0              # [s] H: returns are the discounted reward of an episode's first H seconds (templates and flat alike)
-    divergence_velocity: 100.0     # [rad/s] a joint faster than this (or a non-finite state) marks the episode as diverged
-    balance_duration: 5.0          # [s] how long m0 runs before the episode ends
-    fall_penalty: -10000.0         # [-] reward when a joint limit is left (the episode ends)
-    pushes: [10.0, 15.0, 20.0, 25.0]# [N s] one start condition F<value> per push
+    robot: balancer2             # robot model the simulator runs (mt_sim/robots.py)
+    flat: false                  # true: the flat baseline, one constant torque every flat_dt
+    control_period: 0.01         # [s] control tick: one state and one torque command
+    beta: 0.2                    # [1/s] continuous-time discount rate
+    c1: 1.0                      # [1/(rad^2 s)] reward rate weight of |q - q_G|^2
+    c2: 1.0e-05                  # [1/((N m)^2 s)] reward rate weight of |u|^2
+    torque_limit: [70.0, 500.0]  # [N m] symmetric torque limit per joint (ankle, hip)
+    episodes: 20                 # [-] L: exploration episodes per start condition and batch
+    flat_dt: 0.05                # [s] decision interval of the flat baseline
+    flat_horizon: 5.0            # [s] length of the flat baseline's exploration episodes
+    eval_horizon: 7.0            # [s] H: a return is the discounted reward of the first H s
+    divergence_velocity: 100.0   # [rad/s] a joint faster than this ends the episode (diverged)
+    balance_duration: 5.0        # [s] how long m0 runs before the episode ends
+    fall_penalty: -10000.0       # [-] reward when a joint limit is left (the episode ends)
+    pushes: [10.0, 15.0, 20.0, 25.0] # [N s] one start condition F<value> per push
 
 mt_sim:
   ros__parameters:
-    num_envs: 84                 # [-] B = (L + 1) x start conditions = 21 x 4 (run_graph.py sets it from episodes and pushes)
-    mode: lockstep               # lockstep (advance on each command) or free_running (real time)
-    substeps: 4                  # [-] RK4 substeps per control period (mt_sim/dynamics.py says why 4)
-    # The robot (mt_sim/robots.py): uniform rods, one value per joint (link 1 first), e.g.
-    # --set link_mass=[35.0,50.0]; its torque_limit is above (the executor clips to it too).
+    num_envs: 84                 # [-] (L + 1) x start conditions; the launcher sets it
+    mode: lockstep               # lockstep (a step per command) or free_running (real time)
+    substeps: 4                  # [-] RK4 substeps per control period
+    # uniform rods, one value per joint; link_com and link_inertia follow unless set
     link_length: [1.0, 1.0]      # [m] joint-to-joint length of each link
     link_mass: [35.0, 35.0]      # [kg] mass of each link
-    # link_com: [0.5, 0.5]       # [m] COM from the proximal joint; unset: half the link length (a uniform rod, also when link_length is set)
-    # link_inertia: [2.92, 2.92]  # [kg m^2] about the COM; unset: m l^2 / 12 of link_mass and link_length (a uniform rod)
-    joint_lower: [-0.8, -0.1]    # [rad] (ankle, hip) lower joint limits: leaving [joint_lower, joint_upper] is a fall
+    joint_lower: [-0.8, -0.1]    # [rad] (ankle, hip) lower joint limits: leaving them is a fall
     joint_upper: [0.4, 1.5]      # [rad] (ankle, hip) upper joint limits
 
 mt_executor:
   ros__parameters:
-    max_batches: 50              # [-] learning iterations: batches of L exploration + 1 greedy episode
+    max_batches: 50              # [-] batches (learner updates)
 
 mt_learner:
   ros__parameters:
-    kernel: tree                 # state similarity: tree (adaptive Extra-Trees, Eq. 5) or gauss
-    lam: 0.025                   # [-] lambda of Eq. 8: greediness against the summed-activation error (paper)
-    eta_exp: 25.0                # [-] target summed activation of the exploration weights (paper, 2-link tasks)
-    n_trees: 80                  # [-] M, Extra-Trees of the kernel (paper)
-    k_splits: 20                 # [-] K, candidate splits per node (paper; mt_learner/config.py maps it onto sklearn)
-    n_min: 4                     # paper: 8; smaller leaves resolve the post-bend states of m0 (tasks/balance.py)
-    ridge: 10.0                  # LWR slope ridge (default 1): curbs linear extrapolation of V across falls (tasks/balance.py)
-    softmax_temperature: 1.0e-4  # x mean|Q| (default 0.05): mean|Q| is ~1e3 with falls, so the default is a uniform template choice
-    keep_policy_every: 10        # keep the first, the newest and every 10th policy file (0 = all)
+    kernel: tree                 # state similarity: tree (Extra-Trees, Eq. 5) or gauss
+    eta_exp: 25.0                # [-] target summed activation of the exploration weights
+    n_min: 4                     # [-] fewest samples to split a tree node (paper: 8)
+    ridge: 10.0                  # [-] ridge on the local slopes: V extrapolates less past falls
+    softmax_temperature: 1.0e-4  # [x mean |Q|] template choice; mean |Q| is ~1e3 with falls
+    keep_policy_every: 10        # [-] keep the first, the newest and every 10th policy (0: all)

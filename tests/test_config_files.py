@@ -41,3 +41,28 @@ def test_names_are_declared_and_values_valid(path):
     assert Starts.of(config).choosing_batches <= \
         params['mt_executor']['ros__parameters']['max_batches'], \
         'the run must reach the choice among its independent starts'
+
+
+@pytest.mark.parametrize('path', FILES, ids=lambda p: p.stem)
+def test_lines_fit_100_characters_and_every_value_says_what_it_is(path):
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        assert len(line) <= 100, f'{path.name}:{number} has {len(line)} characters'
+        if ':' in line and not line.lstrip().startswith('#') and \
+                not line.rstrip().endswith(':') and 'task:' not in line:
+            assert '#' in line, f'{path.name}:{number}: a value without its meaning'
+
+
+#: learner settings a file keeps at their default: the summary names the kernel, and
+#: scripts/reproduce.py names swingup1's runs by the file's lam and n_min
+KEPT_AT_DEFAULT = {'kernel'}
+KEPT_IN = {'swingup1': {'lam', 'n_min'}}
+
+
+@pytest.mark.parametrize('path', FILES, ids=lambda p: p.stem)
+def test_learner_settings_are_only_those_that_differ_from_the_defaults(path):
+    learner = yaml.safe_load(path.read_text())['mt_learner']['ros__parameters']
+    defaults = LearnerConfig()
+    kept = KEPT_AT_DEFAULT | KEPT_IN.get(path.stem, set())
+    same = [name for name, value in learner.items() if name in LEARNER_PARAMETERS
+            and name not in kept and LearnerConfig(**{name: value}) == defaults]
+    assert same == [], f'{path.name} repeats the defaults of {same}'
