@@ -242,16 +242,15 @@ def make_two_namespaces(tmp_path_factory) -> dict:
                                       '--out', root / 'c'),
                                capture_output=True, text=True, timeout=60, env=env, cwd=ROOT)
         a_was_running = procs['a'].poll() is None
-        results = {ns: subprocess.CompletedProcess(p.args, 0, *p.communicate(timeout=240))
-                   for ns, p in procs.items()}
+        outputs = {ns: p.communicate(timeout=240) for ns, p in procs.items()}
     finally:
         for p in procs.values():
             p.kill()
             p.wait()
             _LIVE.discard(p)
         watcher.join()
-    for ns, p in procs.items():
-        results[ns].returncode = p.returncode
+    results = {ns: subprocess.CompletedProcess(p.args, p.returncode, *outputs[ns])
+               for ns, p in procs.items()}
     return {'root': root, 'runs': results, 'nodes': nodes, 'third': third,
             'a_was_running': a_was_running}
 
