@@ -1,8 +1,8 @@
 """Run a saved policy on a ros2_control robot, in real time: `python scripts/run_robot.py
 swingup1 --policy runs/.../policy/best.npz`.
 
-One greedy episode through the ros2_control contract (README, "Driving a ros2_control
-robot"): the robot node `mt_robot` reads ``joint_states`` (sensor_msgs/JointState) and
+One greedy episode through the ros2_control contract (README, "Robots and real
+hardware"): the robot node `mt_robot` reads ``joint_states`` (sensor_msgs/JointState) and
 writes ``<controller>/commands`` (std_msgs/Float64MultiArray, torques [N m]). By default the
 robot is `mt_sim` in free-running mode offering exactly that contract (one pendulum, a wall
 clock timer at the control period), reset to the task's start condition first. With

@@ -7,10 +7,10 @@
 Every grid point is one `run_graph.py` run (three node processes) in a ROS domain of its
 own, so runs never answer each other's messages. ``--jobs N`` runs N at a time on this
 machine; ``--ray ADDRESS`` sends each run as one Ray task to an existing Ray cluster
-(``ray start --head`` gives one; Ray is an optional extra, README "Sweeps"), which runs the
-graph on a worker and sends the run folder back. Methods: ``mt-tree`` (the task file's
-settings), ``mt-gauss`` (``--kernel gauss``), ``flat`` (``--flat``). Arguments after ``--``
-go to every run_graph.py call.
+(``ray start --head`` gives one; Ray is an optional extra, docs/comparisons.md), which
+runs the graph on a worker and sends the run folder back. Methods: ``mt-tree`` (the task
+file's settings), ``mt-gauss`` (``--kernel gauss``), ``flat`` (``--flat``). Arguments after
+``--`` go to every run_graph.py call.
 
 The results land in one folder (``--out``, default runs/sweep-<time>/): one run folder per
 grid point (TASK-METHOD-NAMEVALUE...-sSEED) and ``sweep.csv``, one row per run: the grid

@@ -1,4 +1,4 @@
-"""A small stand-in for the `ros2` CLI, which PyPI does not ship (see README).
+"""A stand-in for the `ros2` CLI, which PyPI does not ship (README, "Inspecting a running graph").
 
     python scripts/topics.py list            topics with their types
     python scripts/topics.py nodes           nodes of the graph

@@ -80,7 +80,7 @@ class MotionTemplate:
         Length scale per state dimension for the learner's kernels; a Gaussian kernel with
         bandwidth matrix D = diag(d_j) corresponds to scale_j = 1 / sqrt(d_j). Default 1.
     description : str
-        One line for logs and the README.
+        One line saying what the template does.
     """
 
     def __init__(self, name: str, param_names: Sequence[str], lower, upper, init_mean,

@@ -25,13 +25,13 @@ Departures, for the time budget (50 learner updates of up to ~25,000 transitions
   reproduces K candidate splits exactly by showing the trees ceil(K/ds) copies of every
   feature (each copy gets its own random cut-point, so up to ceil(K/ds) cut-points per
   feature); it costs ~K/ds times more per fit.
-* ``interpolate`` (off by default, on in swingup1's task file; a departure from a plain
-  LWR, see :mod:`mt_learner.lwr`): every local estimate is clipped to the range of the
-  targets of its active neighbours. With the tree kernel a leaf in a sparsely visited
-  region holds up to n_min - 1 samples however far apart, and Eq. 8 leaves only ~eta = 1 of
-  them active, so the local linear fit of V can extrapolate above every Q-value in the
-  data; the clip makes that impossible. It helps swingup1 and slowed swingup2 (README,
-  "The learner").
+* ``interpolate`` (off by default; on in the swingup1, swingup1_random and swingup2 task
+  files; a departure from a plain LWR, see :mod:`mt_learner.lwr`): every local estimate is
+  clipped to the range of the targets of its active neighbours. With the tree kernel a leaf
+  in a sparsely visited region holds up to n_min - 1 samples however far apart, and Eq. 8
+  leaves only ~eta = 1 of them active, so the local linear fit of V can extrapolate above
+  every Q-value in the data, and the max of Eq. 4 carries that backwards; the clip makes it
+  impossible (docs/learner.md).
 * n_min is Ernst et al.'s minimum sample size for splitting a node (sklearn
   ``min_samples_split``): leaves hold fewer than n_min samples, the paper's "maximum number of
   samples per leaf".
@@ -167,8 +167,7 @@ class LearnerConfig:
             (balance2's m1 decides only right after the push, so its states differ by the push
             alone) gets leaves of n_min samples along that line, a few hundredths of a N s
             wide after 50 batches, and its mean there copies the best one or two samples; a
-            larger n_min for it pools the neighbouring pushes (README, "One policy for many
-            situations").
+            larger n_min for it pools the neighbouring pushes (balance2_random: [0, 100]).
         gauss_bandwidth: None, or one entry per template: None or the diagonal of D
             (w = exp(-(s_i - s)^T D (s_i - s))). None uses D = diag(1/state_scale^2).
         gauss_cutoff: Gaussian weights below this are dropped (sparse kernel); the neighbour
@@ -183,14 +182,13 @@ class LearnerConfig:
             falls back (see :mod:`mt_learner.policy`). Why raise it: where every neighbour's
             u is near 0 (all of them bad), the u-weighted estimate comes from a few far rows
             that carry a little weight (swingup1: V^m5 right after m0 at -0.41, where m5 fails
-            at -28), and one update's greedy policy picks that template (README, "A learner
-            that keeps its policy").
+            at -28), and one update's greedy policy picks that template.
         interpolate: True: every LWR prediction (V, Q and mu) is clipped to the
             range of the targets of the support samples that carry weight at the query
             (w_i(s) u_i > 0), i.e. the estimate interpolates between its neighbours as the
             paper describes ("V is calculated by interpolating between the Q-values of
             locally neighbored state action pairs"); False (default, see the module
-            docstring for the measurement): the plain local linear fit, which can
+            docstring for why it matters): the plain local linear fit, which can
             extrapolate (see :mod:`mt_learner.lwr`). Policies saved before this
             option existed load with False.
         softmax_temperature: template selection temperature in units of the mean |Q| of the
@@ -206,8 +204,8 @@ class LearnerConfig:
             odd rows alone (the same u and kernel), one estimate picks the template, the other
             gives its value, and V(s') is the mean of the two ways. A single estimate's max
             picks whichever template it happens to overestimate (swingup1: the greedy plan
-            switched to a longer pumping plan for one update now and then); on by swingup1's
-            and swingup2's task files (README).
+            switched to a longer pumping plan for one update now and then); on in swingup1's
+            and swingup2's task files.
         tree_target: what the tree kernel's Extra-Trees are fitted to: ``'value'``, V(s_i)
             (paper section 4.1), or ``'target'``, the FQI targets Q~_i.
         independent_starts, start_batches: S starts of a run from the initial

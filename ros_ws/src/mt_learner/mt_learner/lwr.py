@@ -30,7 +30,7 @@ are one sparse (queries x support) times dense (support x features) product, fol
 batched d x d solve, so the cost is O(nnz(W) * d^2 + n d^3): linear in N for a sparse kernel.
 
 Interpolation bound (``clamp=True``, ``LearnerConfig.interpolate``, off by default, see
-:mod:`mt_learner.config` for the measurement): the
+:mod:`mt_learner.config` for the tasks that use it): the
 prediction is clipped per output to [min, max] of the targets y_i of the support samples
 with c_i > 0 at that query. A local linear fit evaluated at a query far from the
 c-weighted mean z_bar of its active neighbours extrapolates by b_1^T (z - z_bar); with the

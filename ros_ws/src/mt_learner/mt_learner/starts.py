@@ -1,7 +1,7 @@
 """Independent starts of a run, and the choice among them (not in the paper).
 
 Which variant of its plan a swingup2 run settles on is decided in its first updates, by the
-luck of its first batches, and kept to the end (README, "A learner that keeps its policy");
+luck of its first batches, and kept to the end;
 a run's early greedy returns predict its final one well. So with ``independent_starts`` S > 1
 a run begins S times: batches 0 .. N-1 (N = ``start_batches``) learn from the initial
 distributions, batches N .. 2N-1 again from nothing, and so on, each start from its own
@@ -13,7 +13,7 @@ S = 1 (the default) is the plain run.
 A start is judged by the best of its own greedy evaluations, not by its last policy: the
 greedy episode is the exact return of the policy it ran (it starts from the task's fixed
 conditions, in a deterministic simulator), while a start's last update is never evaluated
-and may be its worst (README, "Independent starts"). Every published policy keeps its
+and may be its worst. Every published policy keeps its
 version (the batch after which it was learned, plus one); a start's first batch runs with
 the initial distributions (`Policy.initial`), the others with policies it learned, its
 candidates. Each start's best evaluated policy is kept in ``policy/start_K.npz`` and the

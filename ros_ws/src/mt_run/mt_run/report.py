@@ -113,7 +113,7 @@ def plan(scale: Scale) -> dict[str, list[Run]]:
 
 #: tasks whose report runs are one start of this many iterations at every scale: the
 #: paper's learning curves and sweeps are single runs (swingup1's task file begins each run
-#: three times, for the default run's last percent; README, "Independent starts")
+#: three times, for the default run's last percent: docs/learner.md, "Independent starts")
 ONE_START = {'swingup1': 30}
 
 
@@ -531,7 +531,8 @@ class Report:
             '## One policy for many situations (beyond the paper)', '',
             'The `*_random` tasks draw a new push or start state for every exploration episode; '
             'each final policy is then evaluated on held-out conditions that no method learned '
-            'from (`scripts/bench_generalise.py`, README "One policy for many situations"). '
+            'from (`scripts/bench_generalise.py`; docs/comparisons.md, "One policy for many '
+            'situations"). '
             'CMA-ES searches one plan of a fixed sequence on the same draws with the same '
             'episodes; the oracle tunes CMA-ES on each held-out condition alone, with a whole '
             'run\'s budget each.', '', summary['markdown'], '', 'Targets (MT-Tree):', '',
@@ -566,5 +567,5 @@ def header(root: pathlib.Path, scale: Scale, command: str, seconds: float,
             f'{commit}, on {platform.machine()} Linux with {os.cpu_count()} cores, Python '
             f'{platform.python_version()}: the figures\' runs took {run_seconds / 60:.0f} '
             f'minutes in all, this call {seconds / 60:.0f} (finished runs are reused). Runs: '
-            f'`runs/` next to this file (not committed); the README ("Reproducing the paper") '
-            f'says how the runs relate to the graph.')
+            f'`runs/` next to this file (not committed); docs/comparisons.md ("Reproducing the '
+            f'paper: one report") says how the runs relate to the graph.')

@@ -166,7 +166,8 @@ def run_on_ray(launcher: pathlib.Path, points, folder: pathlib.Path, extra: list
         import ray
     except ImportError:
         raise SystemExit('--ray needs Ray: python scripts/_env.py --with-ray installs the '
-                         'pinned version into .venv (README, "Sweeps")') from None
+                         'pinned version into .venv (docs/comparisons.md, "Many runs at once: '
+                         'sweeps")') from None
     ray.init(address=address, log_to_driver=False)
     # each task runs a graph of three processes: give it the cores of one
     task = ray.remote(num_cpus=1)(_ray_task)

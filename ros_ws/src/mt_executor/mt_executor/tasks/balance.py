@@ -94,7 +94,7 @@ and 0.68 to 0.88 and 0.80 with it, while 80 iterations or L = 40 did not help as
 100-103 the held-out success went from 80 / 80 / 72 / 88 % to 88 / 88 / 84 / 80 %; and
 ``template_n_min`` [0, 100], n_min 100 for m1 alone: m1's states differ by the push alone (a
 line), where leaves of 6 samples were 0.04 N s wide and m1's mean copied the two or three
-samples in them (88 / 92 / 84 / 88 %; README, "One policy for many situations"); and ``eta``
+samples in them (88 / 92 / 84 / 88 %); and ``eta``
 5 (paper: 1): V and mu from the best ~5 neighbours instead of the best one. With eta 1, V of
 m0 just after the bend was that of the best neighbouring state, which at the edge of what can
 be held is often one that recovers while the state itself falls (-0.9 to -5 where the

@@ -40,8 +40,7 @@ swingup2 1 (m0, a negative peak, m5: at most 3 peak templates). For swingup2
 settles on longer plans that the optimum does not need: with 5 the greedy policies of
 (6, 3) N m chained up to 5 peaks, each a precise step whose small changes from one update
 to the next made the greedy return jump between -21 and -50; with 2 every run learned a
-short kick, a negative and a positive peak (0.70-0.80 of the optimum; README, "A learner
-that keeps its policy").
+short kick, a negative and a positive peak (0.70-0.80 of the optimum).
 
 Random starts (``swingup1_random``, ``swingup2_random``; beyond the paper): the exploration
 episodes start uniformly within +-``start_angle_spread`` of hanging and
@@ -66,7 +65,7 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   `scripts/optimal_reference.py` finds the optimum (-12.84) to push +6 N m for 0.5 s, then
   -6 N m for 1.6 s, and the best swing-up without a reversal costs 24 % more (-15.94), so
   pumping clearly pays ((6, 3) keeps the ratio of shoulder to elbow of the earlier default
-  (10, 5) N m, where the best swing-up is a single shoulder push, -9.26; README).
+  (10, 5) N m, where the best swing-up is a single shoulder push, -9.26).
 - c1 = 1 [1/(rad^2 s)] (the paper does not give c1; x is the vector of wrapped joint
   angles), c2 = 0.025 default with the paper's variants 0.005, 0.025, 0.075
   (``make_task('swingup1', c2=0.075)``).
@@ -90,11 +89,10 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   durations 0.1-0.2 s, but 0.5 for m1/m3's rise rate o: from the earlier o = 0.5 with
   0.15 (a rise over all of d) the learned negative peaks stayed slow (o 0.74-0.78 in the
   tuning runs that ended 3-4 % below the optimum, against 1.76 in the best), and Eq. 8's
-  weighted means move only slowly where the draws do not reach (README, "A learner that
-  keeps its policy"). Measured with `scripts/initial_success.py swingup1 --batches 16`
-  (800 episodes): 17 % of the initial swingup1 episodes end balanced (|q| < 0.1 rad,
-  |dq| < 0.5 rad/s), best -8.40 against the optimum -7.88 (with the earlier o: 14 %, best
-  -8.84).
+  weighted means move only slowly where the draws do not reach. Measured with
+  `scripts/initial_success.py swingup1 --batches 16` (800 episodes): 17 % of the initial
+  swingup1 episodes end balanced (|q| < 0.1 rad, |dq| < 0.5 rad/s), best -8.40 against the
+  optimum -7.88 (with the earlier o: 14 %, best -8.84).
 - Initial Gaussians, 2 links (the same standard deviations), from this robot's own
   physics instead of the 1-link half period used before: linearised at the bottom, the
   double pendulum has a slow mode (both links swinging together, q2/q1 = 0.43) of period
@@ -117,14 +115,14 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   peaks that rise slowly and stop short of the limit, at 0.70-0.80 of the optimum on every
   seed, and Eq. 8's weighted means move towards a parameter bound only slowly. From these
   means, with ``max_peaks`` 1 and the double estimator (swingup2's task file), the learned
-  plans keep the optimum's shape (README, "A learner that keeps its policy"). Measured with
+  plans keep the optimum's shape. Measured with
   `scripts/initial_success.py` (1,200 initial episodes each, (6, 3) N m): 0.67 % balance
   (8 episodes; best -13.85, as m0 m3 m4 m5), with ``max_peaks`` 1.
   The earlier means, with 5 peaks allowed unless said: the 1-link means balanced
   0.17 % (best -35.0); the kick and slow peaks with the elbow at 0 on average 0.5 %, with
   the elbow against the shoulder 0.8-1.7 % (two seeds of the episodes; best -16.5), with
   ``max_peaks`` 2 0.6 %; m1/m3 of the whole half period (d = 1.2 s, o_1 = 1.5, m2/m4
-  o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse, README). At (10, 5) N m (the
+  o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse). At (10, 5) N m (the
   earlier default): 16.5 % against 7.7 % with the 1-link means (600 episodes, best -11.7
   against -14.0, optimum -9.26).
   m5: the rounded LQR gain of the linearised
