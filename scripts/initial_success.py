@@ -4,7 +4,7 @@
 
 Runs ``--batches`` batches of the task's exploration episodes with its initial policy
 (`mt_executor.rollout.InitialPolicy`: uniform template choice, parameters from the initial
-Gaussians), on the same simulator and rollout cores as `_pure_loop`, and prints the share of
+Gaussians), on the same simulator and rollout cores as `mt_run.pure_loop`, and prints the share of
 episodes whose final state is balanced (|wrap q| < 0.1 rad, |dq| < 0.5 rad/s every joint),
 the mean and best returns, and the best episode's template sequence. ``--init NAME=v,v,...``
 replaces a template's initial mean (``--std`` its standard deviation) for a what-if.
@@ -21,7 +21,7 @@ _env.ensure()
 
 import numpy as np  # noqa: E402
 
-from mt_run import pure_loop as _pure_loop  # noqa: E402
+from mt_run import pure_loop  # noqa: E402
 from mt_executor.evaluation import is_balanced  # noqa: E402
 from mt_executor.rollout import InitialPolicy  # noqa: E402
 from mt_executor.schedule import BatchSchedule  # noqa: E402
@@ -44,8 +44,8 @@ def measure(task, batches: int, seed: int) -> dict:
     for k in range(batches):
         schedule = BatchSchedule(k, k + 1)
         schedule.next()
-        rollout = _pure_loop.collect(sim, schedule.rollout(task, policy, 0, seed,
-                                                           sim.control_period))
+        rollout = pure_loop.collect(sim, schedule.rollout(task, policy, 0, seed,
+                                                          sim.control_period))
         last = {}
         for t in rollout.pop_transitions():
             last[t.episode_id] = t

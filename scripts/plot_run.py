@@ -2,7 +2,7 @@
 `--animate` also writes a GIF of each greedy rollout (animation*.gif).
 
 Given a saved policy file instead (`plot_run.py RUN/policy/best.npz --animate`), it first
-plays the policy's greedy episodes in one process (`_pure_loop.replay`, the cores of
+plays the policy's greedy episodes in one process (`mt_run.pure_loop.replay`, the cores of
 `run_graph.py TASK --policy FILE`) into a folder beside the file, FILE-replay/, and draws
 that. The task comes from the file; the robot and task settings from the run's params.yaml
 when the file sits in RUN/policy/, else the task file's defaults with `--set`.
@@ -17,8 +17,7 @@ _env.ensure()
 
 import yaml  # noqa: E402
 
-from mt_run import animation as _animate  # noqa: E402
-from mt_run import run_folder as _report  # noqa: E402
+from mt_run import animation, run_folder  # noqa: E402
 
 
 def replay_parameters(policy: pathlib.Path, out: pathlib.Path, sets: list[str]) -> dict:
@@ -53,10 +52,10 @@ if __name__ == '__main__':
                         help='with a policy file: a task or robot parameter, as run_graph.py')
     args = parser.parse_args()
     if args.run_dir.is_file():
-        from mt_run import pure_loop as _pure_loop
+        from mt_run import pure_loop
         policy = args.run_dir.resolve()
         out = policy.with_name(policy.stem + '-replay')
-        _pure_loop.replay(replay_parameters(policy, out, args.set), out)
+        pure_loop.replay(replay_parameters(policy, out, args.set), out)
         print(out)
         args.run_dir = out
     elif args.set:
@@ -65,8 +64,8 @@ if __name__ == '__main__':
     if not args.run_dir.is_dir():
         sys.exit(f'plot_run.py: {args.run_dir} is neither a folder nor a file; give a run '
                  'folder made by run_graph.py or a saved policy (.npz)')
-    for path in _report.write_plots(args.run_dir):
+    for path in run_folder.write_plots(args.run_dir):
         print(path)
     if args.animate:
-        for path in _animate.write_animations(args.run_dir):
+        for path in animation.write_animations(args.run_dir):
             print(path)

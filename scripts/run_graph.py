@@ -32,7 +32,7 @@ _env.ensure()
 import yaml  # noqa: E402  (importable once the environment is set up)
 
 from mt_run import animation, launcher, parameters, run_folder  # noqa: E402
-from mt_run import bag as _bag  # noqa: E402
+from mt_run.bag import bag_dir  # noqa: E402
 from mt_run.launcher import COMPOSED, RECORDER, Graph  # noqa: E402
 
 ROOT = _env.ROOT
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     names = pair + ([] if args.policy else ['mt_learner'])
     bag = None
     if args.record:  # first, so that it misses nothing
-        bag = _bag.bag_dir(run_dir)
+        bag = bag_dir(run_dir)
         names.insert(0, RECORDER)
     inspect = f' --namespace {namespace[1:]}' if namespace else ''
     print(f'run folder: {run_dir}\nstarting nodes: {", ".join(names)} in '

@@ -3,15 +3,16 @@ template named in every frame (`python scripts/plot_run.py DIR --animate`).
 
 Reads only the run folder (greedy_rollout*.csv, evaluation.json for the template names,
 summary.json for the robot's link lengths). Angles as everywhere here: 0 = upright, positive
-tilts towards +x, q2 relative to link 1. The animation runs in real time at 10 frames/s and stops 3 s into a long
-final template (the balancer), as the plots' time axes do.
+tilts towards +x, q2 relative to link 1.
+The animation runs in real time at 10 frames/s and stops 3 s into a long final template (the
+balancer), as the plots' time axes do.
 """
 from __future__ import annotations
 
 import math
 import pathlib
 
-from mt_run import run_folder as _report
+from mt_run import run_folder
 from mt_sim.robots import robot_from_parameters
 
 FRAME_S = 0.1  #: [s] between frames (real time)
@@ -20,7 +21,7 @@ FRAME_S = 0.1  #: [s] between frames (real time)
 def link_lengths(run_dir: pathlib.Path, joints: int) -> tuple:
     """[m] the run's link lengths, as its simulator built the robot (1 m each for a folder
     whose summary does not say)."""
-    parameters = _report._summary(run_dir).get('parameters', {})
+    parameters = run_folder.read_summary(run_dir).get('parameters', {})
     try:
         lengths = robot_from_parameters(parameters['robot'], parameters).link_length
     except (KeyError, ValueError):
@@ -46,12 +47,12 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     run_dir = pathlib.Path(run_dir)
-    names = _report._template_names(run_dir)
+    names = run_folder.template_names(run_dir)
     written = []
-    for condition, data in _report.read_rollouts(run_dir).items():
+    for condition, data in run_folder.read_rollouts(run_dir).items():
         t, template = data['t'], data['template']
-        spans = _report._template_spans(t, template)
-        end = _report._interesting_end(spans)
+        spans = run_folder.template_spans(t, template)
+        end = run_folder.interesting_end(spans)
         dt = t[1] - t[0] if len(t) > 1 else FRAME_S
         step = max(1, round(FRAME_S / dt))
         frames = [i for i in range(0, len(t), step) if t[i] <= end]

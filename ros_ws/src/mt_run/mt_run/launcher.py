@@ -20,7 +20,7 @@ import time
 import yaml
 
 from mt_ros.diagnostics import read_exit_lines
-from mt_run import bag as _bag
+from mt_run.bag import MATCHED_MARK, READY_MARK
 from mt_run import run_folder
 from mt_run.parameters import LAUNCHER, NODE_NAMES
 
@@ -364,7 +364,7 @@ def start_nodes(graph: Graph, names: list[str], bag: pathlib.Path | None) -> Non
         if name == RECORDER:
             graph.start(name, [sys.executable, '-m', 'mt_run.recorder',
                                str(bag), '--expect', *before_last])
-            graph.wait_for_line(name, _bag.READY_MARK, RECORDER_READY_TIMEOUT)
+            graph.wait_for_line(name, READY_MARK, RECORDER_READY_TIMEOUT)
             continue
         if bag is not None and name == names[-1]:
             wait_for_recorder(graph, before_last)
@@ -377,7 +377,7 @@ def wait_for_recorder(graph: Graph, nodes: list[str]) -> None:
     learner; a replay, without learner, steps once the executor sees the simulator), and a
     volatile message sent before the recorder is matched is not in the bag."""
     for name in nodes:
-        if not graph.wait_for_line(RECORDER, _bag.MATCHED_MARK + name,
+        if not graph.wait_for_line(RECORDER, MATCHED_MARK + name,
                                    RECORDER_MATCH_TIMEOUT) and not graph.failed():
             print(f'warning: the recorder did not see {name}\'s publishers within '
                   f'{RECORDER_MATCH_TIMEOUT:g} s; its first messages may be missing',

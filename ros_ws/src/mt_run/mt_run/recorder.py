@@ -4,7 +4,7 @@
 
 It subscribes to each topic of `mt_ros.topics.TOPIC_TYPES` with raw=True, with its
 publishers' reliability and durability (transient local gets the latched /mt/templates and
-/mt/policy) and a deep queue, and hands the CDR bytes as they arrive to `_bag.Bag` (nothing is
+/mt/policy) and a deep queue, and hands the CDR bytes as they arrive to `mt_run.bag.Bag` (nothing is
 deserialised). It is a node like the others: `mt_recorder` in `ros2 node list`, with its
 message counts on /diagnostics. run_graph.py starts it first and waits for its line
 "recording N topics into BAG_DIR"; then, after starting each node of ``--expect``, for its
@@ -36,7 +36,7 @@ from rclpy.utilities import remove_ros_args
 from mt_ros import topics
 from mt_ros.diagnostics import Diagnostics
 from mt_ros.spin import make_ros_executor
-from mt_run import bag as _bag
+from mt_run.bag import MATCHED_MARK, READY_MARK, Bag, BagError, make_typestore, offered_qos
 
 NODE_NAME = 'mt_recorder'
 #: the definitions of mt_msgs that the bag embeds (the ones colcon built the nodes' types from)
@@ -76,7 +76,7 @@ def namespace_of(argv: list[str]) -> str:
 def bag_topics(namespace: str = '/') -> dict:
     """{resolved topic: (message type, offered QoS as the bag records it)} of every topic of
     the graph in ``namespace``."""
-    return {resolved(topic, namespace): (msgtype, _bag.offered_qos(topics.TOPIC_QOS[topic]))
+    return {resolved(topic, namespace): (msgtype, offered_qos(topics.TOPIC_QOS[topic]))
             for topic, msgtype in topics.TOPIC_TYPES.items()}
 
 
@@ -84,7 +84,7 @@ class RecorderNode(Node):
     """Writes every message of `topics.TOPIC_TYPES` into ``bag`` as it arrives. ``error`` is
     the first write failure (then nothing more is written)."""
 
-    def __init__(self, bag: _bag.Bag, **kwargs):
+    def __init__(self, bag: Bag, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.bag = bag
         self.error: str | None = None
@@ -116,7 +116,7 @@ class RecorderNode(Node):
             # the Jazzy wheels fails on callbacks that ask for the message info
             try:
                 self.bag.write(name, time.time_ns(), data)
-            except _bag.BagError as error:
+            except BagError as error:
                 self.error = str(error)
                 return
             self.diagnostics.counts[topic] += 1
@@ -141,7 +141,7 @@ def main() -> int:
                                                  'rosbag2 bag (MCAP); stop with Ctrl-C.')
     parser.add_argument('bag', type=pathlib.Path, help='bag folder to create')
     parser.add_argument('--expect', nargs='*', default=[], metavar='NODE',
-                        help=f'print "{_bag.MATCHED_MARK}NODE" once the publishers of NODE are '
+                        help=f'print "{MATCHED_MARK}NODE" once the publishers of NODE are '
                              'matched')
     args = parser.parse_args(remove_ros_args(sys.argv)[1:])
 
@@ -154,21 +154,21 @@ def main() -> int:
     node = executor = None
     try:
         try:
-            typestore = _bag.make_typestore(MSG_DIR)
-            bag = _bag.Bag(args.bag.resolve(), typestore, bag_topics(namespace_of(sys.argv)))
-        except _bag.BagError as error:
+            typestore = make_typestore(MSG_DIR)
+            bag = Bag(args.bag.resolve(), typestore, bag_topics(namespace_of(sys.argv)))
+        except BagError as error:
             print(f'[{NODE_NAME}] error: {error}', file=sys.stderr, flush=True)
             return 1
         node = RecorderNode(bag)
         executor = make_ros_executor()
         executor.add_node(node)
-        print(f'[{NODE_NAME}] {_bag.READY_MARK}{len(topics.TOPIC_TYPES)} topics into {bag.path}',
+        print(f'[{NODE_NAME}] {READY_MARK}{len(topics.TOPIC_TYPES)} topics into {bag.path}',
               file=sys.stderr, flush=True)
         expected = set(args.expect)
 
         def report_matches() -> None:
             for name in sorted(node.matched_nodes() & expected):
-                print(f'[{NODE_NAME}] {_bag.MATCHED_MARK}{name}', file=sys.stderr, flush=True)
+                print(f'[{NODE_NAME}] {MATCHED_MARK}{name}', file=sys.stderr, flush=True)
                 expected.discard(name)
             if not expected:
                 timer.cancel()
@@ -184,7 +184,7 @@ def main() -> int:
             return 1
         try:
             bag.close()
-        except _bag.BagError as error:
+        except BagError as error:
             print(f'[{NODE_NAME}] error: {error}', file=sys.stderr, flush=True)
             return 1
         print(f'[{NODE_NAME}] closed {bag.path}: {bag.messages} messages, '

@@ -199,8 +199,8 @@ def _footer(fig, command: str, seeds) -> None:
 def _torques(ax, r: dict, channels=('u1',), condition='', names=None, until=None):
     data = r['rollouts'][condition]
     t = np.asarray(data['t'])
-    spans = run_folder._template_spans(list(t), data['template'])
-    end = until or run_folder._interesting_end(spans)
+    spans = run_folder.template_spans(list(t), data['template'])
+    end = until or run_folder.interesting_end(spans)
     for k in channels:
         ax.plot(t, data[k], label=k)
     if names is not None:
@@ -221,7 +221,7 @@ def _posture_strip(ax, r: dict, condition='') -> None:
     template), side by side."""
     data = r['rollouts'][condition]
     t = np.asarray(data['t'])
-    spans = run_folder._template_spans(list(t), data['template'])
+    spans = run_folder.template_spans(list(t), data['template'])
     times = [a for a, _, _ in spans] + [min(spans[-1][0] + 1.0, t[-1])]
     joints = sorted(k for k in data if k[0] == 'q' and k[1:].isdigit())
     lengths = link_lengths(r['folder'], len(joints))

@@ -16,8 +16,8 @@ from mt_learner.curve import read_curve  # noqa: F401 -- the reports' reader, re
 from mt_learner.policy_folder import PolicyFolder
 from mt_learner.starts import Starts
 
-from mt_run import optima as _optima
-from mt_run.optima import fraction_of_optimum, known_optimum
+from mt_run.optima import fraction_of_optimum, held_out_optima, known_optimum, optimum_from
+from mt_run.project import ROOT
 
 LAST = 10  #: summaries report the worst greedy return of the last LAST policies
 #: [rad] balance2: a greedy episode whose hip stays within this uses the ankle strategy,
@@ -158,10 +158,10 @@ def held_out_with_optima(held: dict, task: str, parameters: dict) -> dict:
     (``optimal_return``, ``fraction_of_optimum``) where one is known, and their mean
     (``mean_fraction_of_optimum``, over ``optima_known`` conditions)."""
     fractions = []
-    optima = _optima.held_out_optima(task, parameters)  # read once, not per condition
+    optima = held_out_optima(task, parameters)  # read once, not per condition
     for entry in held['conditions'].values():
         start = entry.get('start', {})
-        optimum = _optima.optimum_from(optima, list(start.get('q', [])) + list(start.get('dq', [])))
+        optimum = optimum_from(optima, list(start.get('q', [])) + list(start.get('dq', [])))
         entry['optimal_return'] = optimum
         entry['fraction_of_optimum'] = None if optimum is None else \
             fraction_of_optimum(entry['return'], optimum)
@@ -171,7 +171,7 @@ def held_out_with_optima(held: dict, task: str, parameters: dict) -> dict:
             'mean_fraction_of_optimum': sum(fractions) / len(fractions) if fractions else None}
 
 
-def _template_spans(t: list[float], template: list[float]):
+def template_spans(t: list[float], template: list[float]):
     """(start, end, template id) of each run of equal template ids."""
     spans, start = [], 0
     for i in range(1, len(t) + 1):
@@ -196,7 +196,7 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
         ax.plot(episodes, [float(r['greedy_return']) for r in curve], 'o-', label='greedy')
         ax.plot(episodes, [float(r['mean_return']) for r in curve], '.--', alpha=0.7,
                 label='exploration mean')
-        summary = _summary(run_dir)
+        summary = read_summary(run_dir)
         starts = summary.get('independent_starts')
         if starts:  # each start's first iteration, and which start the run went on with
             n, count = int(starts['start_batches']), len(starts['scores'])
@@ -237,7 +237,7 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
     rollouts = read_rollouts(run_dir)
     if not rollouts:
         return written
-    names = _template_names(run_dir)
+    names = template_names(run_dir)
     optimal = _optimal_trajectory(run_dir) if len(rollouts) == 1 else None
     if optimal is not None:
         optimal = _same_direction(optimal, next(iter(rollouts.values())))
@@ -254,8 +254,8 @@ def write_plots(run_dir: pathlib.Path) -> list[pathlib.Path]:
                     if k in optimal:
                         ax.plot(optimal['t'], optimal[k], ls=':', lw=1.2,
                                 color=lines[k].get_color(), label=f'{k} optimum')
-            spans = _template_spans(t, data['template'])
-            shown_end = _interesting_end(spans)
+            spans = template_spans(t, data['template'])
+            shown_end = interesting_end(spans)
             colours = plt.get_cmap('tab10')
             for i, (start, end, p) in enumerate(spans):
                 ax.axvspan(start, end, color=colours(p % 10), alpha=0.12)
@@ -348,7 +348,7 @@ def _held_out_plot(run_dir: pathlib.Path, held: dict, plt) -> pathlib.Path:
     return path
 
 
-def _interesting_end(spans) -> float:
+def interesting_end(spans) -> float:
     """Where the plot's time axis ends: a long final template (the 20 s balancer) is cut
     3 s after it starts so that the decisions stay readable; the CSV has every tick."""
     total = spans[-1][1]
@@ -359,8 +359,8 @@ def _interesting_end(spans) -> float:
 
 def _optimal_trajectory(run_dir: pathlib.Path) -> dict | None:
     """{column: values} of the stored optimum of the run's problem (results/optimal)."""
-    folder = _summary(run_dir).get('optimum')
-    path = _optima.ROOT / folder / 'optimal_torques.csv' if folder else None
+    folder = read_summary(run_dir).get('optimum')
+    path = ROOT / folder / 'optimal_torques.csv' if folder else None
     if path is None or not path.exists():
         return None
     with open(path, newline='') as f:
@@ -383,12 +383,12 @@ def _same_direction(optimal: dict, rollout: dict) -> dict:
     return out
 
 
-def _summary(run_dir: pathlib.Path) -> dict:
+def read_summary(run_dir: pathlib.Path) -> dict:
     path = pathlib.Path(run_dir) / 'summary.json'
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def _template_names(run_dir: pathlib.Path) -> list[str]:
+def template_names(run_dir: pathlib.Path) -> list[str]:
     """From evaluation.json, or robot_result.json of a run_robot.py folder."""
     found = read_evaluation(run_dir)
     robot = pathlib.Path(run_dir) / 'robot_result.json'
