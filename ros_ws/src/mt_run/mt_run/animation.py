@@ -3,17 +3,16 @@ template named in every frame (`python scripts/plot_run.py DIR --animate`).
 
 Reads only the run folder (greedy_rollout*.csv, evaluation.json for the template names,
 summary.json for the robot's link lengths). Angles as everywhere here: 0 = upright, positive
-tilts towards +x, q2 relative to link 1.
+tilts towards +x, q2 relative to link 1 (`mt_sim.robots.joint_positions` places the links).
 The animation runs in real time at 10 frames/s and stops 3 s into a long final template (the
 balancer), as the plots' time axes do.
 """
 from __future__ import annotations
 
-import math
 import pathlib
 
 from mt_run import run_folder
-from mt_sim.robots import robot_from_parameters
+from mt_sim.robots import joint_positions, robot_from_parameters
 
 FRAME_S = 0.1  #: [s] between frames (real time)
 
@@ -27,17 +26,6 @@ def link_lengths(run_dir: pathlib.Path, joints: int) -> tuple:
     except (KeyError, ValueError):
         lengths = ()
     return lengths if len(lengths) == joints else (1.0,) * joints
-
-
-def link_points(q, lengths) -> tuple[list[float], list[float]]:
-    """(xs, ys) [m] of the base, each joint and the tip for joint angles ``q`` (0 = upright,
-    positive towards +x, each angle relative to the link below)."""
-    xs, ys, angle = [0.0], [0.0], 0.0
-    for qi, length in zip(q, lengths):
-        angle += qi
-        xs.append(xs[-1] + length * math.sin(angle))
-        ys.append(ys[-1] + length * math.cos(angle))
-    return xs, ys
 
 
 def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
@@ -73,7 +61,7 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
 
         def draw(i):
             q = [data['q1'][i]] + ([data['q2'][i]] if two_links else [])
-            links.set_data(*link_points(q, lengths))
+            links.set_data(*joint_positions(q, lengths))
             p = int(template[i])
             label.set_text(f't = {t[i]:4.1f} s   {names[p] if p < len(names) else f"m{p}"}')
             return links, label

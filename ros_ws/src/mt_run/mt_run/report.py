@@ -18,7 +18,8 @@ import subprocess
 import numpy as np
 
 from mt_run import benchmarks, generalise, parameters, run_folder
-from mt_run.animation import link_lengths, link_points
+from mt_run.animation import link_lengths
+from mt_sim.robots import joint_positions
 
 C2S = (0.005, 0.025, 0.075)
 PEER_SEQUENCE = 'm0,m3,m4,m5'
@@ -229,7 +230,7 @@ def _posture_strip(ax, r: dict, condition='') -> None:
     drawn = []
     for i, when in enumerate(times):
         k = min(int(np.searchsorted(t, when)), t.size - 1)
-        xs, ys = link_points([data[j][k] for j in joints], lengths)
+        xs, ys = joint_positions([data[j][k] for j in joints], lengths)
         ax.plot(np.asarray(xs) + i * gap, ys, 'o-', lw=2.5, markersize=3, color='tab:blue')
         drawn.append((i * gap, t[k], min(ys)))
     low = min(y for _, _, y in drawn) - 0.15

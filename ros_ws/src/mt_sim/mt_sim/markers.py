@@ -6,22 +6,18 @@ joint angle relative to the link before (q2 is relative to link 1).
 """
 from __future__ import annotations
 
-import math
-
 from geometry_msgs.msg import Point
 from visualization_msgs.msg import Marker, MarkerArray
+
+from mt_sim.robots import joint_positions
 
 __all__ = ['link_points', 'link_markers']
 
 
 def link_points(q, link_length) -> list[Point]:
-    """The base, every joint after it and the tip [m] for joint angles ``q`` [rad]."""
-    points, angle, x, z = [Point()], 0.0, 0.0, 0.0
-    for qj, length in zip(q, link_length):
-        angle += float(qj)  # q2 is relative to link 1
-        x, z = x + length * math.sin(angle), z + length * math.cos(angle)
-        points.append(Point(x=x, y=0.0, z=z))
-    return points
+    """The base, every joint after it and the tip [m] for joint angles ``q`` [rad]
+    (`mt_sim.robots.joint_positions`; the robot's y up is the frame's z)."""
+    return [Point(x=x, y=0.0, z=z) for x, z in zip(*joint_positions(q, link_length))]
 
 
 def link_markers(q, link_length, stamp) -> MarkerArray:

@@ -276,3 +276,15 @@ def robot_from_parameters(name: str, values: Mapping) -> RobotModel:
         joint_lower=given.get('joint_lower', default.joint_lower),
         joint_upper=given.get('joint_upper', default.joint_upper),
         push_offset=com[default.push_link])
+
+
+def joint_positions(q, link_length) -> tuple[list[float], list[float]]:
+    """(xs, ys) [m] of the pivot, every joint after it and the tip for the joint angles ``q``
+    [rad] of one robot (the module's geometry: 0 = upright, positive towards +x, y up, each
+    angle relative to the link before). What the markers and the animations draw."""
+    xs, ys, angle = [0.0], [0.0], 0.0
+    for qj, length in zip(q, link_length):
+        angle += float(qj)
+        xs.append(xs[-1] + length * math.sin(angle))
+        ys.append(ys[-1] + length * math.cos(angle))
+    return xs, ys
