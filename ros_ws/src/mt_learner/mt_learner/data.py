@@ -5,7 +5,7 @@ H^p = {<s_i, theta_i, r_i, d_i, s'_i>}, with s_i in the template's own state spa
 executor produces these rows (one per executed template); the learner node collects them and
 passes them to :func:`mt_learner.learning.learn`.
 
-Conventions (shared with the executor, see ``DESIGN.md``):
+Conventions (the executor's rows follow them; docs/architecture.md, "Data flow"):
 
 * ``states`` are whatever the task defines as template p's state (for the paper's
   swing-up: joint angles [rad] and velocities [rad/s], plus the last torque u_t [N m] for the

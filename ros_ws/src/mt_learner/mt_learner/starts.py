@@ -1,24 +1,22 @@
 """Independent starts of a run, and the choice among them (not in the paper).
 
 Which variant of its plan a swingup2 run settles on is decided in its first updates, by the
-luck of its first batches, and kept to the end;
-a run's early greedy returns predict its final one well. So with ``independent_starts`` S > 1
-a run begins S times: batches 0 .. N-1 (N = ``start_batches``) learn from the initial
-distributions, batches N .. 2N-1 again from nothing, and so on, each start from its own
-batches only. After batch S N - 1 the start whose greedy episodes scored best is kept: the
-policy that scored it is published, and the run goes on learning from that start's batches
-and every later one, as if the other starts had not been. Their data stay in the run's log.
-S = 1 (the default) is the plain run.
+luck of its first batches, and kept to the end; a run's early greedy returns predict its
+final one well. So with ``independent_starts`` S > 1 a run begins S times: batches 0 .. N-1
+(N = ``start_batches``) learn from the initial distributions, batches N .. 2N-1 again from
+nothing, and so on, each start from its own batches only. After batch S N - 1 the start
+whose greedy episodes scored best is kept: the policy that scored it is published, and the
+run goes on learning from that start's batches and every later one, as if the other starts
+had not been. Their data stay in the run's log. S = 1 (the default) is the plain run.
 
 A start is judged by the best of its own greedy evaluations, not by its last policy: the
 greedy episode is the exact return of the policy it ran (it starts from the task's fixed
 conditions, in a deterministic simulator), while a start's last update is never evaluated
-and may be its worst. Every published policy keeps its
-version (the batch after which it was learned, plus one); a start's first batch runs with
-the initial distributions (`Policy.initial`), the others with policies it learned, its
-candidates. Each start's best evaluated policy is kept in ``policy/start_K.npz`` and the
-choice in ``policy/starts.json`` (`mt_learner.policy_folder`), so a resumed learner makes
-the same choice. No rclpy here.
+and may be its worst. Every published policy keeps its version (the batch after which it was
+learned, plus one); a start's first batch runs with the initial distributions
+(`Policy.initial`), the others with policies it learned, its candidates. Each start's best
+evaluated policy is kept in ``policy/start_K.npz`` and the choice in ``policy/starts.json``
+(`mt_learner.policy_folder`), so a resumed learner makes the same choice. No rclpy here.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The task abstraction: robot, template set, ordering rules, start conditions, reward.
 
-A `Task` ties together (DESIGN.md, "Tasks"):
+A `Task` ties together (docs/tasks.md):
 
 - the robot it drives (a name the simulator understands, e.g. ``'pendulum2'``) and its
   torque limits;
