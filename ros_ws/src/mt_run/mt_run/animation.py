@@ -3,16 +3,16 @@ template named in every frame (`python scripts/plot_run.py DIR --animate`).
 
 Reads only the run folder (greedy_rollout*.csv, evaluation.json for the template names,
 summary.json for the robot's link lengths). Angles as everywhere here: 0 = upright, positive
-tilts towards +x, q2 relative to link 1. The animation runs in real time at 10 frames/s and stops 3 s into a long
-final template (the balancer), as the plots' time axes do.
+tilts towards +x, q2 relative to link 1 (`mt_sim.robots.joint_positions` places the links).
+The animation runs in real time at 10 frames/s and stops 3 s into a long final template (the
+balancer), as the plots' time axes do.
 """
 from __future__ import annotations
 
-import math
 import pathlib
 
-from mt_run import run_folder as _report
-from mt_sim.robots import robot_from_parameters
+from mt_run import run_folder
+from mt_sim.robots import joint_positions, robot_from_parameters
 
 FRAME_S = 0.1  #: [s] between frames (real time)
 
@@ -20,23 +20,12 @@ FRAME_S = 0.1  #: [s] between frames (real time)
 def link_lengths(run_dir: pathlib.Path, joints: int) -> tuple:
     """[m] the run's link lengths, as its simulator built the robot (1 m each for a folder
     whose summary does not say)."""
-    parameters = _report._summary(run_dir).get('parameters', {})
+    parameters = run_folder.read_summary(run_dir).get('parameters', {})
     try:
         lengths = robot_from_parameters(parameters['robot'], parameters).link_length
     except (KeyError, ValueError):
         lengths = ()
     return lengths if len(lengths) == joints else (1.0,) * joints
-
-
-def link_points(q, lengths) -> tuple[list[float], list[float]]:
-    """(xs, ys) [m] of the base, each joint and the tip for joint angles ``q`` (0 = upright,
-    positive towards +x, each angle relative to the link below)."""
-    xs, ys, angle = [0.0], [0.0], 0.0
-    for qi, length in zip(q, lengths):
-        angle += qi
-        xs.append(xs[-1] + length * math.sin(angle))
-        ys.append(ys[-1] + length * math.cos(angle))
-    return xs, ys
 
 
 def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
@@ -46,12 +35,12 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     run_dir = pathlib.Path(run_dir)
-    names = _report._template_names(run_dir)
+    names = run_folder.template_names(run_dir)
     written = []
-    for condition, data in _report.read_rollouts(run_dir).items():
+    for condition, data in run_folder.read_rollouts(run_dir).items():
         t, template = data['t'], data['template']
-        spans = _report._template_spans(t, template)
-        end = _report._interesting_end(spans)
+        spans = run_folder.template_spans(t, template)
+        end = run_folder.interesting_end(spans)
         dt = t[1] - t[0] if len(t) > 1 else FRAME_S
         step = max(1, round(FRAME_S / dt))
         frames = [i for i in range(0, len(t), step) if t[i] <= end]
@@ -72,7 +61,7 @@ def write_animations(run_dir: pathlib.Path) -> list[pathlib.Path]:
 
         def draw(i):
             q = [data['q1'][i]] + ([data['q2'][i]] if two_links else [])
-            links.set_data(*link_points(q, lengths))
+            links.set_data(*joint_positions(q, lengths))
             p = int(template[i])
             label.set_text(f't = {t[i]:4.1f} s   {names[p] if p < len(names) else f"m{p}"}')
             return links, label

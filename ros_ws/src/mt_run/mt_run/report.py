@@ -18,7 +18,8 @@ import subprocess
 import numpy as np
 
 from mt_run import benchmarks, generalise, parameters, run_folder
-from mt_run.animation import link_lengths, link_points
+from mt_run.animation import link_lengths
+from mt_sim.robots import joint_positions
 
 C2S = (0.005, 0.025, 0.075)
 PEER_SEQUENCE = 'm0,m3,m4,m5'
@@ -113,7 +114,7 @@ def plan(scale: Scale) -> dict[str, list[Run]]:
 
 #: tasks whose report runs are one start of this many iterations at every scale: the
 #: paper's learning curves and sweeps are single runs (swingup1's task file begins each run
-#: three times, for the default run's last percent; README, "Independent starts")
+#: three times, for the default run's last percent: docs/learner.md, "Independent starts")
 ONE_START = {'swingup1': 30}
 
 
@@ -199,8 +200,8 @@ def _footer(fig, command: str, seeds) -> None:
 def _torques(ax, r: dict, channels=('u1',), condition='', names=None, until=None):
     data = r['rollouts'][condition]
     t = np.asarray(data['t'])
-    spans = run_folder._template_spans(list(t), data['template'])
-    end = until or run_folder._interesting_end(spans)
+    spans = run_folder.template_spans(list(t), data['template'])
+    end = until or run_folder.interesting_end(spans)
     for k in channels:
         ax.plot(t, data[k], label=k)
     if names is not None:
@@ -221,7 +222,7 @@ def _posture_strip(ax, r: dict, condition='') -> None:
     template), side by side."""
     data = r['rollouts'][condition]
     t = np.asarray(data['t'])
-    spans = run_folder._template_spans(list(t), data['template'])
+    spans = run_folder.template_spans(list(t), data['template'])
     times = [a for a, _, _ in spans] + [min(spans[-1][0] + 1.0, t[-1])]
     joints = sorted(k for k in data if k[0] == 'q' and k[1:].isdigit())
     lengths = link_lengths(r['folder'], len(joints))
@@ -229,7 +230,7 @@ def _posture_strip(ax, r: dict, condition='') -> None:
     drawn = []
     for i, when in enumerate(times):
         k = min(int(np.searchsorted(t, when)), t.size - 1)
-        xs, ys = link_points([data[j][k] for j in joints], lengths)
+        xs, ys = joint_positions([data[j][k] for j in joints], lengths)
         ax.plot(np.asarray(xs) + i * gap, ys, 'o-', lw=2.5, markersize=3, color='tab:blue')
         drawn.append((i * gap, t[k], min(ys)))
     low = min(y for _, _, y in drawn) - 0.15
@@ -531,7 +532,8 @@ class Report:
             '## One policy for many situations (beyond the paper)', '',
             'The `*_random` tasks draw a new push or start state for every exploration episode; '
             'each final policy is then evaluated on held-out conditions that no method learned '
-            'from (`scripts/bench_generalise.py`, README "One policy for many situations"). '
+            'from (`scripts/bench_generalise.py`; docs/comparisons.md, "One policy for many '
+            'situations"). '
             'CMA-ES searches one plan of a fixed sequence on the same draws with the same '
             'episodes; the oracle tunes CMA-ES on each held-out condition alone, with a whole '
             'run\'s budget each.', '', summary['markdown'], '', 'Targets (MT-Tree):', '',
@@ -566,5 +568,5 @@ def header(root: pathlib.Path, scale: Scale, command: str, seconds: float,
             f'{commit}, on {platform.machine()} Linux with {os.cpu_count()} cores, Python '
             f'{platform.python_version()}: the figures\' runs took {run_seconds / 60:.0f} '
             f'minutes in all, this call {seconds / 60:.0f} (finished runs are reused). Runs: '
-            f'`runs/` next to this file (not committed); the README ("Reproducing the paper") '
-            f'says how the runs relate to the graph.')
+            f'`runs/` next to this file (not committed); docs/comparisons.md ("Reproducing the '
+            f'paper: one report") says how the runs relate to the graph.')
