@@ -61,6 +61,16 @@ def spin_until(executor, predicate, timeout=TIMEOUT, period=0.01):
     return bool(predicate())
 
 
+def assert_imports_without_rclpy(*modules: str) -> None:
+    """Import ``modules`` in a fresh interpreter: a pure core must not pull in rclpy."""
+    code = ('import sys\n' + ''.join(f'import {m}\n' for m in modules)
+            + 'assert "rclpy" not in sys.modules, "rclpy imported"\n')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+
+
 def task_sim_node(context, task, **params):
     """The simulator node a graph of ``task`` runs: its robot, batch size and torque limits
     (``params``: further node parameters)."""

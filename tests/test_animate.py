@@ -2,7 +2,7 @@
 import json
 import math
 
-from mt_run import animation as _animate
+from mt_run import animation
 
 
 def test_one_gif_per_push_with_a_frame_every_tenth_of_a_second(tmp_path):
@@ -14,7 +14,7 @@ def test_one_gif_per_push_with_a_frame_every_tenth_of_a_second(tmp_path):
             t = 0.01 * k
             rows.append(f'{t:.2f},{1 if t < 0.5 else 0},{0.1 * math.sin(t)},{0.5 * t},0,0,0,0')
         (tmp_path / f'greedy_rollout_{push}.csv').write_text('\n'.join(rows) + '\n')
-    paths = _animate.write_animations(tmp_path)
+    paths = animation.write_animations(tmp_path)
     assert sorted(p.name for p in paths) == ['animation_F10.gif', 'animation_F20.gif']
     with Image.open(paths[0]) as gif:
         assert gif.n_frames == 20, 'the whole 2 s (no long final template), 10 frames a second'

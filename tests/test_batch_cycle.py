@@ -1,11 +1,9 @@
 """The executor's batch cycle (mt_executor.batch_cycle) driven by a simulator in the test:
 startup, reset, lockstep, the evaluation and the stop, and the policies it takes."""
-import os
-import subprocess
-import sys
 from collections import Counter
 from types import SimpleNamespace
 
+from conftest import assert_imports_without_rclpy
 from mt_executor.batch_cycle import BatchCycle, Ports
 from mt_executor.rollout import InitialPolicy
 from mt_executor.schedule import BatchSchedule
@@ -112,10 +110,4 @@ def test_policies_newer_and_valid_are_taken_the_others_refused_with_the_reason()
 
 
 def test_the_executor_s_cores_import_without_rclpy():
-    code = ('import sys\n'
-            'import mt_executor.batch_cycle, mt_executor.robot_loop, mt_executor.messages\n'
-            'assert "rclpy" not in sys.modules, "rclpy imported"\n')
-    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
-                            timeout=60)
-    assert result.returncode == 0, result.stderr
+    assert_imports_without_rclpy('mt_executor.batch_cycle', 'mt_executor.robot_loop', 'mt_executor.messages')

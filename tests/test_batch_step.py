@@ -1,12 +1,12 @@
 """One learner step a batch (mt_learner.batch_step): the policy first, its files after."""
 import csv
 import json
-import os
-import subprocess
 import sys
 
 import numpy as np
 import pytest
+
+from conftest import assert_imports_without_rclpy
 
 from mt_learner.batch_step import BatchLearner
 from mt_learner.config import LearnerConfig
@@ -92,10 +92,4 @@ def test_the_end_of_an_independent_start_is_told(tmp_path):
 
 
 def test_the_learner_s_cores_import_without_rclpy():
-    code = ('import sys\n'
-            'import mt_learner.batch_step, mt_learner.message_checks\n'
-            'assert "rclpy" not in sys.modules, "rclpy imported"\n')
-    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
-                            timeout=60)
-    assert result.returncode == 0, result.stderr
+    assert_imports_without_rclpy('mt_learner.batch_step', 'mt_learner.message_checks')

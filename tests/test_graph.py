@@ -91,12 +91,12 @@ def pure_loop_files(out, pure):
     """The run folder ``out`` repeated by mt_run/pure_loop.py (the same cores, no ROS) from
     its own params.yaml into ``pure``; returns {file: (graph text, pure text)} of the data."""
     import yaml
-    from mt_run import pure_loop as _pure_loop
+    from mt_run import pure_loop
     params = {}
     for name, section in yaml.safe_load((out / 'params.yaml').read_text()).items():
         if name != 'run_graph':  # the launcher's own choices
             params.update(section['ros__parameters'])
-    _pure_loop.run(params, pure)
+    pure_loop.run(params, pure)
     names = ('data/transitions.jsonl', 'data/episodes.jsonl', 'greedy_rollout.csv')
     return {n: ((out / n).read_text(), (pure / n).read_text()) for n in names}
 
@@ -146,13 +146,13 @@ def test_pure_loop_gives_the_graphs_data_curve_and_rollout(short_run, tmp_path):
     """mt_run/pure_loop.py (used by the comparison benchmarks) runs the same cores without
     ROS: with the graph's own params.yaml it reproduces its run exactly."""
     import yaml
-    from mt_run import pure_loop as _pure_loop
+    from mt_run import pure_loop
     out, _ = short_run
     params = {}
     for section in yaml.safe_load((out / 'params.yaml').read_text()).values():
         params.update(section['ros__parameters'])
     pure = tmp_path / 'pure'
-    result = _pure_loop.run(params, pure)
+    result = pure_loop.run(params, pure)
     assert [r['iteration'] for r in result['curve']] == [1, 2]
     for name in ('data/transitions.jsonl', 'data/episodes.jsonl', 'greedy_rollout.csv'):
         assert (out / name).read_text() == (pure / name).read_text(), name

@@ -78,7 +78,7 @@ def test_fallbacks_low_activation_and_no_neighbour():
 def test_a_higher_min_activation_keeps_far_active_rows_from_setting_a_value():
     """Four close rows, all bad (u near 0), and two far good rows with a little weight: the
     u-weighted estimate follows the far rows until min_activation sends it to the kernel
-    weights alone (swingup1's V^m5 right after m0, README "A learner that keeps its policy")."""
+    weights alone (as swingup1's V^m5 right after m0)."""
     Z = np.array([[0.0], [0.05], [0.1], [0.15], [2.0], [2.1]])
     q = np.array([-28.0, -28.5, -27.5, -28.0, -0.2, -0.4])
     u = np.array([0.002] * 4 + [1.0, 1.0])

@@ -186,7 +186,7 @@ def test_the_reported_return_is_the_forward_simulated_project_reward():
     assert result.swingup_time is not None and result.swingup_time < 3.0
     assert np.all(np.abs(wrap_angle(states[-1, :n])) < 1e-6)
     # Every template policy is a torque sequence: the optimum must beat the best template
-    # parameters a search found (README: -7.9) and the 3 N m pendulum must pump.
+    # parameters a search found (about -7.9) and the 3 N m pendulum must pump.
     assert result.return_ > -7.9
     assert result.reversals_below_horizontal >= 1
 

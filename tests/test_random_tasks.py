@@ -75,12 +75,12 @@ def test_balance2_random_holds_out_pushes_between_its_nominal_ones():
 
 
 def test_a_learning_run_evaluates_the_held_out_starts_it_never_learned_from(tmp_path):
-    from mt_run import pure_loop as _pure_loop
+    from mt_run import pure_loop
     from mt_run.parameters import run_parameters
     out = tmp_path / 'run'
     params = run_parameters(ROOT / 'config', 'swingup1_random', seed=3, iterations=2, episodes=3,
                             sets=['held_out=6'])
-    _pure_loop.run(params, out)
+    pure_loop.run(params, out)
     evaluation = json.loads((out / 'evaluation.json').read_text())
     held = evaluation['held_out']
     assert list(evaluation['conditions']) == ['start'] and held['count'] == 6
@@ -96,14 +96,14 @@ def test_a_learning_run_evaluates_the_held_out_starts_it_never_learned_from(tmp_
     assert len(logged) == 2 * 4 and {e['condition'] for e in logged} == {'start'}
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['held_out']['count'] == 6 and 'conditions' not in summary['held_out']
-    from mt_run import run_folder as _report
-    assert out / 'held_out.png' in _report.write_plots(out)  # as the launcher draws it
+    from mt_run import run_folder
+    assert out / 'held_out.png' in run_folder.write_plots(out)  # as the launcher draws it
     assert (out / 'held_out.png').stat().st_size > 5000
     assert not list(out.glob('greedy_rollout_H*.csv')), 'held-out episodes: evaluation.json only'
 
 
 def test_held_out_optima_are_found_by_start_state(tmp_path):
-    from mt_run import optima as _optima
+    from mt_run import optima
     stored = json.loads((ROOT / 'results' / 'optimal' / 'swingup1-c2_0.025' / 'optimal.json')
                         .read_text())
     entry = {'task': 'swingup1', 'robot': 'pendulum1', 'settings': stored['settings'],
@@ -111,10 +111,10 @@ def test_held_out_optima_are_found_by_start_state(tmp_path):
     (tmp_path / 'x').mkdir()
     (tmp_path / 'x' / 'held_out.json').write_text(json.dumps(entry))
     params = {**make_task('swingup1_random').parameters(), 'robot': 'pendulum1'}
-    assert _optima.held_out_optimum('swingup1_random', params, [3.0, 0.2], tmp_path) == -7.5
-    assert _optima.held_out_optimum('swingup1_random', params, [3.0, 0.3], tmp_path) is None
+    assert optima.held_out_optimum('swingup1_random', params, [3.0, 0.2], tmp_path) == -7.5
+    assert optima.held_out_optimum('swingup1_random', params, [3.0, 0.3], tmp_path) is None
     changed = {**params, 'c2': 0.075}
-    assert _optima.held_out_optimum('swingup1_random', changed, [3.0, 0.2], tmp_path) is None
+    assert optima.held_out_optimum('swingup1_random', changed, [3.0, 0.2], tmp_path) is None
 
 
 def test_the_per_condition_oracle_tunes_each_held_out_start_on_its_own(tmp_path):

@@ -1,13 +1,12 @@
 """The simulator node's pure cores: stepping (mt_sim.stepping), its parameters
 (mt_sim.sim_parameters) and the link markers (mt_sim.markers)."""
 import math
-import os
-import subprocess
-import sys
 from collections import Counter
 
 import numpy as np
 import pytest
+
+from conftest import assert_imports_without_rclpy
 
 from mt_sim.batch import BatchSim
 from mt_sim.robots import make_robot
@@ -88,10 +87,4 @@ def test_the_markers_draw_the_links_from_the_base_up():
 
 
 def test_the_simulator_s_cores_import_without_rclpy():
-    code = ('import sys\n'
-            'import mt_sim.stepping, mt_sim.sim_parameters, mt_sim.markers\n'
-            'assert "rclpy" not in sys.modules, "rclpy imported"\n')
-    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)),
-                            timeout=60)
-    assert result.returncode == 0, result.stderr
+    assert_imports_without_rclpy('mt_sim.stepping', 'mt_sim.sim_parameters', 'mt_sim.markers')
