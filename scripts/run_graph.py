@@ -61,6 +61,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='continue the run in DIR (stopped or crashed)')
     parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
                         help='replay a saved policy (greedy, no learning)')
+    parser.add_argument('--force', action='store_true',
+                        help='replay a --policy learned for another robot or task setting '
+                             '(refused without; the differences are printed either way)')
     parser.add_argument('--overlap', action='store_true',
                         help='collect batch k with policy k-1 while the learner learns from '
                              'batch k-1 (not the paper, which collects, then learns; '
@@ -82,6 +85,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.resume and any(changes):
         parser.error('--resume continues a run with its own parameters (DIR/params.yaml); '
                      'only --iterations may change the total')
+    if args.force and not args.policy:
+        parser.error('--force is for --policy: it replays a policy learned for another robot')
     try:
         parameters.check_choices(args.iterations, args.episodes, args.seed)
         launcher.check_domain_id(args.domain_id)
@@ -101,7 +106,7 @@ def node_parameters(args: argparse.Namespace) -> dict:
     return parameters.build_parameters(
         CONFIG, args.task, seed=args.seed, episodes=args.episodes, kernel=args.kernel,
         iterations=args.iterations, flat=args.flat, overlap=args.overlap, sets=args.set,
-        policy=args.policy)
+        policy=args.policy, force=args.force)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -48,6 +48,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--policy', type=pathlib.Path, metavar='FILE',
                         help='saved policy (RUN/policy/best.npz); default: the task\'s initial '
                              'distributions')
+    parser.add_argument('--force', action='store_true',
+                        help='run a --policy learned for another robot or task setting '
+                             '(refused without; the differences are printed either way)')
     parser.add_argument('--controller', default='effort_controller',
                         help='forward effort controller taking <controller>/commands '
                              '(default effort_controller)')
@@ -64,6 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--out', type=pathlib.Path, help='run folder (default runs/robot-TASK-<time>)')
     parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the shell\'s, else 0)')
     args = parser.parse_args(argv)
+    if args.force and not args.policy:
+        parser.error('--force is for --policy: it runs a policy learned for another robot')
     if args.state_timeout_ticks < 1:
         parser.error(f'--state-timeout-ticks must be >= 1, got {args.state_timeout_ticks}')
     for name in ('out', 'policy'):
@@ -77,7 +82,7 @@ def build_parameters(args: argparse.Namespace) -> dict:
     return parameters.robot_parameters(
         CONFIG, args.task, sets=args.set, condition=args.condition, policy=args.policy,
         controller=args.controller, joint_names=args.joint_names, no_sim=args.no_sim,
-        state_timeout_ticks=args.state_timeout_ticks)
+        state_timeout_ticks=args.state_timeout_ticks, force=args.force)
 
 
 def run(args: argparse.Namespace) -> int:

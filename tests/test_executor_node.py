@@ -214,6 +214,30 @@ def test_replay_of_a_saved_policy_runs_greedy_episodes_only(graph_factory, tmp_p
     assert (tmp_path / 'greedy_rollout.csv').exists()
 
 
+def test_a_replayed_policy_learned_for_another_robot_is_warned_about(graph_factory, tmp_path,
+                                                                    capfd):
+    """The executor's policy_file: one warning line naming what differs from the run's
+    policy_origin (the launcher sets it); a file or run that records none gets a note."""
+    from mt_executor.policy_check import policy_origin
+    from mt_learner.policy import Policy, write_policy_file
+    from mt_sim.robots import robot_from_parameters
+    task = make_task('swingup1', episodes=2, balance_duration=0.3)
+    meta, arrays = Policy.initial(task.template_specs()).to_arrays()
+    here = policy_origin(task, robot_from_parameters(task.robot, {'torque_limit': [3.0]}))
+    learned = json.loads(json.dumps(here))
+    learned['robot']['link_mass'] = [1.5]
+    path = tmp_path / 'heavy.npz'
+    write_policy_file(path, meta, arrays, version=2, task='swingup1', origin=learned)
+    g = graph_factory(policy_file=str(path), max_batches=0, policy_origin=json.dumps(here))
+    assert g.spin_until(g.node.finished.done) and g.node.finished.result() == 0
+    err = capfd.readouterr().err
+    assert f'replaying {path}, learned for another robot or task setting: link_mass [1.5] ' \
+        '(here [1.0])' in err
+    write_policy_file(path, meta, arrays, version=2, task='swingup1')  # records none
+    g = graph_factory(policy_file=str(path), max_batches=0, policy_origin=json.dumps(here))
+    assert 'the robot cannot be checked' in capfd.readouterr().err
+
+
 def test_the_first_batch_waits_for_the_learner_not_for_any_subscriber(context):
     g = Graph(context, wait_for_policy=True, policy_timeout=60.0)
     monitor = Node('monitor', context=context)  # subscribes to the transitions and episodes

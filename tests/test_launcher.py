@@ -1,12 +1,15 @@
 """run_graph.py's parameter handling (mt_run/parameters.py) and what its launcher does around
 the nodes (mt_run/launcher.py), without starting nodes."""
+import json
 import os
 import pathlib
 import sys
 
 import pytest
 
+from mt_executor.tasks import make_task
 from mt_learner.config import config_from_parameters
+from mt_learner.policy import Policy, write_policy_file
 from mt_run import launcher, parameters
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -87,10 +90,42 @@ def test_overlap_gives_the_executor_a_policy_lag_of_1_and_the_default_none():
     assert executor(sets=['policy_lag=2'])['policy_lag'] == 2
 
 
-def refused(argv, cwd=ROOT):
-    """run_graph.py's exit code and stderr for ``argv`` (it must stop before any node)."""
+def policy_file(path, task='swingup1', flat=False, sets=None, recorded=None):
+    """``path``: a policy file of ``task`` (its initial distributions) as the learner of a
+    run with --set ``sets`` writes it (None: one written before files recorded their robot
+    and task); ``recorded``: the task name it records."""
+    meta, arrays = Policy.initial(make_task(task, flat=flat).template_specs()).to_arrays()
+    origin = {} if sets is None else {'origin': json.loads(
+        build(task, flat=flat, sets=sets)['/**']['ros__parameters']['policy_origin'])}
+    write_policy_file(path, meta, arrays, version=1, task=recorded or task, **origin)
+    return path
+
+
+def damaged_policy_files(folder) -> dict:
+    """name -> a policy file damaged as files are: not a zip, empty, truncated, a flipped
+    byte in the compressed data, meta that is a list."""
+    good = policy_file(folder / 'good.npz').read_bytes()
+    flipped = bytearray(good)
+    flipped[200] ^= 0xFF  # inside the compressed meta: a bad CRC or a broken deflate stream
+    damaged = {'not_a_zip': b'not a policy', 'empty': b'', 'truncated': good[:len(good) // 2],
+               'bit_flipped': bytes(flipped)}
+    files = {}
+    for name, content in damaged.items():
+        files[name] = folder / f'{name}.npz'
+        files[name].write_bytes(content)
+    import zipfile
+    import numpy as np
+    files['meta_a_list'] = folder / 'meta_a_list.npz'
+    with zipfile.ZipFile(files['meta_a_list'], 'w') as z, z.open('__meta__.npy', 'w') as f:
+        np.lib.format.write_array(f, np.array('[1, 2]'))
+    return files
+
+
+def refused(argv, cwd=ROOT, **environment):
+    """run_graph.py's exit code and stderr for ``argv`` (it must stop before any node);
+    ``environment``: variables of its environment (ROS_DOMAIN_ID: this test's own)."""
     import subprocess
-    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (os.getpid() + 29) % 100))
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(1 + (os.getpid() + 29) % 100), **environment}
     result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_graph.py'), *argv],
                             capture_output=True, text=True, timeout=60, env=env, cwd=cwd)
     assert 'starting nodes' not in result.stderr, result.stderr[-2000:]
@@ -112,11 +147,30 @@ def refusal(call) -> str:
 def test_a_refusal_is_one_line_and_exit_status_2_from_the_command_line(tmp_path):
     old = tmp_path / 'old'
     (old / 'data').mkdir(parents=True)
-    for argv, text in [(['swingup1', '--seed', '-1'], '--seed must be in 0'),
-                       (['swingup1', '--domain-id', '300'], '--domain-id must be in 0 .. 101'),
-                       (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam'),
-                       (['swingup1', '--out', str(old)], 'holds the data of another run')]:
-        code, line = refused(argv)
+    truncated = damaged_policy_files(tmp_path)['truncated']
+    heavy = policy_file(tmp_path / 'heavy.npz', sets=['link_mass=[1.5]'])
+    flat = policy_file(tmp_path / 'flat.npz', flat=True)
+    for argv, text, env in [
+            (['swingup1', '--seed', '-1'], '--seed must be in 0', {}),
+            (['swingup1', '--domain-id', '300'], '--domain-id must be in 0 .. 101', {}),
+            (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam', {}),
+            (['swingup1', '--out', str(old)], 'holds the data of another run', {}),
+            (['swingup1', '--set', 'seed=abc'], 'seed must be an integer', {}),
+            (['swingup1', '--set', 'max_batches=-5'], 'max_batches must be in -1 ..', {}),
+            (['swingup1', '--set', 'task=swingup2'], 'give swingup2 there instead', {}),
+            (['swingup1', '--set', 'marker_rate=abc'], 'marker_rate must be a finite number', {}),
+            (['swingup1', '--policy', str(truncated)], 'is not a policy file', {}),
+            (['swingup1', '--policy', str(flat)], 'it has 1 templates (u), swingup1 has 6', {}),
+            (['swingup1', '--policy', str(heavy)], 'link_mass [1.5] (here [1.0])', {}),
+            (['swingup1', '--force'], '--force is for --policy', {}),
+            (['swingup1', '--namespace', 'a' * 230], 'give one of at most 208 characters', {}),
+            (['swingup1', '--namespace', 'a' * 300], 'give one of at most 208 characters', {}),
+            (['swingup1'], 'ROS_DOMAIN_ID=\'abc\' in the environment is not a ROS domain id',
+             {'ROS_DOMAIN_ID': 'abc'}),
+            (['swingup1'], 'ROS_DOMAIN_ID in the environment must be in 0 .. 101',
+             {'ROS_DOMAIN_ID': '300'}),
+            (['swingup1'], 'write ROS_DOMAIN_ID=44', {'ROS_DOMAIN_ID': '044'})]:
+        code, line = refused(argv, **env)
         assert code == 2 and line.startswith('run_graph.py: error:') and text in line, line
 
 
@@ -160,11 +214,151 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
               'bad robot parameter: pendulum2: link_length must have 2 entries'),
              (lambda: build('swingup1', sets=['joint_lower=[-1.0]']), 'continuous joints'),
              (lambda: build('swingup1', sets=['policy_lag=-1']),
-              'policy_lag must be an integer >= 0'),
-             (lambda: launcher.normal_namespace('2a'), '--namespace must be a ROS name')]
+              'bad mt_executor parameter: policy_lag must be in 0 .. 1000, got -1'),
+             (lambda: launcher.normal_namespace('2a'), '--namespace must be a ROS name'),
+             # values the nodes would refuse only once started (exit 1, after the nodes)
+             (lambda: build('swingup1', sets=['joint_state_env=abc']),
+              'bad mt_sim parameter: joint_state_env must be an integer, got \'abc\''),
+             (lambda: build('swingup1', sets=['marker_rate=abc']),
+              'bad mt_sim parameter: marker_rate must be a finite number, got \'abc\''),
+             (lambda: build('swingup1', sets=['marker_rate=-1']), 'marker_rate must be in 0'),
+             (lambda: build('swingup1', sets=['max_batches=-5']),
+              'bad mt_executor parameter: max_batches must be in -1 .. 1000000000, got -5'),
+             (lambda: build('swingup1', sets=['seed=abc']),
+              'bad mt_executor parameter: seed must be an integer, got \'abc\''),
+             (lambda: build('swingup1', sets=['seed=-3']), 'seed must be in 0 .. 2147483647'),
+             (lambda: build('swingup1', sets=['task=swingup2']),
+              '--set task=swingup2: the task is the command line\'s first argument'),
+             (lambda: parameters.robot_parameters(CONFIG, 'swingup1', sets=['task=swingup2']),
+              'the task is the command line\'s first argument'),
+             (lambda: parameters.robot_parameters(CONFIG, 'swingup1', sets=['seed=abc']),
+              'seed must be an integer'),
+             # names longer than ROS takes: a file name too long for the lock (300), or
+             # nodes that crash on their service names (230)
+             (lambda: launcher.normal_namespace('a' * 230),
+              '(/mt_executor/set_parameters_atomically) would be 269, ROS allows 247; give one '
+              'of at most 208 characters'),
+             (lambda: launcher.normal_namespace('a' * 300), 'would be 339, ROS allows 247'),
+             (lambda: launcher.check_shell_domain_id('abc'),
+              'ROS_DOMAIN_ID=\'abc\' in the environment is not a ROS domain id'),
+             (lambda: launcher.check_shell_domain_id('-1'), 'is not a ROS domain id'),
+             (lambda: launcher.check_shell_domain_id('300'),
+              'ROS_DOMAIN_ID in the environment must be in 0 .. 101 or 215 .. 232'),
+             (lambda: launcher.check_free_space(tmp_path, need=10**18),
+              'MB free on the disk of')]
     for k, (call, text) in enumerate(cases):
         line = refusal(call)
         assert text in line, (k, line)
+
+
+def test_a_policy_for_another_task_or_method_or_a_damaged_file_is_refused_before_any_node(
+        tmp_path):
+    """Checked by the launcher, not first by the executor once the nodes run (exit 1)."""
+    swingup2 = policy_file(tmp_path / 'swingup2.npz', task='swingup2')
+    flat = policy_file(tmp_path / 'flat.npz', flat=True)
+    templates = policy_file(tmp_path / 'templates.npz')
+    cases = [(lambda: build('swingup1', policy=swingup2),
+              "--policy: it is for task 'swingup2', not 'swingup1'"),
+             (lambda: build('swingup1', policy=flat),
+              '--policy: it has 1 templates (u), swingup1 has 6 (m0, m1, m2, m3, m4, m5)'),
+             (lambda: build('swingup1', flat=True, policy=templates),
+              '--policy: it has 6 templates (m0, m1, m2, m3, m4, m5), swingup1 (flat) has 1 (u)'),
+             (lambda: parameters.robot_parameters(CONFIG, 'swingup1', policy=flat),
+              '--policy: it has 1 templates')]
+    for name, path in damaged_policy_files(tmp_path).items():
+        cases.append((lambda path=path: build('swingup1', policy=path),
+                      f'--policy: {path} is not a policy file written by the learner'))
+    for k, (call, text) in enumerate(cases):
+        line = refusal(call)
+        assert text in line, (k, line)
+    assert build('swingup1', flat=True, policy=flat)['mt_executor']['ros__parameters'][
+        'policy_file'] == str(flat)
+
+
+def test_a_policy_learned_for_another_robot_or_task_setting_is_refused_unless_forced(
+        tmp_path, capsys):
+    """Policy files record the robot and the task settings they were learned for; replaying
+    one elsewhere is refused naming the differences, --force replays it with a warning, and
+    a file written before they recorded it replays with a note."""
+    heavy = policy_file(tmp_path / 'heavy.npz', sets=['link_mass=[1.5]', 'c2=0.075'])
+    line = refusal(lambda: build('swingup1', policy=heavy))
+    assert line.startswith(f'--policy {heavy} was learned for another robot or task setting: ')
+    assert 'link_mass [1.5] (here [1.0])' in line and 'c2 0.075 (here 0.025)' in line
+    assert 'link_inertia [0.125] (here [0.08333333333333333])' in line  # a heavier rod
+    assert 'give --force to replay it here anyway' in line
+    assert 'link_length' not in line and 'beta' not in line, 'only what differs'
+    line = refusal(lambda: parameters.robot_parameters(CONFIG, 'swingup1', policy=heavy))
+    assert 'link_mass [1.5] (here [1.0])' in line and '--force' in line
+    capsys.readouterr()
+    replay = build('swingup1', policy=heavy, force=True)
+    assert replay['mt_executor']['ros__parameters']['policy_file'] == str(heavy)
+    assert 'warning: replaying' in capsys.readouterr().err
+    parameters.robot_parameters(CONFIG, 'swingup1', policy=heavy, force=True)
+    assert 'link_mass [1.5] (here [1.0])' in capsys.readouterr().err
+    # where it was learned it replays without a word
+    build('swingup1', policy=heavy, sets=['link_mass=[1.5]', 'c2=0.075'])
+    assert capsys.readouterr().err == ''
+    # another torque limit: named as well
+    line = refusal(lambda: build('swingup1', policy=policy_file(
+        tmp_path / 'strong.npz', sets=['torque_limit=[5.0]'])))
+    assert 'torque_limit [5.0] (here [3.0])' in line
+    old = policy_file(tmp_path / 'old.npz')
+    build('swingup1', policy=old)
+    assert 'the robot cannot be checked' in capsys.readouterr().err
+
+
+def test_the_run_s_policy_origin_names_its_robot_and_task_for_its_policy_files():
+    """What the learner records in every policy file: the robot as the simulator builds it
+    (a changed mass changes the rod's inertia) and the task's settings."""
+    origin = json.loads(build('swingup2', flat=True, sets=['link_mass=[1.5,1]', 'c1=2'])[
+        '/**']['ros__parameters']['policy_origin'])
+    assert origin == {
+        'robot': {'name': 'pendulum2', 'link_length': [1.0, 1.0], 'link_mass': [1.5, 1.0],
+                  'link_com': [0.5, 0.5], 'link_inertia': [1.5 / 12, 1 / 12],
+                  'torque_limit': [6.0, 3.0], 'gravity': 9.81},
+        'task': {'name': 'swingup2', 'c1': 2.0, 'c2': 0.025, 'beta': 0.2,
+                 'control_period': 0.01, 'flat': True}}
+
+
+def test_the_shell_s_ros_domain_id_is_checked_and_a_leading_zero_is_refused(monkeypatch):
+    """ROS reads ROS_DOMAIN_ID=044 as octal (domain 36) while the launcher would lock and
+    probe 44: refused, so that the nodes and every ROS tool of the shell agree with it."""
+    line = refusal(lambda: launcher.check_shell_domain_id('044'))
+    assert line == ('ROS_DOMAIN_ID=044 in the environment has a leading 0, which ROS reads as '
+                    'octal (domain 36): write ROS_DOMAIN_ID=44, or give --domain-id 44')
+    for good in ('0', '7', '44', '232'):
+        launcher.check_shell_domain_id(good)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '')  # empty: unset, domain 0 (as ROS reads it)
+    assert launcher.ros_environment(None)[1] == '0'
+    monkeypatch.setenv('ROS_DOMAIN_ID', '044')
+    assert launcher.ros_environment(44) == (dict(os.environ, ROS_DOMAIN_ID='44'), '44'), \
+        '--domain-id replaces the shell\'s'
+    assert 'write ROS_DOMAIN_ID=44' in refusal(lambda: launcher.ros_environment(None))
+
+
+def test_the_longest_namespace_allowed_is_the_longest_ros_takes(context):
+    """The limit of `normal_namespace` is ROS's own: every node of the graph starts with the
+    longest namespace allowed, and not with one character more."""
+    import rclpy
+    longest = 'a' * 208
+    assert max(len(name) for name in launcher.graph_names('/' + longest)) == \
+        launcher.MAX_NAME_LENGTH == 247
+    assert launcher.normal_namespace(longest) == '/' + longest
+    for node in ('mt_sim', 'mt_executor', 'mt_learner', launcher.RECORDER):
+        rclpy.create_node(node, namespace='/' + longest, context=context).destroy_node()
+    with pytest.raises(Exception):  # rclpy's InvalidServiceNameException
+        rclpy.create_node('mt_executor', namespace='/' + longest + 'a', context=context)
+    assert 'give one of at most 208' in refusal(lambda: launcher.normal_namespace(longest + 'a'))
+
+
+def test_a_run_needs_room_on_its_disk(tmp_path, monkeypatch):
+    monkeypatch.setattr(launcher, 'MIN_FREE_BYTES', 10**18)
+    line = refusal(lambda: launcher.check_writable(tmp_path / 'new' / 'run'))
+    assert line.startswith('only ') and 'MB free on the disk of' in line and \
+        'a run needs 1000000000000 MB' in line
+    assert not (tmp_path / 'new').exists(), 'refused before the folder is made'
+    monkeypatch.setattr(launcher, 'MIN_FREE_BYTES', 1)
+    launcher.check_writable(tmp_path / 'new' / 'run')
 
 
 def test_the_robot_is_set_from_the_command_line_and_listed_when_a_name_is_unknown():

@@ -21,7 +21,7 @@ from mt_executor.executor_node import ExecutorNode
 from mt_executor.tasks import make_task
 from mt_learner import spec_msg
 from mt_learner.learner_node import LearnerNode
-from mt_learner.policy import Policy
+from mt_learner.policy import Policy, read_policy_file
 from mt_ros.topics import DATA_QOS, LATCHED_QOS as POLICY_QOS
 
 TASK = dict(task='swingup1', episodes=2, balance_duration=0.5)
@@ -69,8 +69,10 @@ def graph(context, run_dir, max_batches, settings=()):
 
 
 def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, tmp_path):
+    origin = {'robot': {'name': 'pendulum1', 'link_mass': [1.0]}, 'task': {'c2': 0.025}}
     executor, (sim, executor_node, node, watcher) = graph(
-        context, tmp_path, max_batches=2, settings=[Parameter('eta_exp', value=8.0)])
+        context, tmp_path, max_batches=2, settings=[
+            Parameter('eta_exp', value=8.0), Parameter('policy_origin', value=json.dumps(origin))])
     try:
         wait_for_policies(executor, watcher, 2)
         assert [p.version for p in watcher.policies[:2]] == [1, 2]
@@ -86,6 +88,8 @@ def test_learner_publishes_a_policy_per_batch_and_the_executor_uses_it(context, 
         used = [Policy.load(tmp_path / 'policy' / f'policy_000{v}.npz').info['config']['eta_exp']
                 for v in (1, 2)]
         assert used == [8.0, 8.0], 'the node learns with the settings it was given'
+        assert read_policy_file(tmp_path / 'policy' / 'policy_0002.npz')[2] == \
+            {'version': 2, 'task': 'swingup1', 'origin': origin}, 'what it was learned for'
         logged = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
         assert len(logged) == len(node.store.transitions) > 0
         versions = {r['policy_version'] for r in node.store.transitions.values()
@@ -239,7 +243,7 @@ def test_learner_keeps_transitions_until_the_template_specs_come_and_refuses_wro
 
 
 def test_a_resumed_learner_takes_its_version_from_the_curve_even_after_a_gap(context, tmp_path):
-    from mt_learner.policy import Policy
+    from mt_learner.policy import Policy, read_policy_file
     task = make_task(TASK['task'], episodes=TASK['episodes'])
     # two updates, the second after a gap in batch ids: versions 1 and 5
     (tmp_path / 'learning_curve.csv').write_text(

@@ -9,7 +9,7 @@ import pytest
 from mt_learner.config import LearnerConfig
 from mt_learner.data import TemplateData, TemplateSpec
 from mt_learner.learning import learn
-from mt_learner.policy import SOURCE_NO_DATA, Policy
+from mt_learner.policy import SOURCE_NO_DATA, Policy, read_policy_file
 
 
 def _task(seed=0, n=300):
@@ -124,6 +124,48 @@ def test_malformed_input_raises_value_error(learned, name):
     m, a = _corrupt(name, arrays, meta)
     with pytest.raises(ValueError):
         Policy.from_arrays(m, a)
+
+
+def test_a_damaged_policy_file_is_refused_with_a_value_error_and_nothing_else(tmp_path,
+                                                                             learned):
+    """Not a zip, empty, truncated, any byte flipped (a bad CRC, a broken deflate stream, a
+    header naming an unknown compression method), meta that is not a dict: reading raises
+    ValueError (the launcher's one line), never BadZipFile, zlib.error, EOFError or
+    TypeError; a flip that no check of the zip covers reads the very same policy (a time
+    stamp) or one that the policy's own checks refuse (a count of entries)."""
+    import zipfile
+    policy, _, _ = learned
+    path = tmp_path / 'p.npz'
+    policy.save(path, version=3, task='swingup1')
+    good = path.read_bytes()
+    meta, arrays, info = read_policy_file(path)
+    damaged = [b'', b'not a policy', good[:10], good[:len(good) // 2], good[:-1]]
+    for i in range(0, len(good), max(1, len(good) // 600)):
+        flipped = bytearray(good)
+        flipped[i] ^= 0xFF
+        damaged.append(bytes(flipped))
+    refused = 0
+    for k, content in enumerate(damaged):
+        path.write_bytes(content)
+        try:
+            back = read_policy_file(path)
+        except ValueError as error:
+            assert 'is not a policy file written by the learner' in str(error), (k, error)
+            refused += 1
+            continue
+        if back[1].keys() != arrays.keys():  # a flipped count of entries: arrays missing
+            with pytest.raises(ValueError, match='is missing'):
+                Policy.from_arrays(back[0], back[1])
+            continue
+        assert back[0] == meta and back[2] == info, k
+        for name, value in arrays.items():
+            np.testing.assert_array_equal(back[1][name], value, err_msg=f'{k} {name}')
+    assert refused > len(damaged) // 2
+    for text in ('[1, 2]', '7', '"meta"'):
+        with zipfile.ZipFile(path, 'w') as z, z.open('__meta__.npy', 'w') as f:
+            np.lib.format.write_array(f, np.array(text))
+        with pytest.raises(ValueError, match='its meta is a .*, not a dict'):
+            read_policy_file(path)
 
 
 def test_greedy_selection_and_parameters(learned):

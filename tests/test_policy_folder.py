@@ -1,6 +1,10 @@
 """mt_learner.policy_folder: pruning of old policy files and the best policy so far."""
-import numpy as np
+import json
 
+import numpy as np
+import pytest
+
+from mt_learner.policy import read_policy_file
 from mt_learner.policy_folder import PolicyFolder
 
 
@@ -41,3 +45,20 @@ def test_best_npz_follows_the_best_greedy_return_only(tmp_path):
     assert best == {'version': 2, 'greedy_return': -9.0, 'file': 'policy/best.npz'}
     with np.load(tmp_path / 'policy' / 'best.npz') as f:
         np.testing.assert_array_equal(f['a'], [2.0, 2.0])
+
+
+def test_every_file_records_its_version_task_and_origin(tmp_path):
+    """What the run's launcher says the policies are learned for (its robot and task
+    settings) goes into every file, best.npz included; without one, none is recorded."""
+    origin = {'robot': {'name': 'pendulum1', 'link_mass': [1.5]}, 'task': {'c2': 0.075}}
+    folder = PolicyFolder(tmp_path, 'swingup1', origin=json.dumps(origin))
+    _save(folder, 1)
+    folder.record(1, -3.0)
+    for name in ('policy_0001.npz', 'best.npz'):
+        _, _, info = read_policy_file(tmp_path / 'policy' / name, arrays=False)
+        assert info == {'version': 1, 'task': 'swingup1', 'origin': origin}, name
+    plain = PolicyFolder(tmp_path / 'plain', 'swingup1')
+    _save(plain, 1)
+    assert 'origin' not in read_policy_file(plain.path(1))[2]
+    with pytest.raises(ValueError, match='the policy origin must be JSON'):
+        PolicyFolder(tmp_path, 'swingup1', origin='{robot')

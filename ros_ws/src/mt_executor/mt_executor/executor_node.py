@@ -23,15 +23,17 @@ namespace NS):
 With ``max_batches`` < 0 it never stops. ``policy_file``: replay a saved policy (greedy
 episodes only, /mt/policy ignored, no waiting); with max_batches = 0 only the evaluation.
 
-Parameters are declared once (read-only): ``task``, ``seed``, ``max_batches``,
-``first_batch``, ``wait_for_policy``, ``policy_lag``, ``policy_timeout``, ``policy_file``,
-``rollout_dir`` and every task parameter (`mt_executor.tasks.task_parameters`, e.g.
-``episodes`` = L, ``c2``, ``torque_limit``). The simulator may have more environments than
-a batch needs; the extra ones get zero torque and are not reset.
+Parameters are declared once (read-only): those of `executor_parameters` (``task``,
+``seed``, ``max_batches``, ``first_batch``, ``wait_for_policy``, ``policy_lag``,
+``policy_timeout``, ``policy_file``, ``policy_origin``, ``rollout_dir``) and every task
+parameter (`mt_executor.tasks.task_parameters`, e.g. ``episodes`` = L, ``c2``,
+``torque_limit``). A replayed ``policy_file`` learned for another robot or task setting
+than ``policy_origin`` names is warned about (`policy_check.replay_warning`). The simulator
+may have more environments than a batch needs; the extra ones get zero torque and are not
+reset.
 """
 from __future__ import annotations
 
-import functools
 import sys
 
 import numpy as np
@@ -50,7 +52,8 @@ from mt_ros.spin import run_node
 
 from mt_executor.batch_cycle import BatchCycle, Ports
 from mt_executor.messages import doubles, episode_to_msg, transition_to_msg
-from mt_executor.policy_check import policy_from_file
+from mt_executor.executor_parameters import EXECUTOR_PARAMETERS
+from mt_executor.policy_check import policy_from_file, replay_warning
 from mt_executor.rollout import InitialPolicy
 from mt_executor.schedule import BatchSchedule
 from mt_executor.tasks import make_task, parameter_table, task_parameters
@@ -102,6 +105,9 @@ class ExecutorNode(Node):
             except ValueError as error:
                 raise ValueError(f"parameter 'policy_file': {error}") from None
             self.get_logger().info(f'replaying policy {self.policy_file} (version {version})')
+            warning = replay_warning(self.policy_file, self.policy_origin)
+            if warning:
+                self.get_logger().warning(warning)
 
         self.effort_pub = topics.create_publisher(self, EffortBatch, topics.EFFORT_BATCH)
         self.transition_pub = topics.create_publisher(self, Transition, topics.TRANSITIONS)
@@ -138,30 +144,9 @@ class ExecutorNode(Node):
             f'{", replaying " + self.policy_file if self.replay else ""}')
 
     def _declare_parameters(self) -> None:
-        declare_ = functools.partial(declare, self)
-        task_name = declare_('task', 'swingup2',
-                             'task name: swingup1, swingup2, balance2 (see mt_executor.tasks)')
-        self.seed = declare_('seed', 0, '[-] seed of the run; batch k draws from the stream '
-                             '(seed, k)', 0, 2**31 - 1)
-        self.max_batches = declare_('max_batches', -1, '[-] data-collection batches to run, '
-                                    'then a greedy evaluation and stop (< 0: never stop)', -1,
-                                    10**9)
-        self.first_batch = declare_('first_batch', 0, '[-] id of the first batch (> 0 when '
-                                    'resuming a run)', 0, 10**9)
-        self.wait_for_policy = declare_('wait_for_policy', True, 'before batch k > 0 wait for '
-                                        'policy version k (k - policy_lag)')
-        self.policy_lag = declare_(
-            'policy_lag', 0, '[-] batch k runs with policy version k - policy_lag: 0 collects, '
-            'then learns (the paper); 1 collects batch k while the learner learns from batch '
-            'k - 1', 0, 1000)
-        self.policy_timeout = declare_(
-            'policy_timeout', 300.0, '[s] longest wait for a new policy (or for the learner to '
-            'subscribe); then continue with the policy at hand', 0.0, 1e6)
-        self.policy_file = declare_('policy_file', '', 'replay this saved policy (.npz from the '
-                                    'learner), greedy episodes only')
-        self.rollout_dir = declare_('rollout_dir', '', 'folder for greedy_rollout*.csv and '
-                                    'evaluation.json (empty: not written)')
-        self.task = declare_task(self, task_name)
+        for name, (default, text, lower, upper) in EXECUTOR_PARAMETERS.items():
+            setattr(self, name, declare(self, name, default, text, lower, upper))
+        self.task = declare_task(self, self.task)
 
     # ------------------------------------------------------------------ the cycle's state
     phase = _of_cycle('phase')

@@ -5,8 +5,16 @@ A policy arrives as (meta, arrays) from a message (`mt_learner.policy_msg`) or a
 refused, with a reason, when it is for another task, has other templates, or cannot answer a
 trial selection at every start condition (greedy and exploring) with allowed templates and
 finite parameters of the right size. The caller keeps its previous policy then.
+
+A policy file also records what it was learned for (`policy_origin`: the robot and the task's
+reward, discount, control period and method), in its info as ``origin``; `origin_differences`
+says how that differs from a replay's, so a launcher can refuse to replay a policy on another
+robot and a node can warn. Files written before they carried it have no ``origin``.
 """
 from __future__ import annotations
+
+import json
+import math
 
 import numpy as np
 
@@ -18,10 +26,11 @@ from mt_executor.tasks.task import Task
 def checked_policy(task: Task, meta: dict, arrays: dict, task_name: str) -> Policy:
     """The Policy of (meta, arrays) for ``task``; ValueError saying what is wrong."""
     if task_name != task.name:
-        raise ValueError(f'it is for task {task_name!r}, this executor runs {task.name!r}')
+        raise ValueError(f'it is for task {task_name!r}, not {task.name!r}')
     policy = Policy.from_arrays(meta, arrays)
     if policy.n_templates != task.num_templates:
-        raise ValueError(f'it has {policy.n_templates} templates, {task.name} '
+        raise ValueError(f'it has {policy.n_templates} templates '
+                         f'({", ".join(spec.name for spec in policy.specs)}), {task.name} '
                          f'{"(flat) " if task.flat else ""}has '
                          f'{task.num_templates} ({", ".join(task.template_names)})')
     for p, (spec, tmpl) in enumerate(zip(policy.specs, task.templates)):
@@ -40,6 +49,69 @@ def policy_from_file(task: Task, path) -> tuple[Policy, int]:
     info = info if isinstance(info, dict) else {}
     policy = checked_policy(task, meta, arrays, info.get('task', task.name))
     return policy, int(info.get('version', 0))
+
+
+#: the robot's fields a policy file records: its links, torque limits and gravity
+ORIGIN_ROBOT = ('link_length', 'link_mass', 'link_com', 'link_inertia', 'torque_limit',
+                'gravity')
+#: the task's settings it records: the reward, the discount, the control tick, the method
+ORIGIN_TASK = ('c1', 'c2', 'beta', 'control_period', 'flat')
+
+
+def policy_origin(task: Task, robot) -> dict:
+    """What a policy learned on ``task`` with ``robot`` (an `mt_sim.robots.RobotModel`, as
+    the simulator builds it) is learned for, as JSON-able values."""
+    def plain(value):
+        return [float(v) for v in value] if isinstance(value, (tuple, list, np.ndarray)) \
+            else value
+    return {'robot': {'name': robot.name, **{k: plain(getattr(robot, k)) for k in ORIGIN_ROBOT}},
+            'task': {'name': task.name, **{k: getattr(task, k) for k in ORIGIN_TASK}}}
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
+        return a == b
+    try:  # a number's JSON text round-trips, but allow for a file written by another tool
+        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    except (TypeError, ValueError):
+        return a == b
+
+
+def origin_differences(path, current: dict | None) -> list[str] | None:
+    """How the robot and task policy file ``path`` was learned for differ from ``current``
+    (`policy_origin`): one 'NAME POLICY'S VALUE (here VALUE)' per setting, [] if none; None if
+    either is unknown (a file written before policy files recorded it). ValueError if the
+    file cannot be read."""
+    _, _, info = read_policy_file(path, arrays=False)
+    learned = info.get('origin')
+    if not isinstance(learned, dict) or not current:
+        return None
+    out = []
+    for part in ('robot', 'task'):
+        mine = learned.get(part) if isinstance(learned.get(part), dict) else {}
+        for name, value in current[part].items():
+            if not _same(mine.get(name), value):
+                label = f'{part} name' if name == 'name' else name
+                out.append(f'{label} {json.dumps(mine.get(name))} (here {json.dumps(value)})')
+    return out
+
+
+def replay_warning(path, current: str) -> str | None:
+    """The replaying node's line on policy file ``path`` for the run's ``current`` origin
+    (the JSON of `policy_origin`, '' if unknown); None if it was learned for this one."""
+    try:
+        differences = origin_differences(path, json.loads(current) if current else None)
+    except ValueError:  # unreadable JSON in the parameter: the robot cannot be checked
+        differences = None
+    if differences is None:
+        return (f'{path} or this run does not record the robot and task it is for (a file '
+                'written before policies carried them?): the robot cannot be checked')
+    if differences:
+        return (f'replaying {path}, learned for another robot or task setting: '
+                f'{", ".join(differences)}')
+    return None
 
 
 def trial_selection(task: Task, policy) -> None:

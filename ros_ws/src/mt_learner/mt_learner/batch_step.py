@@ -60,13 +60,14 @@ class Step:
 
 class BatchLearner:
     """The learner of one run folder (see the module docstring); ``log`` takes the data
-    log's warnings."""
+    log's warnings; ``origin``: what the policies are learned for (JSON), recorded in their
+    files (`PolicyFolder`)."""
 
     def __init__(self, run_dir, task: str, config: LearnerConfig, seed: int,
-                 keep_policy_every: int = 10, log=print):
+                 keep_policy_every: int = 10, log=print, origin: str = ''):
         self.run_dir = pathlib.Path(run_dir)
         self.config, self.seed = config, int(seed)
-        self.policies = PolicyFolder(self.run_dir, task, keep_policy_every)
+        self.policies = PolicyFolder(self.run_dir, task, keep_policy_every, origin)
         self.store = RunStore(self.run_dir, log=log)
         start_curve(self.run_dir)
         learned = read_curve(self.run_dir)

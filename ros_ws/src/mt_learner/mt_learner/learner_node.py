@@ -57,12 +57,16 @@ class LearnerNode(Node):
             'the one the executor integrates the rewards with')).value
         self.flat = self.declare_parameter('flat', False, ParameterDescriptor(
             read_only=True, description='the flat baseline: LearnerConfig.flat() defaults')).value
+        origin = self.declare_parameter('policy_origin', '', ParameterDescriptor(
+            read_only=True, description='JSON: the robot and task settings of this run (the '
+            'launcher sets it), recorded in every policy file')).value
         self.config = self._declare_learner_config()
         self.specs = None  # from /mt/templates
         self.pending: list[Transition] = []  # transitions that came before the specs
         self.run_dir = pathlib.Path(run_dir or f'runs/{self.task_name}-learner').resolve()
         self.learner = BatchLearner(self.run_dir, self.task_name, self.config, self.seed,
-                                    self.keep_policy_every, log=self.get_logger().warning)
+                                    self.keep_policy_every, log=self.get_logger().warning,
+                                    origin=origin)
         self.store = self.learner.store
         self.diagnostics = Diagnostics(
             self, ('rejected_transition', 'rejected_episode', 'rejected_templates'),

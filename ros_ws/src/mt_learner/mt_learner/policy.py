@@ -462,17 +462,25 @@ def write_policy_file(path, meta: dict, arrays: dict[str, np.ndarray], **info) -
     tmp.replace(path)
 
 
-def read_policy_file(path) -> tuple[dict, dict[str, np.ndarray], dict]:
+def read_policy_file(path, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray], dict]:
     """(meta, arrays, info) of a policy file written by `write_policy_file`; ValueError if
-    it is not one."""
+    it is not one (missing, not a zip, truncated, bit-flipped, empty, meta not a dict).
+    ``arrays=False``: meta and info only, with arrays {} (the arrays stay unread)."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f'policy file {path} does not exist')
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data['__meta__']))
-            arrays = {k: data[k] for k in data.files if k != '__meta__'}
-    except (OSError, KeyError, ValueError) as error:
-        raise ValueError(f'{path} is not a policy file written by the learner ({error})') from None
+            entries = {k: data[k] for k in data.files if k != '__meta__' and arrays}
+    # a damaged file raises whatever zipfile, zlib and numpy meet: BadZipFile, zlib.error,
+    # EOFError, NotImplementedError (a flipped compression method), SyntaxError or
+    # tokenize.TokenError (a flipped .npy header), ...; each means: not a policy file
+    except Exception as error:  # noqa: BLE001
+        raise ValueError(f'{path} is not a policy file written by the learner '
+                         f'({type(error).__name__}: {error})') from None
+    if not isinstance(meta, dict):
+        raise ValueError(f'{path} is not a policy file written by the learner (its meta is a '
+                         f'{type(meta).__name__}, not a dict)')
     info = meta.pop('_info', {})
-    return meta, arrays, info
+    return meta, entries, info if isinstance(info, dict) else {}

@@ -7,8 +7,10 @@ evaluation scored best so far, and ``policy/best.json`` says which version that 
 greedy return: what a user takes home even when learning ends on a worse update. Replay it
 with ``run_graph.py TASK --policy RUN/policy/best.npz``. With independent starts
 (`mt_learner.starts`) ``policy/start_K.npz`` / ``start_K.json`` are the same for start K's
-own greedy evaluations, and ``policy/starts.json`` says which start was kept and why. No
-rclpy here.
+own greedy evaluations, and ``policy/starts.json`` says which start was kept and why. Every
+file's info names its version, its task and, given one, its ``origin``: what the run's
+launcher says the policy is learned for (`mt_executor.policy_check.policy_origin`), opaque
+here. No rclpy here.
 """
 from __future__ import annotations
 
@@ -25,11 +27,18 @@ __all__ = ['PolicyFolder']
 class PolicyFolder:
     """``RUN/policy``: save versions, prune old ones, keep the best (see the module doc)."""
 
-    def __init__(self, run_dir, task: str, keep_every: int = 10):
+    def __init__(self, run_dir, task: str, keep_every: int = 10, origin: str = ''):
         self.dir = pathlib.Path(run_dir) / 'policy'
         self.dir.mkdir(parents=True, exist_ok=True)
         self.task = task
         self.keep_every = int(keep_every)
+        self.info = {'task': task}
+        if origin:  # what the policies are learned for (robot, task settings), as JSON
+            try:
+                self.info['origin'] = json.loads(origin)
+            except ValueError:
+                raise ValueError(f'the policy origin must be JSON, got {origin[:80]!r}') \
+                    from None
 
     def path(self, version: int) -> pathlib.Path:
         return self.dir / f'policy_{int(version):04d}.npz'
@@ -41,7 +50,7 @@ class PolicyFolder:
         written, so a learner that dies in between resumes at the previous version, whose
         file must still be there to be re-published."""
         path = self.path(version)
-        write_policy_file(path, meta, arrays, version=int(version), task=self.task)
+        write_policy_file(path, meta, arrays, version=int(version), **self.info)
         older = int(version) - 2
         if older > 1 and self.keep_every > 0 and older % self.keep_every:
             self.path(older).unlink(missing_ok=True)

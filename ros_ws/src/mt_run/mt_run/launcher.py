@@ -12,6 +12,7 @@ import ctypes
 import os
 import pathlib
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import time
 
 import yaml
 
+from mt_ros import topics
 from mt_ros.diagnostics import read_exit_lines
 from mt_run.bag import MATCHED_MARK, READY_MARK
 from mt_run import run_folder
@@ -62,23 +64,70 @@ def interrupt_on_signals() -> None:
 
 # --- where the graph runs -----------------------------------------------------------------
 
-def check_domain_id(domain_id: int | None) -> None:
-    """Raise ValueError unless ``domain_id`` (None: the shell's) is a usable ROS domain."""
+def check_domain_id(domain_id: int | None, what: str = '--domain-id') -> None:
+    """Raise ValueError unless ``domain_id`` (None: the shell's) is a usable ROS domain;
+    ``what`` names where it came from."""
     if domain_id is not None and not (0 <= domain_id <= 101 or 215 <= domain_id <= 232):
-        raise ValueError(f'--domain-id must be in 0 .. 101 or 215 .. 232 (the ROS 2 domain ids '
+        raise ValueError(f'{what} must be in 0 .. 101 or 215 .. 232 (the ROS 2 domain ids '
                          f'whose DDS ports are valid on Linux), got {domain_id}')
+
+
+def check_shell_domain_id(text: str) -> None:
+    """Exit with one line unless ``text``, the environment's ROS_DOMAIN_ID ('' = unset: 0),
+    is a usable domain that the nodes read as this launcher does. Why a leading 0 is
+    refused, not rewritten: ROS reads 044 as octal (domain 36), and every other ROS tool of
+    the same shell (ros2 topic list, ...) would then look at another domain than the graph."""
+    if text == '':
+        return
+    if not re.fullmatch(r'[0-9]+', text):
+        raise SystemExit(f'ROS_DOMAIN_ID={text!r} in the environment is not a ROS domain id: '
+                         'set it to a number in 0 .. 101 or 215 .. 232 (or unset it), or give '
+                         '--domain-id N')
+    if len(text) > 1 and text.startswith('0'):
+        octal = f' (domain {int(text, 8)})' if re.fullmatch(r'[0-7]+', text) else ''
+        raise SystemExit(f'ROS_DOMAIN_ID={text} in the environment has a leading 0, which ROS '
+                         f'reads as octal{octal}: write ROS_DOMAIN_ID={int(text)}, or give '
+                         f'--domain-id {int(text)}')
+    try:
+        check_domain_id(int(text), 'ROS_DOMAIN_ID in the environment')
+    except ValueError as error:
+        raise SystemExit(f'{error}; set another, or give --domain-id N') from None
+
+
+#: [characters] the longest topic or service name ROS accepts: rmw's
+#: RMW_TOPIC_MAX_NAME_LENGTH, 255 less 8 reserved for the middleware's prefixes
+MAX_NAME_LENGTH = 247
+#: the longest of the parameter services every rclpy node offers under its own name
+NODE_SERVICE = 'set_parameters_atomically'
+
+
+def graph_names(namespace: str) -> list[str]:
+    """The resolved names of the graph's topics and services under ``namespace`` ('' or
+    '/a'), the services every node offers under its own name included."""
+    nodes = [node for process in NODES for node in process.split('+')] + [RECORDER]
+    return [f'{namespace}/{name}' for name in (*topics.TOPIC_TYPES, topics.RESET_ENVS)] + \
+        [f'{namespace}/{node}/{NODE_SERVICE}' for node in nodes]
 
 
 def normal_namespace(text: str) -> str:
     """'a', '/a' or 'a/b' -> '/a', '/a/b'; '' or '/' -> '' (no namespace). Raises ValueError
-    unless every part is a ROS name: letters, digits and underscores, no leading digit."""
+    unless every part is a ROS name: letters, digits and underscores, no leading digit, and
+    every name of the graph under it fits ROS's length limit (`graph_names`)."""
     inner = text.strip().strip('/')
     parts = inner.split('/') if inner else []
     for part in parts:
         if not re.fullmatch(r'[A-Za-z_][A-Za-z0-9_]*', part):
             raise ValueError(f'--namespace must be a ROS name (letters, digits and underscores, '
                              f'not starting with a digit; parts separated by /), got {text!r}')
-    return ''.join('/' + part for part in parts)
+    namespace = ''.join('/' + part for part in parts)
+    longest = max(graph_names(namespace), key=len)
+    if len(longest) > MAX_NAME_LENGTH:
+        room = MAX_NAME_LENGTH - (len(longest) - len(namespace)) - 1  # without the first /
+        raise ValueError(f'--namespace is {len(namespace) - 1} characters long: the graph\'s '
+                         f'longest name under it ({longest[len(namespace):]}) would be '
+                         f'{len(longest)}, ROS allows {MAX_NAME_LENGTH}; give one of at most '
+                         f'{room} characters')
+    return namespace
 
 
 def run_namespace(namespace: str | None, resume: pathlib.Path | None) -> str:
@@ -88,7 +137,11 @@ def run_namespace(namespace: str | None, resume: pathlib.Path | None) -> str:
         return namespace or ''
     path = resume / 'params.yaml'
     params = yaml.safe_load(path.read_text()) if path.exists() else {}
-    return str(params.get(LAUNCHER, {}).get('ros__parameters', {}).get('namespace', ''))
+    recorded = str(params.get(LAUNCHER, {}).get('ros__parameters', {}).get('namespace', ''))
+    try:  # an edited params.yaml is checked as --namespace is
+        return normal_namespace(recorded)
+    except ValueError as error:
+        raise SystemExit(f'{path}: {error}') from None
 
 
 def where(domain: str, namespace: str) -> str:
@@ -96,11 +149,14 @@ def where(domain: str, namespace: str) -> str:
 
 
 def ros_environment(domain_id: int | None) -> tuple[dict, str]:
-    """(the nodes' environment, their ROS domain): ``--domain-id`` or the shell's, else 0."""
+    """(the nodes' environment, their ROS domain): ``--domain-id`` or the shell's, else 0;
+    exits with one line if the shell's is unusable (`check_shell_domain_id`)."""
     env = dict(os.environ)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
-    return env, env.get('ROS_DOMAIN_ID', '0')
+    else:
+        check_shell_domain_id(env.get('ROS_DOMAIN_ID', ''))
+    return env, env.get('ROS_DOMAIN_ID') or '0'
 
 
 def lock_domain(domain: str, namespace: str = ''):
@@ -219,8 +275,29 @@ def resume_parameters(run_dir: pathlib.Path, iterations: int | None) -> tuple[di
     return params, done
 
 
+#: [bytes] the free space a run needs on the disk of its folder, the one rule of every
+#: launcher: a default swingup2 run keeps about 15 policy files of up to ~8 MB each
+#: (`mt_learner.policy_folder`) besides its logs; a disk that fills mid-run stops the graph
+MIN_FREE_BYTES = 200 * 10**6
+
+
+def check_free_space(run_dir: pathlib.Path, need: int) -> None:
+    """Exit with one line unless the disk of ``run_dir`` (of its nearest existing parent,
+    if it is not made yet) has ``need`` bytes free."""
+    place = pathlib.Path(run_dir).absolute()
+    while not place.exists() and place != place.parent:
+        place = place.parent
+    free = shutil.disk_usage(place).free
+    if free < need:
+        raise SystemExit(f'only {free / 1e6:.0f} MB free on the disk of {run_dir}; a run '
+                         f'needs {need / 1e6:.0f} MB: free some space, or give an --out on '
+                         'another disk')
+
+
 def check_writable(run_dir: pathlib.Path) -> None:
-    """Exit with one line unless the run folder can be created and written."""
+    """Exit with one line unless the run folder can be created and written, on a disk with
+    room for the run (`check_free_space`)."""
+    check_free_space(run_dir, MIN_FREE_BYTES)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / '.mt-write-test'

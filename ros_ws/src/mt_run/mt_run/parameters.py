@@ -10,16 +10,20 @@ task files, passed by the scripts (the repository's config/).
 """
 from __future__ import annotations
 
+import json
+import math
 import pathlib
 import sys
 
 import yaml
 
+from mt_executor.executor_parameters import EXECUTOR_PARAMETERS
+from mt_executor.policy_check import origin_differences, policy_from_file, policy_origin
 from mt_executor.tasks import make_task, task_parameters
 from mt_learner.config import PARAMETER_FIELDS, LearnerConfig, config_from_parameters
-from mt_learner.policy import read_policy_file
 from mt_learner.starts import RUN_PROCEDURE, Starts
 from mt_sim.robots import ROBOT_PARAMETERS, robot_from_parameters
+from mt_sim.sim_parameters import SIM_PARAMETERS
 
 #: params.yaml's section of the launcher's own choices (no node has this name): --resume
 #: reads the run's namespace there
@@ -28,13 +32,17 @@ NODE_NAMES = ('mt_sim', 'mt_executor', 'mt_learner')
 #: the methods the benchmarks compare, as choices of `build_parameters` (run_graph.py's
 #: --kernel gauss and --flat)
 METHODS = {'mt-tree': {}, 'mt-gauss': {'kernel': 'gauss'}, 'flat': {'flat': True}}
-#: simulator parameters --set may give although the task files leave them out, and their type
-SIM_VIEW = {'joint_state_env': int, 'marker_rate': float}
+#: simulator parameters --set may give although the task files leave them out
+SIM_VIEW = {'joint_state_env', 'marker_rate'}
 #: executor parameters --set may give although the task files leave them out
 EXECUTOR_VIEW = {'policy_lag'}
 #: the robot's parameters a task file may leave out (or list only as a comment): unset, the
 #: simulator derives them (mt_sim.robots.robot_from_parameters), so they are added when --set
 SIM_ROBOT = sorted(set(ROBOT_PARAMETERS) - {'torque_limit'})
+#: the node parameters checked here as the nodes declare them (type and range), by section:
+#: the simulator's and the executor's own; the task's, the robot's and the learner's
+#: settings are checked by make_task, robot_from_parameters and config_from_parameters
+DECLARED = {'mt_sim': SIM_PARAMETERS, 'mt_executor': EXECUTOR_PARAMETERS}
 
 
 def task_names(config: pathlib.Path) -> list[str]:
@@ -54,8 +62,9 @@ def check_choices(iterations: int | None = None, episodes: int | None = None,
     for name, value in (('--iterations', iterations), ('--episodes', episodes)):
         if value is not None and value < (0 if name == '--iterations' else 1):
             raise ValueError(f'{name} must be positive, got {value}')
-    if seed is not None and not 0 <= seed < 2 ** 31:
-        raise ValueError(f'--seed must be in 0 .. 2147483647, got {seed}')
+    _, _, low, high = EXECUTOR_PARAMETERS['seed']
+    if seed is not None and not low <= seed <= high:
+        raise ValueError(f'--seed must be in {low} .. {high}, got {seed}')
 
 
 def parse_value(text: str):
@@ -83,10 +92,11 @@ def read_task_file(config: pathlib.Path, task: str) -> dict:
 def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None,
                      episodes: int | None = None, kernel: str | None = None,
                      iterations: int | None = None, flat: bool = False, overlap: bool = False,
-                     sets=(), policy: pathlib.Path | None = None) -> dict:
+                     sets=(), policy: pathlib.Path | None = None, force: bool = False) -> dict:
     """The task file ``config/TASK.yaml`` with the choices of run_graph.py's options of the
     same names applied (``iterations``: max_batches; ``sets``: the NAME=VALUE items of --set;
-    ``policy``: the file --policy replays), checked."""
+    ``policy``: the file --policy replays, ``force``: even if learned for another robot),
+    checked. ``policy_origin`` (in ``/**``) is what the run's policies are learned for."""
     params = read_task_file(config, task)
     common = params['/**']['ros__parameters']
     nodes = {name: params[name]['ros__parameters'] for name in NODE_NAMES}
@@ -102,6 +112,7 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
         if value is not None:
             set_parameter(params, name, value)
     _set_items(params, sets)
+    check_declared(params)
     # Validate the task parameters now (a clear error before any node starts) and size the
     # simulator's batch: L exploration + 1 greedy episode per start condition.
     task_values = {k: v for k, v in common.items() if k in task_parameters(task)}
@@ -152,24 +163,81 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
     if not 0 <= shown < made.num_envs():
         raise SystemExit(f'joint_state_env must be an environment, 0 .. {made.num_envs() - 1}, '
                          f'got {shown}')
-    if nodes['mt_sim'].get('marker_rate', 0.0) < 0:
-        raise SystemExit(f'marker_rate must be >= 0 Hz, got {nodes["mt_sim"]["marker_rate"]}')
     # relative to the run folder, where the nodes run: a copied or moved folder stays whole
     nodes['mt_learner']['run_dir'] = '.'
     nodes['mt_executor']['rollout_dir'] = '.'
+    common['policy_origin'] = json.dumps(policy_origin(made, model))
     if policy:
-        try:
-            read_policy_file(policy)
-        except ValueError as error:
-            raise SystemExit(f'--policy: {error}') from None
+        check_replay(made, model, policy, force)
         nodes['mt_executor']['policy_file'] = str(policy)
         nodes['mt_executor']['max_batches'] = 0
         nodes['mt_executor']['wait_for_policy'] = False
     return params
 
 
+def check_declared(params: dict) -> None:
+    """Exit with one line unless every value of `DECLARED` in ``params`` is one its node
+    takes (ROS parameters are typed: a node refuses a string for an integer, at its start)."""
+    common = params['/**']['ros__parameters']
+    for node, table in DECLARED.items():
+        values = {**common, **params[node]['ros__parameters']}
+        for name in sorted(table.keys() & values.keys()):
+            default, _, lower, upper = table[name]
+            problem = declared_problem(name, values[name], default, lower, upper)
+            if problem:
+                raise SystemExit(f'bad {node} parameter: {problem}')
+
+
+def declared_problem(name: str, value, default, lower=None, upper=None) -> str | None:
+    """Why a node that declares ``name`` with ``default`` and the inclusive range [lower,
+    upper] (None: open) refuses ``value``, or None. A default of None is a list of numbers
+    that may stay unset (the robot's, checked with the robot)."""
+    if default is None:
+        return None
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        ok, kind = isinstance(value, bool), 'true or false'
+    elif isinstance(default, int):
+        ok, kind = number and isinstance(value, int), 'an integer'
+    elif isinstance(default, float):
+        ok, kind = number and math.isfinite(value), 'a finite number'
+    else:
+        ok, kind = isinstance(value, str), 'a string'
+    if not ok:
+        return f'{name} must be {kind}, got {value!r}'
+    if (lower is not None and value < lower) or (upper is not None and value > upper):
+        allowed = f'>= {lower}' if upper is None else f'in {lower} .. {upper}'
+        return f'{name} must be {allowed}, got {value!r}'
+    return None
+
+
+def check_replay(task, robot, policy: pathlib.Path, force: bool = False) -> None:
+    """Exit with one line unless policy file ``policy`` can replay ``task`` on ``robot`` (as
+    the simulator builds it): a readable file for this task and method (flat or templates),
+    learned for this robot and task setting, or ``force`` (then a warning). A file that does
+    not record them (older files) is replayed with a note that they cannot be checked."""
+    try:
+        policy_from_file(task, policy)
+        differences = origin_differences(policy, policy_origin(task, robot))
+    except ValueError as error:
+        raise SystemExit(f'--policy: {error}') from None
+    if differences is None:
+        print(f'note: {policy} does not record the robot and task it was learned for (written '
+              'before policy files did): the robot cannot be checked', file=sys.stderr)
+    elif differences and not force:
+        raise SystemExit(f'--policy {policy} was learned for another robot or task setting: '
+                         f'{", ".join(differences)}; replay it where it was learned, or give '
+                         '--force to replay it here anyway')
+    elif differences:
+        print(f'warning: replaying {policy}, learned for another robot or task setting '
+              f'(--force): {", ".join(differences)}', file=sys.stderr)
+
+
 def set_parameter(params: dict, name: str, value) -> None:
     """Set `name` wherever the task file declares it; refuse names no node knows."""
+    if name == 'task':  # the task file is chosen by its name: another name would mix two
+        raise SystemExit(f'--set task={value}: the task is the command line\'s first argument, '
+                         f'not a parameter; give {value} there instead')
     found = False
     for section in params.values():
         values = section['ros__parameters']
@@ -186,11 +254,12 @@ def set_parameter(params: dict, name: str, value) -> None:
             values[name] = value
             found = True
     if not found and name in SIM_VIEW:  # what the simulator shows; not in the task files
-        params['mt_sim']['ros__parameters'][name] = SIM_VIEW[name](value)
+        if isinstance(SIM_PARAMETERS[name][0], float) and isinstance(value, int) \
+                and not isinstance(value, bool):
+            value = float(value)  # a double parameter; anything else is refused (check_declared)
+        params['mt_sim']['ros__parameters'][name] = value
         found = True
-    if not found and name in EXECUTOR_VIEW:
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise SystemExit(f'{name} must be an integer >= 0, got {value!r}')
+    if not found and name in EXECUTOR_VIEW:  # checked with the others (check_declared)
         params['mt_executor']['ros__parameters'][name] = value
         found = True
     if not found and name in SIM_ROBOT:  # validated with the whole robot in build_parameters
@@ -240,12 +309,11 @@ def nodes_parameter_file(run_dir: pathlib.Path, params: dict, namespace: str) ->
 def robot_parameters(config: pathlib.Path, task: str, *, sets=(), condition: str | None = None,
                      policy: pathlib.Path | None = None, controller: str = 'effort_controller',
                      joint_names: str | None = None, no_sim: bool = False,
-                     state_timeout_ticks: int = 5) -> dict:
-    """run_robot.py's parameter file (its options of the same names): the task file's common
-    parameters with the --set changes, and the sections of mt_sim (free running, one
-    pendulum) and mt_robot, checked."""
+                     state_timeout_ticks: int = 5, force: bool = False) -> dict:
+    """run_robot.py's parameter file (its options of the same names; ``force``: replay a
+    policy learned for another robot): the task file's common parameters with the --set
+    changes, and the sections of mt_sim (free running, one pendulum) and mt_robot, checked."""
     # the robot node's modules import rclpy: only the robot's command line needs them
-    from mt_executor.policy_check import policy_from_file
     from mt_executor.robot_node import command_topic
     from mt_ros import topics
     params = read_task_file(config, task)
@@ -258,6 +326,7 @@ def robot_parameters(config: pathlib.Path, task: str, *, sets=(), condition: str
             raise SystemExit(f'unknown task or robot parameter {name.strip()!r}; known: '
                              f'{", ".join(known)}')
         set_parameter(params, name.strip(), parse_value(text.strip()))
+    check_declared(params)
     common = params['/**']['ros__parameters']
     try:
         made = make_task(task, **{k: v for k, v in common.items() if k in task_parameters(task)})
@@ -271,10 +340,7 @@ def robot_parameters(config: pathlib.Path, task: str, *, sets=(), condition: str
     if condition and condition not in made.conditions:
         raise SystemExit(f'--condition {condition!r}: {task} has {", ".join(made.conditions)}')
     if policy:
-        try:
-            policy_from_file(made, policy)
-        except ValueError as error:
-            raise SystemExit(f'--policy: {error}') from None
+        check_replay(made, model, policy, force)
     sim = dict(params['mt_sim']['ros__parameters'], mode='free_running', num_envs=1,
                joint_state_env=0, command_topic=command_topic(controller))
     if joint_names:

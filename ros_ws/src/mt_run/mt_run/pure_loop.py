@@ -117,7 +117,8 @@ def run(params: dict, run_dir, progress=None) -> dict:
     task, sim = _task_and_sim(params)
     config = config_from_parameters(params, task.flat, task.beta)
     learner = BatchLearner(run_dir, task.name, config, seed,
-                           int(params.get('keep_policy_every', 10)))
+                           int(params.get('keep_policy_every', 10)),
+                           origin=params.get('policy_origin', ''))
     started = learner.started
     specs = task.template_specs()
     version = 0
