@@ -234,8 +234,12 @@ def test_a_replayed_policy_learned_for_another_robot_is_warned_about(graph_facto
     assert f'replaying {path}, learned for another robot or task setting: link_mass [1.5] ' \
         '(here [1.0])' in err
     write_policy_file(path, meta, arrays, version=2, task='swingup1')  # records none
-    g = graph_factory(policy_file=str(path), max_batches=0, policy_origin=json.dumps(here))
-    assert 'the robot cannot be checked' in capfd.readouterr().err
+    graph_factory(policy_file=str(path), max_batches=0, policy_origin=json.dumps(here))
+    assert f'{path} does not record the robot and task it was learned for' in \
+        capfd.readouterr().err
+    graph_factory(policy_file=str(path), max_batches=0)  # started without a launcher
+    assert 'this run does not say which robot and task it is (no policy_origin)' in \
+        capfd.readouterr().err
 
 
 def test_the_first_batch_waits_for_the_learner_not_for_any_subscriber(context):

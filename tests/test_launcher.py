@@ -145,30 +145,23 @@ def refusal(call) -> str:
 
 
 def test_a_refusal_is_one_line_and_exit_status_2_from_the_command_line(tmp_path):
+    """One case of each kind end to end (the in-process tables below have them all)."""
     old = tmp_path / 'old'
     (old / 'data').mkdir(parents=True)
     truncated = damaged_policy_files(tmp_path)['truncated']
     heavy = policy_file(tmp_path / 'heavy.npz', sets=['link_mass=[1.5]'])
-    flat = policy_file(tmp_path / 'flat.npz', flat=True)
     for argv, text, env in [
             (['swingup1', '--seed', '-1'], '--seed must be in 0', {}),
             (['swingup1', '--domain-id', '300'], '--domain-id must be in 0 .. 101', {}),
             (['swingup1', '--set', 'lam=abc'], 'bad learner parameter: lam', {}),
             (['swingup1', '--out', str(old)], 'holds the data of another run', {}),
             (['swingup1', '--set', 'seed=abc'], 'seed must be an integer', {}),
-            (['swingup1', '--set', 'max_batches=-5'], 'max_batches must be in -1 ..', {}),
-            (['swingup1', '--set', 'task=swingup2'], 'give swingup2 there instead', {}),
-            (['swingup1', '--set', 'marker_rate=abc'], 'marker_rate must be a finite number', {}),
             (['swingup1', '--policy', str(truncated)], 'is not a policy file', {}),
-            (['swingup1', '--policy', str(flat)], 'it has 1 templates (u), swingup1 has 6', {}),
             (['swingup1', '--policy', str(heavy)], 'link_mass [1.5] (here [1.0])', {}),
             (['swingup1', '--force'], '--force is for --policy', {}),
             (['swingup1', '--namespace', 'a' * 230], 'give one of at most 208 characters', {}),
-            (['swingup1', '--namespace', 'a' * 300], 'give one of at most 208 characters', {}),
             (['swingup1'], 'ROS_DOMAIN_ID=\'abc\' in the environment is not a ROS domain id',
              {'ROS_DOMAIN_ID': 'abc'}),
-            (['swingup1'], 'ROS_DOMAIN_ID in the environment must be in 0 .. 101',
-             {'ROS_DOMAIN_ID': '300'}),
             (['swingup1'], 'write ROS_DOMAIN_ID=44', {'ROS_DOMAIN_ID': '044'})]:
         code, line = refused(argv, **env)
         assert code == 2 and line.startswith('run_graph.py: error:') and text in line, line
@@ -336,7 +329,7 @@ def test_the_shell_s_ros_domain_id_is_checked_and_a_leading_zero_is_refused(monk
     assert 'write ROS_DOMAIN_ID=44' in refusal(lambda: launcher.ros_environment(None))
 
 
-def test_the_longest_namespace_allowed_is_the_longest_ros_takes(context):
+def test_the_longest_namespace_allowed_is_the_longest_ros_takes(context, tmp_path):
     """The limit of `normal_namespace` is ROS's own: every node of the graph starts with the
     longest namespace allowed, and not with one character more."""
     import rclpy
@@ -349,6 +342,11 @@ def test_the_longest_namespace_allowed_is_the_longest_ros_takes(context):
     with pytest.raises(Exception):  # rclpy's InvalidServiceNameException
         rclpy.create_node('mt_executor', namespace='/' + longest + 'a', context=context)
     assert 'give one of at most 208' in refusal(lambda: launcher.normal_namespace(longest + 'a'))
+    run = tmp_path / 'run'  # a resumed run's own, from an edited params.yaml
+    run.mkdir()
+    (run / 'params.yaml').write_text('run_graph:\n  ros__parameters:\n    namespace: /'
+                                     + 'a' * 300 + '\n')
+    assert 'give one of at most 208' in refusal(lambda: launcher.run_namespace(None, run))
 
 
 def test_a_run_needs_room_on_its_disk(tmp_path, monkeypatch):

@@ -14,7 +14,6 @@ robot and a node can warn. Files written before they carried it have no ``origin
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 
@@ -68,17 +67,6 @@ def policy_origin(task: Task, robot) -> dict:
             'task': {'name': task.name, **{k: getattr(task, k) for k in ORIGIN_TASK}}}
 
 
-def _same(a, b) -> bool:
-    if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
-        return a == b
-    try:  # a number's JSON text round-trips, but allow for a file written by another tool
-        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
-    except (TypeError, ValueError):
-        return a == b
-
-
 def origin_differences(path, current: dict | None) -> list[str] | None:
     """How the robot and task policy file ``path`` was learned for differ from ``current``
     (`policy_origin`): one 'NAME POLICY'S VALUE (here VALUE)' per setting, [] if none; None if
@@ -91,8 +79,8 @@ def origin_differences(path, current: dict | None) -> list[str] | None:
     out = []
     for part in ('robot', 'task'):
         mine = learned.get(part) if isinstance(learned.get(part), dict) else {}
-        for name, value in current[part].items():
-            if not _same(mine.get(name), value):
+        for name, value in current[part].items():  # both as policy_origin makes them
+            if mine.get(name) != value:
                 label = f'{part} name' if name == 'name' else name
                 out.append(f'{label} {json.dumps(mine.get(name))} (here {json.dumps(value)})')
     return out
@@ -100,14 +88,19 @@ def origin_differences(path, current: dict | None) -> list[str] | None:
 
 def replay_warning(path, current: str) -> str | None:
     """The replaying node's line on policy file ``path`` for the run's ``current`` origin
-    (the JSON of `policy_origin`, '' if unknown); None if it was learned for this one."""
+    (the JSON of `policy_origin`; '' when no launcher set it); None if it was learned for
+    this one. ValueError if the file cannot be read."""
     try:
-        differences = origin_differences(path, json.loads(current) if current else None)
-    except ValueError:  # unreadable JSON in the parameter: the robot cannot be checked
-        differences = None
+        current = json.loads(current) if current else None
+    except ValueError:
+        current = None
+    if current is None:
+        return (f'this run does not say which robot and task it is (no policy_origin): the '
+                f'robot {path} was learned for cannot be checked')
+    differences = origin_differences(path, current)
     if differences is None:
-        return (f'{path} or this run does not record the robot and task it is for (a file '
-                'written before policies carried them?): the robot cannot be checked')
+        return (f'{path} does not record the robot and task it was learned for (written '
+                'before policy files did): the robot cannot be checked')
     if differences:
         return (f'replaying {path}, learned for another robot or task setting: '
                 f'{", ".join(differences)}')

@@ -2,10 +2,10 @@
 
 A task file (``config/TASK.yaml``, a ROS 2 parameter file: ``/**`` for every node, then a
 section per node) plus the choices of `run_graph.py` (--seed, --episodes, --kernel,
---iterations, --flat, --overlap, --set NAME=VALUE, --policy FILE) give the parameter dicts of
-the graph; `run_robot.py`'s choices give those of the robot node. Everything is checked here,
-before any node starts: a bad choice exits (SystemExit) with one line that names it, and the
-refusals name the choices as the command lines spell them. ``config`` is the folder of the
+--iterations, --flat, --overlap, --set NAME=VALUE, --policy FILE, --force) give the parameter
+dicts of the graph; `run_robot.py`'s choices give those of the robot node. Everything is
+checked here, before any node starts: a bad choice exits (SystemExit) with one line that
+names it, and the refusals name the choices as the command lines spell them. ``config`` is the folder of the
 task files, passed by the scripts (the repository's config/).
 """
 from __future__ import annotations
