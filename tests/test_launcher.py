@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+from conftest import assert_imports_without_rclpy
+
 from mt_executor.tasks import make_task
 from mt_learner.config import config_from_parameters
 from mt_learner.policy import Policy, write_policy_file
@@ -439,3 +441,8 @@ def test_a_composed_process_reports_both_nodes_and_the_time_split_adds_up(tmp_pa
     assert graph.refusals() == 'mt_executor: malformed_state 1; mt_sim: stale 4'
     assert graph.time_split(10.0) == {'wall_s': 10.0, 'learning_s': 4.0, 'simulation_s': 1.5,
                                       'templates_s': 2.5, 'messaging_and_waiting_s': 2.0}
+
+
+def test_the_checks_before_any_node_starts_import_without_rclpy():
+    assert_imports_without_rclpy('mt_run.parameters', 'mt_executor.executor_parameters',
+                                 'mt_executor.policy_check')

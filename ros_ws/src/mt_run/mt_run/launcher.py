@@ -4,7 +4,10 @@
 run folder, logging to logs/NODE.log, waits for lines in those logs, reads the nodes' exit
 lines (refusals, where the time went) and stops the nodes in order. `lock_domain` and
 `nodes_already_running` keep two graphs out of one ROS domain and namespace, where they would
-answer each other's messages. `run_graph.py` and `run_robot.py` are command lines over this.
+answer each other's messages. Before any node starts, `check_shell_domain_id`,
+`normal_namespace` (ROS's name length too) and `check_writable` (with room on the disk:
+`MIN_FREE_BYTES`) refuse with one line. `run_graph.py` and `run_robot.py` are command lines
+over this.
 """
 from __future__ import annotations
 
