@@ -105,8 +105,7 @@ def test_policies_newer_and_valid_are_taken_the_others_refused_with_the_reason()
     assert ('info', 'ignored policy version 1: version 2 is already in use') in log.lines
     cycle.offer_policy(3, 'swingup2', lambda: (meta, arrays))
     assert cycle.policy_version == 2 and counts['rejected_policy'] == 1
-    assert cycle.rejected_policies == ["version 3: it is for task 'swingup2', this executor "
-                                       "runs 'swingup1'"]
+    assert cycle.rejected_policies == ["version 3: it is for task 'swingup2', not 'swingup1'"]
 
 
 def test_the_executor_s_cores_import_without_rclpy():
