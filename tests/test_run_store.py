@@ -38,7 +38,7 @@ def test_batch_completes_only_when_all_episodes_and_their_transitions_arrived(tm
     assert store.batch_returns(0) == (-3.0, -5.0)
 
 
-def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
+def test_reopened_store_has_everything_and_replays_are_not_counted_twice(tmp_path):
     store = RunStore(tmp_path)
     for k in range(3):
         store.add_transition(transition(0, k))
@@ -51,13 +51,13 @@ def test_reopened_store_has_everything_and_replays_replace_copies(tmp_path):
     again = RunStore(tmp_path, log=messages.append)
     assert len(again.transitions) == 4
     assert any('torn write' in m for m in messages)
-    again.add_transition(transition(0, 1, reward=-2.0))  # the replayed batch sends it again
+    assert again.add_transition(transition(0, 1)) == ''  # the replayed batch sends it again
     assert len(again.transitions) == 4
-    assert [r['reward'] for r in again.records_by_template()[0]] == [-1.0, -2.0, -1.0]
+    assert [r['reward'] for r in again.records_by_template()[0]] == [-1.0, -1.0, -1.0]
     assert 1 not in again.records_by_template(), \
         'diverged transitions are kept on disk, not learned'
     lines = (tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()
-    assert json.loads(lines[-1])['reward'] == -2.0
+    assert len(lines) == 4
 
 
 def test_the_greedy_episodes_are_learning_data_too(tmp_path):
@@ -78,11 +78,11 @@ def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path
     for k in range(2):
         store.add_transition(transition(0, k))
     store.add_transition(transition(0, 1))  # a replay of the same record: not written again
-    store.add_transition(transition(0, 1, reward=-2.0))  # a replacement: the last one wins
     store.close()
     path = tmp_path / 'data' / 'transitions.jsonl'
-    assert len(path.read_text().splitlines()) == 3
-    with open(path, 'a') as f:
+    assert len(path.read_text().splitlines()) == 2
+    with open(path, 'a') as f:  # an older version replaced records: its last copy counts
+        f.write(json.dumps(transition(0, 1, reward=-2.0)) + '\n')
         f.write(json.dumps(transition(0, 2, reward='oops')) + '\n')  # valid JSON, bad value
         f.write('{"not": "a transition"}\n')
 
@@ -98,3 +98,28 @@ def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path
     assert any('rejected.jsonl' in m for m in messages) and any('compacted 1' in m
                                                                  for m in messages)
 
+
+
+def test_the_logs_are_append_only_a_record_with_other_content_is_refused(tmp_path):
+    """A key on disk is never given other content (a resumed executor that collected a
+    learned batch again with another policy, two writers): the record is refused with the
+    reason, kept in rejected.jsonl, and what was learned from stays, on disk and in memory.
+    The same record again (a replay, NaN included) is no conflict."""
+    store = RunStore(tmp_path)
+    assert store.add_transition(transition(0, 0, reward=float('nan'), diverged=True)) == ''
+    assert store.add_episode(episode(0, 1)) == ''
+    assert store.add_transition(transition(0, 0, reward=float('nan'), diverged=True)) == ''
+    assert store.add_episode(episode(0, 1)) == ''
+    why = store.add_transition(transition(0, 0, reward=-7.0, policy_version=2))
+    assert 'transition (0, 0) is on disk already with other content' in why
+    assert 'episode 0 is on disk already' in store.add_episode(episode(0, 1, ret=-1.0))
+    store.close()
+    data = tmp_path / 'data'
+    assert len((data / 'transitions.jsonl').read_text().splitlines()) == 1
+    assert len((data / 'episodes.jsonl').read_text().splitlines()) == 1
+    again = RunStore(tmp_path)
+    assert again.transitions[(0, 0)]['policy_version'] == 0
+    assert again.episodes[0]['episode_return'] == -5.0
+    rejected = [json.loads(line) for line in (data / 'rejected.jsonl').read_text().splitlines()]
+    assert [(r['file'], r['record'].get('reward', r['record'].get('episode_return')))
+            for r in rejected] == [('transitions.jsonl', -7.0), ('episodes.jsonl', -1.0)]

@@ -12,10 +12,12 @@ def accepted(predicate, batches=range(40)):
     return [b for b in batches if predicate(b)]
 
 
-def test_without_starts_every_update_learns_from_everything():
+def test_without_starts_every_update_learns_from_every_batch_up_to_its_own():
+    """Not from a later one: a learner resumed after its update was cut short finds the next
+    batch partly on disk (--overlap), which the uninterrupted run had not yet received."""
     plain = Starts.of(LearnerConfig())
     assert (plain.count, plain.choosing_batches) == (1, 0)
-    assert plain.learns_from(7, None) is None
+    assert accepted(plain.learns_from(7, None)) == list(range(8))
     assert [plain.start_of(b) for b in (0, 9, 10)] == [None, None, None]
     assert not plain.cold(0) and not plain.ends_start(9), 'the first update is warm-capable'
 

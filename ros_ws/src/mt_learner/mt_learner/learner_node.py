@@ -141,17 +141,17 @@ class LearnerNode(Node):
         if self.specs is None:
             self.pending.append(msg)
             return
-        if not self._rejected(transition_problem(msg, self.specs), 'transition',
-                              f'transition (episode {msg.episode_id}, decision '
-                              f'{msg.decision_index})'):
-            self.store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
+        # the store refuses a record whose key it holds with other content (append-only)
+        if not self._rejected(transition_problem(msg, self.specs) or self.store.add_transition(
+                message_to_record(msg, TRANSITION_FIELDS)), 'transition',
+                f'transition (episode {msg.episode_id}, decision {msg.decision_index})'):
             self.diagnostics.counts['transition'] += 1
             self._maybe_learn(msg.batch_id)
 
     def on_episode(self, msg: EpisodeSummary) -> None:
-        if not self._rejected(episode_problem(msg, self.specs, self.store.batches), 'episode',
-                              f'episode {msg.episode_id}'):
-            self.store.add_episode(message_to_record(msg, EPISODE_FIELDS))
+        if not self._rejected(episode_problem(msg, self.specs, self.store.batches) or
+                              self.store.add_episode(message_to_record(msg, EPISODE_FIELDS)),
+                              'episode', f'episode {msg.episode_id}'):
             self.diagnostics.counts['episode'] += 1
             self._maybe_learn(msg.batch_id)
 

@@ -3,10 +3,12 @@
 `data/transitions.jsonl` and `data/episodes.jsonl` in the run folder are append-only logs,
 one JSON object per line, flushed per message, so a stopped or crashed learner loses
 nothing it had received; `RunStore(run_dir)` reads them back (`--resume`). A transition is
-keyed by (episode_id, decision_index): when a resumed executor replays an unfinished batch,
-its transitions replace the earlier copies instead of counting twice. Each record is on disk
-once: an identical copy is not written again, and a file that holds copies (an older
-version, or a replaced record) is compacted when it is read. A torn last line (crash
+keyed by (episode_id, decision_index), an episode by its episode_id. The logs are
+append-only: a resumed executor that replays an unfinished batch sends the same records
+again, which are not written twice, and a record whose key is on disk with other content is
+refused (`add_transition` says why) and kept in ``data/rejected.jsonl``, never replacing
+what was learned from. A file that holds copies (written by an older version) is compacted
+when it is read, its last copy kept. A torn last line (crash
 mid-write) is dropped with a warning; a line that is not a usable record (bad JSON, a field
 missing or of the wrong type) goes to `data/rejected.jsonl` with the reason. No rclpy here.
 """
@@ -70,6 +72,12 @@ def message_to_record(msg, fields) -> dict:
             value = list(value)
         record[name] = value
     return record
+
+
+def _same_json(a: dict, b: dict) -> bool:
+    """Whether two records are the same on disk (NaN != NaN, yet a replayed NaN is no
+    conflict)."""
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
 
 
 @dataclass
@@ -150,19 +158,30 @@ class RunStore:
         batch.expected_episodes = record['episodes_in_batch']
         batch.episodes[record['episode_id']] = record
 
-    def add_transition(self, record: dict) -> None:
-        if self.transitions.get((record['episode_id'], record['decision_index'])) == record:
-            return  # a replay of what is on disk already
-        self._t_file.write(json.dumps(record) + '\n')
-        self._t_file.flush()
-        self._add_transition(record)
+    def add_transition(self, record: dict) -> str:
+        """Log ``record``: '' once it is on disk (now or before), else why it was refused."""
+        key = (record['episode_id'], record['decision_index'])
+        return self._log(self._t_file, 'transitions.jsonl', record, self.transitions.get(key),
+                         f'transition {key}', self._add_transition)
 
-    def add_episode(self, record: dict) -> None:
-        if self.episodes.get(record['episode_id']) == record:
-            return
-        self._e_file.write(json.dumps(record) + '\n')
-        self._e_file.flush()
-        self._add_episode(record)
+    def add_episode(self, record: dict) -> str:
+        """`add_transition` for an episode summary."""
+        return self._log(self._e_file, 'episodes.jsonl', record,
+                         self.episodes.get(record['episode_id']),
+                         f'episode {record["episode_id"]}', self._add_episode)
+
+    def _log(self, file, name: str, record: dict, logged: dict | None, what: str, add) -> str:
+        if logged is not None and (logged == record or _same_json(logged, record)):
+            return ''  # a replay of what is on disk already
+        if logged is not None:  # append-only: what was learned from stays as it is
+            reason = f'{what} is on disk already with other content (data/{name} is append-only)'
+            with open(self.dir / 'rejected.jsonl', 'a') as f:
+                f.write(json.dumps({'file': name, 'reason': reason, 'record': record}) + '\n')
+            return reason
+        file.write(json.dumps(record) + '\n')
+        file.flush()
+        add(record)
+        return ''
 
     def batch_complete(self, batch_id: int) -> bool:
         batch = self.batches.get(batch_id)

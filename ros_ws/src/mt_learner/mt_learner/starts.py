@@ -70,9 +70,10 @@ class Starts:
 
     def learns_from(self, batch_id: int, chosen: int | None):
         """The batches the update after ``batch_id`` learns from, as a predicate on batch
-        ids (None: all of them)."""
+        ids. Never a later one: a resumed learner may find one on disk, which an uninterrupted
+        run had not yet received (with --overlap the executor collects ahead)."""
         if self.choosing_batches == 0:
-            return None
+            return lambda b: b <= batch_id
         start = self.start_of(batch_id)
         if start is not None:
             first = start * self.batches
