@@ -78,10 +78,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help='record every topic of the graph into a rosbag2 bag (MCAP) in '
                              'the run folder, RUN/bag (a resumed run: bag-2, ...)')
     args = parser.parse_args(argv)
-    changes = (args.out, args.policy, args.set, args.flat, args.episodes, args.seed, args.kernel)
+    changes = (args.out, args.policy, args.set, args.flat, args.episodes, args.seed, args.kernel,
+               args.overlap)
     if args.resume and any(changes):
-        parser.error('--resume continues a run with its own parameters (DIR/params.yaml); '
-                     'only --iterations may change the total')
+        parser.error('--resume continues a run with its own parameters (DIR/params.yaml, '
+                     '--overlap or not included); only --iterations may change the total')
     try:
         parameters.check_choices(args.iterations, args.episodes, args.seed)
         launcher.check_domain_id(args.domain_id)
@@ -108,7 +109,9 @@ def run(args: argparse.Namespace) -> int:
     env, domain = launcher.ros_environment(args.domain_id)
     namespace = launcher.run_namespace(args.namespace, args.resume)
     lock = launcher.claim_domain(domain, namespace)  # noqa: F841 -- held until the launcher exits
-    run_dir = launcher.prepare_run_dir(ROOT / 'runs', args.task, args.out, args.flat, args.resume)
+    run_dir = launcher.run_dir_for(ROOT / 'runs', args.task, args.out, args.flat, args.resume)
+    folder_lock = launcher.lock_run_folder(run_dir)  # one writer; released when the launcher exits
+    launcher.check_run_dir(run_dir, args.task, bool(args.resume))
     if args.resume:
         params, done = launcher.resume_parameters(run_dir, args.iterations)
         print(f'resuming {run_dir}: {done} batches done', file=sys.stderr)
@@ -117,9 +120,12 @@ def run(args: argparse.Namespace) -> int:
     params.pop(parameters.LAUNCHER, None)
     if namespace:
         params[parameters.LAUNCHER] = {'ros__parameters': {'namespace': namespace}}
-    launcher.check_writable(run_dir)
-    (run_dir / 'params.yaml').write_text(yaml.safe_dump(params, sort_keys=False))
-    node_params_file = parameters.nodes_parameter_file(run_dir, params, namespace)
+    try:  # params.yaml is all that makes a run resumable: replaced whole, or kept
+        run_folder.write_atomic(run_dir / 'params.yaml', yaml.safe_dump(params, sort_keys=False))
+        node_params_file = parameters.nodes_parameter_file(run_dir, params, namespace)
+    except OSError as error:
+        raise SystemExit(f'cannot write {error.filename} ({error.strerror}); the run folder '
+                         'is as it was: free some space, then try again') from None
     flat_params = parameters.flat_parameters(params)
     iterations = int(flat_params.get('max_batches', 0))
     overlap = int(flat_params.get('policy_lag', 0)) > 0
@@ -129,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
     # simulator, and the recorder must see both before (a learning run waits for the learner)
     separate = args.separate or (args.record and args.policy is not None)
     pair = ['mt_sim', 'mt_executor'] if separate else [COMPOSED]
-    graph = Graph(run_dir, node_params_file, env, namespace, finisher=pair[-1])
+    graph = Graph(run_dir, node_params_file, env, namespace, finisher=pair[-1],
+                  pass_fds=(folder_lock.fileno(),))  # the folder stays locked while nodes live
     names = pair + ([] if args.policy else ['mt_learner'])
     bag = None
     if args.record:  # first, so that it misses nothing
@@ -181,6 +188,21 @@ def run(args: argparse.Namespace) -> int:
     if refused:
         print(f'refused messages: {refused} (details in {run_dir / "logs"})', file=sys.stderr)
     wall = time.monotonic() - started
+    try:  # a full disk: one line, the old files kept (each is replaced whole)
+        report(args, run_dir, params, flat_params, graph, wall, overlap, namespace)
+    except OSError as error:
+        again = 'replay the policy again' if args.policy else f'write them with run_graph.py ' \
+            f'{args.task} --resume {run_dir}, which repeats the final evaluation'
+        print(f'error: cannot write {error.filename or run_dir} ({error.strerror}); the old '
+              f'file is kept and the data and policies are in {run_dir}: free some space, '
+              f'then {again}', file=sys.stderr)
+        return code or 1
+    return code
+
+
+def report(args: argparse.Namespace, run_dir: pathlib.Path, params: dict, flat_params: dict,
+           graph: Graph, wall: float, overlap: bool, namespace: str) -> None:
+    """summary.json, the plots and the closing lines of a run; OSError if a write fails."""
     summary = run_folder.write_summary(run_dir, task=params['/**']['ros__parameters']['task'],
                                        parameters=flat_params, wall_s=wall,
                                        replay=str(args.policy) if args.policy else None,
@@ -203,7 +225,6 @@ def run(args: argparse.Namespace) -> int:
               + ' (evaluation.json, held_out.png)', file=sys.stderr)
     print(json.dumps({k: summary[k] for k in ('task', 'iterations', 'final_greedy_return',
                                               'best_greedy_return', 'wall_s')}), flush=True)
-    return code
 
 
 def main() -> int:

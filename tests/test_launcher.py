@@ -149,7 +149,7 @@ def test_bad_command_lines_are_refused_with_one_line_before_any_node_starts(tmp_
               'max_batches 20 ends the run before it chooses among its 3 independent starts'),
              (lambda: build('swingup1', overlap=True,
                             sets=['independent_starts=2', 'start_batches=2']), 'drop --overlap'),
-             (lambda: launcher.prepare_run_dir(tmp_path, 'swingup1', old, False, None),
+             (lambda: launcher.check_run_dir(old, 'swingup1', False),
               'holds the data of another run'),
              (lambda: build('swingup1', sets=['episodes=0']), 'episodes'),
              (lambda: build('swingup1', sets=['joint_state_env=51']), 'joint_state_env must be'),
@@ -247,3 +247,79 @@ def test_a_composed_process_reports_both_nodes_and_the_time_split_adds_up(tmp_pa
     assert graph.refusals() == 'mt_executor: malformed_state 1; mt_sim: stale 4'
     assert graph.time_split(10.0) == {'wall_s': 10.0, 'learning_s': 4.0, 'simulation_s': 1.5,
                                       'templates_s': 2.5, 'messaging_and_waiting_s': 2.0}
+
+
+OLD_CURVE = 'iteration,episodes,greedy_return,mean_return,wall_s\n1,4,-8.8976,-20.5,3.0\n'
+
+
+def old_run_files(folder, names):
+    """``folder`` with the files ``names`` of some earlier run (a name without a dot is a
+    folder)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        if '.' in name:
+            (folder / name).write_text(OLD_CURVE if name.endswith('.csv') else '{}')
+        else:
+            (folder / name).mkdir()
+    return folder
+
+
+@pytest.mark.parametrize('names', [('learning_curve.csv', 'policy'), ('learning_curve.csv',),
+                                   ('summary.json',), ('evaluation.json',), ('data',),
+                                   ('policy',), ('greedy_rollout.csv',)])
+def test_out_refuses_a_folder_that_holds_files_of_another_run(tmp_path, names):
+    """A run's files are never mixed with another's: --out DIR with any of them but no
+    params.yaml (nothing to resume) is refused; with params.yaml, --resume is offered."""
+    folder = old_run_files(tmp_path / 'old', names)
+    line = refusal(lambda: launcher.check_run_dir(folder, 'swingup1', False))
+    shown = ', '.join(name if '.' in name else name + '/' for name in names)
+    assert f'holds the data of another run ({shown}) but no params.yaml, so it ' \
+        'cannot be resumed; give an empty or new --out' in line, line
+    (folder / 'params.yaml').write_text('{}')
+    line = refusal(lambda: launcher.check_run_dir(folder, 'swingup1', False))
+    assert f'already holds a run; use --resume {folder}' in line
+    launcher.check_run_dir(old_run_files(tmp_path / 'other', ['logs']), 'swingup1', False)
+
+
+def test_out_on_an_old_curve_and_policy_is_refused_before_any_node_starts(tmp_path):
+    """The issue's cases: an old learning_curve.csv and policy/ (the old final was reported
+    as this run's), and a curve alone (the executor waited for a policy forever)."""
+    for k, names in enumerate([('learning_curve.csv', 'policy'), ('learning_curve.csv',)]):
+        folder = old_run_files(tmp_path / f'old{k}', names)
+        code, line = refused(['swingup1', '--iterations', '1', '--episodes', '1',
+                              '--out', str(folder)])
+        assert code == 2 and 'cannot be resumed; give an empty or new --out' in line, line
+        assert sorted(p.name for p in folder.iterdir()) == sorted(names), 'nothing written'
+        assert (folder / 'learning_curve.csv').read_text() == OLD_CURVE
+
+
+def starts_run(folder):
+    """A run folder (params.yaml only) of 4 batches with 2 independent starts of 2."""
+    import yaml
+    folder.mkdir()
+    params = build('swingup1', iterations=4, episodes=1,
+                   sets=['independent_starts=2', 'start_batches=2'])
+    (folder / 'params.yaml').write_text(yaml.safe_dump(params, sort_keys=False))
+    return folder
+
+
+def test_resume_refuses_overlap_rather_than_ignoring_it(tmp_path):
+    """--resume continues the run as it began, with its own policy_lag: --overlap is
+    refused (one line, exit 2) like every other change but --iterations."""
+    run = starts_run(tmp_path / 'run')
+    code, line = refused(['swingup1', '--resume', str(run), '--overlap'])
+    assert code == 2 and '--overlap or not included); only --iterations may change' in line
+
+
+def test_resume_refuses_a_total_that_ends_before_the_choice_as_a_new_run_does(tmp_path):
+    run = starts_run(tmp_path / 'run')
+    fresh = refusal(lambda: build('swingup1', iterations=3,
+                                  sets=['independent_starts=2', 'start_batches=2']))
+    resumed = refusal(lambda: launcher.resume_parameters(run, 3))
+    assert 'max_batches 3 ends the run before it chooses among its 2 independent starts of 2 ' \
+        'batches: give --iterations (max_batches) >= 4' in resumed
+    assert fresh.startswith(resumed), (fresh, resumed)
+    code, line = refused(['swingup1', '--resume', str(run), '--iterations', '3'])
+    assert code == 2 and line.endswith(resumed), line
+    params, _ = launcher.resume_parameters(run, 5)
+    assert params['mt_executor']['ros__parameters']['max_batches'] == 5

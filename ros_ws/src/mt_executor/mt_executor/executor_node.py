@@ -25,9 +25,9 @@ episodes only, /mt/policy ignored, no waiting); with max_batches = 0 only the ev
 
 Parameters are declared once (read-only): ``task``, ``seed``, ``max_batches``,
 ``first_batch``, ``wait_for_policy``, ``policy_lag``, ``policy_timeout``, ``policy_file``,
-``rollout_dir`` and every task parameter (`mt_executor.tasks.task_parameters`, e.g.
-``episodes`` = L, ``c2``, ``torque_limit``). The simulator may have more environments than
-a batch needs; the extra ones get zero torque and are not reset.
+``first_policy_file``, ``rollout_dir`` and every task parameter
+(`mt_executor.tasks.task_parameters`, e.g. ``episodes`` = L, ``c2``, ``torque_limit``).
+Environments of the simulator beyond a batch's get zero torque and are not reset.
 """
 from __future__ import annotations
 
@@ -96,12 +96,14 @@ class ExecutorNode(Node):
                                        lambda: f'{self.phase}, batch {self.batch_id}')
         policy, version = InitialPolicy(self.task), 0
         self.replay = bool(self.policy_file)
-        if self.replay:
+        name = 'policy_file' if self.replay else 'first_policy_file'
+        if getattr(self, name):
             try:
-                policy, version = policy_from_file(self.task, self.policy_file)
+                policy, version = policy_from_file(self.task, getattr(self, name))
             except ValueError as error:
-                raise ValueError(f"parameter 'policy_file': {error}") from None
-            self.get_logger().info(f'replaying policy {self.policy_file} (version {version})')
+                raise ValueError(f"parameter '{name}': {error}") from None
+            self.get_logger().info(f'{"replaying" if self.replay else "first batch with"} '
+                                   f'policy {getattr(self, name)} (version {version})')
 
         self.effort_pub = topics.create_publisher(self, EffortBatch, topics.EFFORT_BATCH)
         self.transition_pub = topics.create_publisher(self, Transition, topics.TRANSITIONS)
@@ -159,6 +161,8 @@ class ExecutorNode(Node):
             'subscribe); then continue with the policy at hand', 0.0, 1e6)
         self.policy_file = declare_('policy_file', '', 'replay this saved policy (.npz from the '
                                     'learner), greedy episodes only')
+        self.first_policy_file = declare_('first_policy_file', '', 'a resumed run with a '
+                                          'policy_lag: the older version its first batch runs with')
         self.rollout_dir = declare_('rollout_dir', '', 'folder for greedy_rollout*.csv and '
                                     'evaluation.json (empty: not written)')
         self.task = declare_task(self, task_name)

@@ -4,7 +4,8 @@
 run folder, logging to logs/NODE.log, waits for lines in those logs, reads the nodes' exit
 lines (refusals, where the time went) and stops the nodes in order. `lock_domain` and
 `nodes_already_running` keep two graphs out of one ROS domain and namespace, where they would
-answer each other's messages. `run_graph.py` and `run_robot.py` are command lines over this.
+answer each other's messages; `lock_run_folder` keeps two launchers out of one run folder,
+whatever their domains. `run_graph.py` and `run_robot.py` are command lines over this.
 """
 from __future__ import annotations
 
@@ -164,12 +165,28 @@ def claim_domain(domain: str, namespace: str):
 
 # --- the run folder -----------------------------------------------------------------------
 
-def prepare_run_dir(runs: pathlib.Path, task: str, out: pathlib.Path | None, flat: bool,
-                    resume: pathlib.Path | None) -> pathlib.Path:
-    """The run folder: ``resume`` (a run of ``task``), else ``out`` or a new one in ``runs``,
-    refused if it holds a run already."""
+#: what a run leaves in its folder (a name or a glob): a folder holding any of them holds a run
+RUN_CONTENT = ('params.yaml', 'learning_curve.csv', 'summary.json', 'evaluation.json',
+               'timing.jsonl', 'data', 'policy', 'greedy_rollout*.csv')
+
+
+def run_dir_for(runs: pathlib.Path, task: str, out: pathlib.Path | None, flat: bool,
+                resume: pathlib.Path | None) -> pathlib.Path:
+    """The run folder: ``resume``, else ``out``, else a new one in ``runs``."""
+    return resume or out or runs / f'{task}{"-flat" if flat else ""}-' \
+        f'{time.strftime("%Y%m%d-%H%M%S")}'
+
+
+def run_content(run_dir: pathlib.Path) -> list[str]:
+    """The files and folders of `RUN_CONTENT` that ``run_dir`` holds (a folder as 'data/')."""
+    return [path.name + ('/' if path.is_dir() else '') for name in RUN_CONTENT
+            for path in sorted(run_dir.glob(name))]
+
+
+def check_run_dir(run_dir: pathlib.Path, task: str, resume: bool) -> None:
+    """Exit with one line unless ``run_dir`` fits: with ``resume`` a run of ``task``, else a
+    folder that holds nothing of a run (a run's files are never mixed with another's)."""
     if resume:
-        run_dir = resume
         if not (run_dir / 'params.yaml').exists():
             raise SystemExit(f'{run_dir} is not a run folder (no params.yaml); '
                              'give the folder a previous run_graph.py created')
@@ -177,24 +194,139 @@ def prepare_run_dir(runs: pathlib.Path, task: str, out: pathlib.Path | None, fla
         if common.get('task') != task:
             raise SystemExit(f'{run_dir} is a {common.get("task")} run, not {task}; resume '
                              f'it with: run_graph.py {common.get("task")} --resume {run_dir}')
-        return run_dir
-    stamp = time.strftime('%Y%m%d-%H%M%S')
-    run_dir = out or runs / f'{task}{"-flat" if flat else ""}-{stamp}'
-    if (run_dir / 'params.yaml').exists():
+        return
+    found = run_content(run_dir)
+    if 'params.yaml' in found:
         raise SystemExit(f'{run_dir} already holds a run; use --resume {run_dir} to continue '
                          'it, or another --out')
-    if (run_dir / 'data').exists():
-        raise SystemExit(f'{run_dir} holds the data of another run (data/) but no params.yaml; '
-                         'give an empty or new --out')
-    return run_dir
+    if found:
+        raise SystemExit(f'{run_dir} holds the data of another run ({", ".join(found)}) but no '
+                         'params.yaml, so it cannot be resumed; give an empty or new --out')
 
 
-def missing_transitions(run_dir: pathlib.Path, learned: int) -> int:
-    """How many transitions of batches < ``learned`` the run folder's log lacks."""
+# --- one writer per run folder ------------------------------------------------------------
+
+RUN_LOCK = 'run_graph.lock'  #: in the run folder while a launcher writes it: {"pid", "host"}
+
+
+class RunFolderLock:
+    """The lock of one run folder: an exclusive flock on RUN_LOCK, which names its holder
+    (`lock_run_folder`). The node processes inherit it (`Graph`'s ``pass_fds``), so a
+    folder stays locked until the last of them has exited, even after a kill -9 of the
+    launcher. `release` (also at the launcher's exit) removes the file, and the folder
+    too if the lock created it and nothing else was written."""
+
+    def __init__(self, handle, run_dir: pathlib.Path, created: bool):
+        self.handle, self.run_dir, self.created = handle, run_dir, created
+
+    def fileno(self) -> int:
+        return self.handle.fileno()
+
+    def release(self) -> None:
+        if self.handle.closed:
+            return
+        (self.run_dir / RUN_LOCK).unlink(missing_ok=True)  # still held: no one else has it
+        self.handle.close()
+        if self.created and not any(self.run_dir.iterdir()):
+            self.run_dir.rmdir()
+
+
+def _lock_holder(handle) -> dict:
+    """The holder a lock file names ({} if none or unreadable)."""
+    import json
+    handle.seek(0)
+    try:
+        holder = json.loads(handle.read() or '{}')
+        return holder if isinstance(holder, dict) else {}
+    except ValueError:
+        return {}
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except (ProcessLookupError, TypeError, ValueError):
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def lock_run_folder(run_dir: pathlib.Path) -> RunFolderLock:
+    """Make ``run_dir`` this launcher's alone, or exit with one line. A lock file whose
+    holder ran on this host and is gone (no process holds the flock, or the file system has
+    none and its pid is gone) is stale and taken over with a note; one from another host
+    (a shared file system) is refused: only the user can tell that run has ended."""
+    import atexit
+    import fcntl
+    import json
+    import socket
+    host = socket.gethostname()
+    path = run_dir / RUN_LOCK
+    created = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        while True:
+            handle = open(path, 'a+')
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                flocked = True
+            except BlockingIOError:
+                holder = _lock_holder(handle)
+                handle.close()
+                raise SystemExit(_held_line(run_dir, holder, host)) from None
+            except OSError:
+                flocked = False  # no flock on this file system: the pid and host decide
+            if path.exists() and os.path.samestat(os.fstat(handle.fileno()), path.stat()):
+                break
+            handle.close()  # its holder released (removed) it meanwhile: lock the new file
+        holder = _lock_holder(handle)
+        if holder and (holder.get('host') != host or not flocked and
+                       holder.get('pid') != os.getpid() and _pid_alive(holder.get('pid'))):
+            handle.close()
+            raise SystemExit(_held_line(run_dir, holder, host))
+        if holder:
+            print(f'note: {path} named run_graph.py pid {holder.get("pid")} on this host, '
+                  'which has ended; taking the run folder over', file=sys.stderr)
+        handle.seek(0)
+        handle.truncate()
+        handle.write(json.dumps({'pid': os.getpid(), 'host': host}) + '\n')
+        handle.flush()
+    except OSError as error:
+        raise SystemExit(f'cannot write the run folder {run_dir} ({error.strerror}); give a '
+                         'writable --out') from None
+    lock = RunFolderLock(handle, run_dir, created)
+    atexit.register(lock.release)
+    return lock
+
+
+def _held_line(run_dir: pathlib.Path, holder: dict, host: str) -> str:
+    """The refusal of a run folder another launcher holds (``holder``: what its lock file
+    names)."""
+    pid, path = holder.get('pid'), run_dir / RUN_LOCK
+    if holder.get('host', host) != host:
+        return (f'{run_dir} is being written by run_graph.py pid {pid} on host '
+                f'{holder["host"]} (it holds {path}); one run folder has one writer. If no run '
+                f'on {holder["host"]} writes this folder any more, remove {path} and try again')
+    if pid is not None and not _pid_alive(pid):
+        return (f'the nodes of run_graph.py pid {pid}, which has ended, still write {run_dir} '
+                f'(they hold {path}); wait until they have exited, then try again')
+    return (f'another run_graph.py{f" (pid {pid})" if pid else ""} is writing {run_dir}; one '
+            'run folder has one writer. Wait for it to end, or give this run another folder')
+
+
+def resume_point(run_dir: pathlib.Path, learned: int) -> tuple[int, int]:
+    """(how many transitions of batches < ``learned`` the run folder's log lacks, the first
+    batch a resumed run collects). That is the first from ``learned`` on that data/ does not
+    hold whole: a complete batch whose update was cut short (with --overlap the executor runs
+    ahead of the learner) is learned from the log, never collected again."""
     from mt_learner.run_store import RunStore
     store = RunStore(run_dir, log=lambda text: None)
     try:
-        return store.missing_transitions(learned)
+        first = learned
+        while store.batch_complete(first):
+            first += 1
+        return store.missing_transitions(learned), first
     finally:
         store.close()
 
@@ -202,20 +334,36 @@ def missing_transitions(run_dir: pathlib.Path, learned: int) -> int:
 def resume_parameters(run_dir: pathlib.Path, iterations: int | None) -> tuple[dict, int]:
     """(the parameters that continue the run in ``run_dir``, the batches it has done);
     ``iterations``: a new total. Refused if its transition log lacks learned batches."""
+    from mt_learner.policy_folder import PolicyFolder
+    from mt_run.parameters import check_resumed_total
     params = yaml.safe_load((run_dir / 'params.yaml').read_text())
     rows = run_folder.read_curve(run_dir)
     done = int(rows[-1]['iteration']) if rows else 0  # the version, even after a gap
-    missing = missing_transitions(run_dir, done)
+    missing, first = resume_point(run_dir, done)
     if missing:
         raise SystemExit(f'{run_dir / "data" / "transitions.jsonl"} lacks {missing} '
                          'transition(s) of the batches already learned (a truncated or '
                          'partial copy?); restore the file, or start a new run')
-    params['mt_executor']['ros__parameters']['first_batch'] = done
+    executor = params['mt_executor']['ros__parameters']
+    executor['first_batch'] = first
     # folders written before run-folder paths were relative named themselves absolutely
     params['mt_learner']['ros__parameters']['run_dir'] = '.'
-    params['mt_executor']['ros__parameters']['rollout_dir'] = '.'
+    executor['rollout_dir'] = '.'
     if iterations is not None:
-        params['mt_executor']['ros__parameters']['max_batches'] = iterations
+        executor['max_batches'] = iterations
+        check_resumed_total(params)
+    # with a policy lag the first batch runs with an older version than the newest, which
+    # is all the learner re-publishes: the executor reads it from its file
+    executor.pop('first_policy_file', None)
+    version = first - int(executor.get('policy_lag', 0))
+    collects = not 0 <= executor['max_batches'] <= first  # else the evaluation comes next
+    if collects and version < first and 1 <= version <= done:
+        path = PolicyFolder(run_dir, params['/**']['ros__parameters']['task']).path(version)
+        if not path.exists():
+            raise SystemExit(f'{path} is missing: the resumed run\'s first batch ({first}) runs '
+                             f'with policy version {version}; restore the file, or start a new '
+                             'run')
+        executor['first_policy_file'] = str(path.relative_to(run_dir))
     return params, done
 
 
@@ -245,12 +393,14 @@ def _die_with_parent() -> None:
 class Graph:
     """The node processes of one run, each logging to run_dir/logs/<node>.log; ``nodes``
     maps a node name to the module whose main() runs it, ``finisher`` names the node that
-    ends the run by exiting with status 0 (any other exit is a failure)."""
+    ends the run by exiting with status 0 (any other exit is a failure); ``pass_fds``: file
+    descriptors the nodes inherit (the run folder's lock)."""
 
     def __init__(self, run_dir: pathlib.Path, params_file: pathlib.Path, env: dict,
-                 namespace: str = '', nodes: dict = NODES, finisher: str = 'mt_executor'):
+                 namespace: str = '', nodes: dict = NODES, finisher: str = 'mt_executor',
+                 pass_fds: tuple = ()):
         self.run_dir, self.params_file, self.env = run_dir, params_file, env
-        self.namespace, self.nodes = namespace, nodes
+        self.namespace, self.nodes, self.pass_fds = namespace, nodes, tuple(pass_fds)
         self.finisher = finisher  # the node whose exit status 0 means the run is done
         self.procs: dict[str, subprocess.Popen] = {}
         (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
@@ -271,7 +421,7 @@ class Graph:
             cmd += ['-r', f'__ns:={self.namespace}']
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                             env=self.env, cwd=self.run_dir,
-                                            preexec_fn=_die_with_parent)
+                                            pass_fds=self.pass_fds, preexec_fn=_die_with_parent)
 
     def failed(self) -> tuple[str, int] | None:
         for name, proc in self.procs.items():

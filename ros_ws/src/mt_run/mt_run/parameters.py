@@ -125,15 +125,11 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
         raise SystemExit(f'bad learner parameter: {error}') from None
     starts = Starts.of(learner_config)
     executor = nodes['mt_executor']
-    short = 0 <= executor['max_batches'] < starts.choosing_batches
+    short = short_for_starts(executor['max_batches'], starts)  # '' if not
     overlapping = bool(executor.get('policy_lag', 0))
     if starts.choosing_batches and (short or overlapping):
         if short:
-            refusal = (f'max_batches {executor["max_batches"]} ends the run before it chooses '
-                       f'among its {starts.count} independent starts of {starts.batches} '
-                       f'batches: give --iterations (max_batches) >= '
-                       f'{starts.choosing_batches}, or --set independent_starts=1 for a run of '
-                       'one start')
+            refusal = short + ', or --set independent_starts=1 for a run of one start'
             why = (f'need {starts.choosing_batches} iterations; this run of '
                    f'{executor["max_batches"]}')
         else:
@@ -166,6 +162,29 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
         nodes['mt_executor']['max_batches'] = 0
         nodes['mt_executor']['wait_for_policy'] = False
     return params
+
+
+def short_for_starts(max_batches: int, starts: Starts) -> str:
+    """Why a run of ``max_batches`` is too short for its independent ``starts`` ('' if it is
+    not): a run must not end before it chooses among them."""
+    if not 0 <= max_batches < starts.choosing_batches:
+        return ''
+    return (f'max_batches {max_batches} ends the run before it chooses among its '
+            f'{starts.count} independent starts of {starts.batches} batches: give '
+            f'--iterations (max_batches) >= {starts.choosing_batches}')
+
+
+def check_resumed_total(params: dict) -> None:
+    """Exit with one line unless a resumed run's parameters (its params.yaml with a new
+    --iterations) still reach the choice among its starts, as a new run must."""
+    flat = flat_parameters(params)
+    try:
+        config = config_from_parameters(flat, bool(flat.get('flat', False)), flat['beta'])
+    except (ValueError, TypeError) as error:
+        raise SystemExit(f'bad learner parameter in params.yaml: {error}') from None
+    refusal = short_for_starts(int(flat['max_batches']), Starts.of(config))
+    if refusal:
+        raise SystemExit(refusal)
 
 
 def set_parameter(params: dict, name: str, value) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import pathlib
 import re
 
@@ -149,8 +150,20 @@ def write_summary(run_dir: pathlib.Path, task: str, parameters: dict, wall_s: fl
         'time_split': time_split,
         'parameters': parameters,
     }
-    (run_dir / 'summary.json').write_text(json.dumps(summary, indent=2, default=float))
+    write_atomic(run_dir / 'summary.json', json.dumps(summary, indent=2, default=float))
     return summary
+
+
+def write_atomic(path: pathlib.Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file: a failed write (a full disk)
+    raises OSError naming ``path`` and leaves the old file as it was, never half a file."""
+    tmp = path.with_name(path.name + '.tmp')
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as error:
+        tmp.unlink(missing_ok=True)
+        raise OSError(error.errno, error.strerror, str(path)) from error
 
 
 def held_out_with_optima(held: dict, task: str, parameters: dict) -> dict:
