@@ -47,22 +47,34 @@ def runs(tmp_path_factory):
     pure_run(cut, iterations=2)
     for name in ('evaluation.json', 'summary.json', 'greedy_rollout.csv'):
         (cut / name).unlink()
+    shutil.copytree(cut, root / 'begun')  # as killed a batch earlier: batch 2 just begun
     for name in DATA:
         later = lines_of(root / 'whole', name, 2) + (
             lines_of(root / 'whole', name, 3)[:3] if 'transitions' in name else [])
         with open(cut / name, 'a') as f:
             f.writelines(later)
+    with open(root / 'begun' / DATA[0], 'a') as f:
+        f.writelines(lines_of(root / 'whole', DATA[0], 2)[:3])
     return root
 
 
 def test_a_complete_batch_whose_update_was_cut_short_is_learned_not_collected_again(runs):
     """The executor goes on at the first batch data/ lacks, with the policy the run gave it
-    (version 2 for batch 3, which the learner no longer publishes once it has learned 3)."""
+    (version 2 for batch 3, which the learner no longer publishes once it has learned 3;
+    the learner re-publishes only its newest version)."""
     params, done = launcher.resume_parameters(runs / 'cut', None)
     executor = params['mt_executor']['ros__parameters']
     assert done == 2 and executor['first_batch'] == 3
     assert executor['first_policy_file'] == 'policy/policy_0002.npz'
-    assert launcher.resume_point(runs / 'whole', 4) == (0, 4)
+    # killed a batch earlier: batch 2, begun with policy 1, is collected again with it
+    params, done = launcher.resume_parameters(runs / 'begun', None)
+    executor = params['mt_executor']['ros__parameters']
+    assert done == 2 and executor['first_batch'] == 2
+    assert executor['first_policy_file'] == 'policy/policy_0001.npz'
+    # a finished run: the evaluation comes next, with the newest policy the learner sends
+    params, _ = launcher.resume_parameters(runs / 'whole', None)
+    assert params['mt_executor']['ros__parameters']['first_batch'] == 4
+    assert 'first_policy_file' not in params['mt_executor']['ros__parameters']
 
 
 def test_resume_after_a_kill_with_the_executor_ahead_gives_the_uninterrupted_run(runs):

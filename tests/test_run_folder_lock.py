@@ -134,8 +134,8 @@ def test_a_second_launcher_on_a_locked_folder_is_refused_however_it_names_it(tmp
     before any node starts, and the folder is untouched."""
     run = a_run_folder(tmp_path / 'run')
     (tmp_path / 'link').symlink_to(run)
-    lock = launcher.lock_run_folder(run)
     before = {p.name: p.read_bytes() for p in run.iterdir()}
+    lock = launcher.lock_run_folder(run)
     try:
         for k, (args, cwd) in enumerate([
                 (('--resume', run), ROOT), (('--resume', tmp_path / 'link'), ROOT),
