@@ -153,7 +153,7 @@ def test_two_graphs_never_write_one_run_folder(tmp_path):
     runs. The second is refused at once; the first ends as if alone (each curve row once)
     and leaves no lock file."""
     out = tmp_path / 'run'
-    first = subprocess.Popen(script('run_graph', 'swingup1', '--iterations', '4', '--episodes',
+    first = subprocess.Popen(script('run_graph', 'swingup1', '--iterations', '5', '--episodes',
                                     '2', '--set', 'balance_duration=1.0', '--out', out),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=script_env(61), cwd=ROOT)
@@ -170,11 +170,11 @@ def test_two_graphs_never_write_one_run_folder(tmp_path):
         if first.poll() is None:
             first.send_signal(signal.SIGINT)
             first.wait(60)
-    assert running, 'the first run ended before the others tried: nothing was tested'
     for other in (second, third):
         line = one_line_refusal(other)
         assert 'is writing' in line and str(out) in line, line
+    assert running, 'the first run ended before the others tried'
     assert first.returncode == 0, err[-3000:]
     rows = (out / 'learning_curve.csv').read_text().splitlines()[1:]
-    assert [row.split(',')[0] for row in rows] == ['1', '2', '3', '4']
+    assert [row.split(',')[0] for row in rows] == ['1', '2', '3', '4', '5']
     assert not lock_file(out).exists()
