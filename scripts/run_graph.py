@@ -12,6 +12,8 @@ nodes cleanly at the end or on Ctrl-C, and leaves a run folder (default runs/TAS
     policy/, data/       every published policy and the transition log (for --resume)
     logs/                one log file per node
     bag/                 with --record: a rosbag2 bag (MCAP) of every topic of the graph
+    run_graph.lock       while it runs: the launcher that writes the folder (pid, host); a
+                         second launcher on the folder is refused, whatever its ROS domain
     *.png                learning curve, torque trajectory with template segments, angles
 
 First use sets everything up (see scripts/_env.py). `--help` lists the options.
