@@ -25,7 +25,8 @@ episodes only, /mt/policy ignored, no waiting); with max_batches = 0 only the ev
 
 Parameters are declared once (read-only): those of `executor_parameters` (``task``,
 ``seed``, ``max_batches``, ``first_batch``, ``wait_for_policy``, ``policy_lag``,
-``policy_timeout``, ``policy_file``, ``policy_origin``, ``rollout_dir``) and every task
+``policy_timeout``, ``policy_file``, ``first_policy_file``, ``policy_origin``,
+``rollout_dir``) and every task
 parameter (`mt_executor.tasks.task_parameters`, e.g. ``episodes`` = L, ``c2``,
 ``torque_limit``). A replayed ``policy_file`` learned for another robot or task setting
 than ``policy_origin`` names is warned about (`policy_check.replay_warning`). The simulator
@@ -99,13 +100,15 @@ class ExecutorNode(Node):
                                        lambda: f'{self.phase}, batch {self.batch_id}')
         policy, version = InitialPolicy(self.task), 0
         self.replay = bool(self.policy_file)
-        if self.replay:
+        name = 'policy_file' if self.replay else 'first_policy_file'
+        if getattr(self, name):
             try:
-                policy, version = policy_from_file(self.task, self.policy_file)
+                policy, version = policy_from_file(self.task, getattr(self, name))
             except ValueError as error:
-                raise ValueError(f"parameter 'policy_file': {error}") from None
-            self.get_logger().info(f'replaying policy {self.policy_file} (version {version})')
-            warning = replay_warning(self.policy_file, self.policy_origin)
+                raise ValueError(f"parameter '{name}': {error}") from None
+            self.get_logger().info(f'{"replaying" if self.replay else "first batch with"} '
+                                   f'policy {getattr(self, name)} (version {version})')
+            warning = self.replay and replay_warning(self.policy_file, self.policy_origin)
             if warning:
                 self.get_logger().warning(warning)
 

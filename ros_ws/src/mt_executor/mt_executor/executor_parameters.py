@@ -25,6 +25,8 @@ EXECUTOR_PARAMETERS = {
                        'subscribe); then continue with the policy at hand', 0.0, 1e6),
     'policy_file': ('', 'replay this saved policy (.npz from the learner), greedy episodes '
                     'only', None, None),
+    'first_policy_file': ('', 'a resumed run with a policy_lag: the older version its first '
+                          'batch runs with', None, None),
     'policy_origin': ('', 'JSON: the robot and task settings of this run (the launcher sets '
                       'it); a replayed policy_file learned for others is warned about', None,
                       None),
