@@ -125,6 +125,16 @@ def test_lockstep_advances_exactly_once_per_matching_command(harness_factory):
     assert h.states[1].step == 2 and h.sim.counts['applied'] == 2
 
 
+def test_the_counts_line_turns_to_a_warning_after_a_refusal_without_crashing(harness_factory):
+    """The periodic counts line is INFO until something is refused, then WARN; rclpy refuses
+    a change of severity at one call site (ValueError), which crashed mt_sim."""
+    h = harness_factory(num_envs=1)
+    h.sim._log_counts()  # the timer's first line: nothing refused yet
+    h.send([0.0], step=5)  # not the current step: refused as stale
+    assert h.spin_until(lambda: h.sim.counts['stale'] == 1)
+    h.sim._log_counts()
+
+
 @pytest.mark.parametrize('case', ['stale_old', 'stale_future', 'num_envs', 'num_joints',
                                   'length', 'nan', 'inf'])
 def test_bad_commands_are_rejected_counted_and_not_applied(harness_factory, case):
