@@ -99,6 +99,55 @@ def test_someone_else_listening_gets_every_state_and_each_is_handled_once(contex
     assert nodes['sim'].counts['stale'] == 0
 
 
+def test_a_listener_in_another_process_causes_no_stale_refusals(context):
+    """A bag recorder listens from another process: each torque batch then also reaches the
+    simulator over DDS, after the in-process copy and several ticks late (the executor takes
+    DDS messages only between runs of local deliveries). Each is handled once: no stale
+    refusals (`--record` printed `mt_sim: stale 163` on a healthy run). A stale command from
+    that other process is still refused."""
+    from rclpy.context import Context
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter('robot', value='pendulum1'), Parameter('num_envs', value=2)])
+    stepper = Node('stepper', context=context)
+    efforts = stepper.create_publisher(EffortBatch, 'mt/effort_batch', topics.TICK_PUB_QOS)
+    ticks, answered = 600, [None]  # None: not linked yet
+
+    def answer(state):  # each step once, as the executor does (a new subscriber gets a repeat)
+        if answered[0] is not None and answered[0] < state.step < ticks:
+            answered[0] = state.step
+            efforts.publish(EffortBatch(step=state.step, num_envs=2, num_joints=1,
+                                        effort=[0.1, -0.1]))
+    stepper.create_subscription(StateBatch, 'mt/state_batch', answer, topics.TICK_QOS)
+    elsewhere = Context()  # stands for the recorder's process: a participant of its own
+    rclpy.init(context=elsewhere)
+    recorder = Node('recorder', context=elsewhere)
+    recorder.create_subscription(EffortBatch, '/mt/effort_batch', lambda m: None,
+                                 topics.TICK_QOS)
+    outside = recorder.create_publisher(EffortBatch, '/mt/effort_batch', topics.TICK_QOS)
+    executor = make_ros_executor(context=context)
+    for n in (sim, stepper):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: efforts.get_subscription_count() >= 2
+                          and outside.get_subscription_count() >= 1)
+        [effort_link] = [link for link in connect(executor, [sim, stepper], LOCKSTEP)
+                         if link.topic_name == '/mt/effort_batch']
+        answered[0] = -1
+        sim.publish_state()  # the first state again, now that the topics are linked
+        assert spin_until(executor, lambda: sim.sim.step == ticks)
+        spin_until(executor, lambda: False, timeout=0.5)  # the last DDS copies
+        assert effort_link.dds_count > ticks / 2, 'the torques went over DDS as well'
+        assert sim.counts['applied'] == ticks and sim.counts['stale'] == 0
+        outside.publish(EffortBatch(step=3, num_envs=2, num_joints=1, effort=[0.0, 0.0]))
+        assert spin_until(executor, lambda: sim.counts['stale'] == 1), \
+            'a stale command from elsewhere is still refused'
+    finally:
+        executor.shutdown()
+        for n in (sim, stepper, recorder):
+            n.destroy_node()
+        rclpy.try_shutdown(context=elsewhere)
+
+
 def test_a_message_from_outside_the_link_still_arrives(context):
     """A linked subscription still takes what others publish on its topic over DDS: here a
     malformed torque batch, which the simulator rejects and counts."""

@@ -357,6 +357,9 @@ def test_the_bag_holds_every_topic_with_metadata_counts_and_qos(recorded_run):
     # every schema is a ros2msg definition a reader without this project can parse
     assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
     assert f'bag: {out / "bag"}' in result.stderr
+    # a healthy recorded run refuses nothing (the recorder's copies of the lockstep torques
+    # once made the simulator refuse some as stale)
+    assert 'refused messages' not in result.stderr
 
 
 def test_the_learning_data_in_the_bag_is_what_the_learner_logged(recorded_run):

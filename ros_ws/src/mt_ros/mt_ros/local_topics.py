@@ -19,7 +19,9 @@ after the next task. A message also goes over DDS, but only while someone else s
 the task ends after such a message, so that the executor gives that node its turn. The
 publishers and subscriptions stay as they are, so the ros2 CLI sees the same graph, and a
 message from outside the process arrives through DDS as before. A message that reaches a
-subscription both ways (while someone else subscribes) is handled once.
+subscription both ways (while someone else subscribes) is handled once: the subscription
+remembers what it took in the process until DDS brings the copy (`_Receiver`), which comes
+late, after the ticks of a whole run of local deliveries.
 
 An exception in a callback run this way stops the delivery; it is kept and raised by
 `raise_failure`, which the spin loop calls after every callback (`mt_ros.spin.spin`):
@@ -34,8 +36,6 @@ import time
 
 __all__ = ['LocalTopic', 'connect', 'raise_failure']
 
-#: How many messages that went both ways a subscription remembers, to handle each once.
-RECENT = 8
 #: [s] longest run of local deliveries before the executor's other callbacks get a turn
 DRAIN_SECONDS = 0.01
 #: [s] how often a publish looks whether someone else subscribes (a look costs a few us, as
@@ -71,26 +71,43 @@ def _snapshot(msg):
 
 class _Twin:
     """A message handed over locally that also went over DDS: handled by whichever copy
-    comes first."""
+    comes first. ``number``: which publish of its link it was."""
 
-    __slots__ = ('msg', 'handled')
+    __slots__ = ('msg', 'handled', 'number')
 
-    def __init__(self, msg):
-        self.msg, self.handled = msg, False
+    def __init__(self, msg, number: int):
+        self.msg, self.handled, self.number = msg, False, number
 
 
 class _Receiver:
-    """One subscription of a linked topic."""
+    """One subscription of a linked topic. ``late``: how many publishes later the DDS copy
+    of a message can still come: the publisher keeps its last ``depth`` messages for
+    delivery, the subscription's queue the last ``depth`` delivered; older ones are dropped."""
 
-    def __init__(self, callback):
+    def __init__(self, callback, late: int):
         self.callback = callback
-        self.twins = collections.deque(maxlen=RECENT)  # empty while nobody else listens
+        self.late = late
+        self.twins = collections.deque()  # oldest first; empty while nobody else listens
+
+    def expect(self, twin) -> None:
+        self.forget(twin.number)
+        self.twins.append(twin)
+
+    def forget(self, number: int) -> None:
+        """Let go of the twins whose copy cannot come any more, now at publish ``number``."""
+        twins = self.twins
+        while twins and twins[0].number <= number - self.late:
+            twins.popleft()
 
     def dds(self, msg) -> None:
-        """What DDS brings: from outside the process, or the copy of a twin."""
-        for twin in self.twins:
+        """What DDS brings: from outside the process, or the copy of a twin. DDS brings
+        one publisher's messages in order, so the twins before the one it brings lost their
+        copies (a full queue dropped them) and are let go."""
+        twins = self.twins
+        for k, twin in enumerate(twins):
             if msg == twin.msg:
-                self.twins.remove(twin)
+                for _ in range(k + 1):
+                    twins.popleft()
                 if not twin.handled:
                     twin.handled = True
                     self.callback(msg)
@@ -151,7 +168,8 @@ class LocalTopic:
         self._publish_dds = publisher.publish
         self._receivers = []
         for subscription in subscriptions:
-            receiver = _Receiver(subscription.callback)
+            late = publisher.qos_profile.depth + subscription.qos_profile.depth
+            receiver = _Receiver(subscription.callback, late)
             subscription.callback = receiver.dds
             self._receivers.append(receiver)
         publisher.publish = self.publish
@@ -171,11 +189,14 @@ class LocalTopic:
             self._someone_else = self.publisher.get_subscription_count() > len(self._receivers)
             self._listeners_checked = now
         both = self._someone_else
+        number = self.local_count
         for receiver in self._receivers:
             twin = None
             if both:
-                twin = _Twin(local)
-                receiver.twins.append(twin)
+                twin = _Twin(local, number)
+                receiver.expect(twin)
+            elif receiver.twins:
+                receiver.forget(number)
             self.courier.post(receiver, local, twin, both and self._listener_here)
         self.local_count += 1
         if both:
