@@ -12,8 +12,9 @@ gz_ros2_control, a real arm): it starts from the state the robot is in.
 The run folder (default runs/robot-TASK-<time>/) gets robot_result.json (return, template
 sequence, or the fault), greedy_rollout*.csv, torques.png, angles.png, animation.gif,
 params.yaml and logs/. Exit status 0 after the episode, 1 if a node failed (a fault: no
-joint state for more than --state-timeout-ticks control periods; zero torque was
-commanded), 2 for a refused input.
+joint state for more than --state-timeout-ticks control periods, none at all within
+--first-state-timeout seconds, a state that is not finite or stamped ahead of this clock;
+zero torque was commanded), 2 for a refused input.
 """
 from __future__ import annotations
 
@@ -57,6 +58,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--condition', help='start condition (balance2: F10, F15, F20, F25)')
     parser.add_argument('--state-timeout-ticks', type=int, default=5, metavar='N',
                         help='a fault after more than N control periods without a joint state')
+    parser.add_argument('--first-state-timeout', type=float, metavar='S',
+                        help='a fault without a first joint state within S seconds (default 30)')
     parser.add_argument('--no-sim', action='store_true',
                         help='do not start mt_sim: drive the robot that is already running')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
@@ -66,6 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.state_timeout_ticks < 1:
         parser.error(f'--state-timeout-ticks must be >= 1, got {args.state_timeout_ticks}')
+    if args.first_state_timeout is not None and not 0 <= args.first_state_timeout <= 1e6:
+        parser.error(f'--first-state-timeout must be 0 .. 1e6 s, got {args.first_state_timeout}')
     for name in ('out', 'policy'):
         if getattr(args, name) is not None:
             setattr(args, name, getattr(args, name).resolve())
@@ -77,7 +82,8 @@ def build_parameters(args: argparse.Namespace) -> dict:
     return parameters.robot_parameters(
         CONFIG, args.task, sets=args.set, condition=args.condition, policy=args.policy,
         controller=args.controller, joint_names=args.joint_names, no_sim=args.no_sim,
-        state_timeout_ticks=args.state_timeout_ticks)
+        state_timeout_ticks=args.state_timeout_ticks,
+        first_state_timeout=args.first_state_timeout)
 
 
 def run(args: argparse.Namespace) -> int:

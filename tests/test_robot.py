@@ -1,12 +1,16 @@
 """The ros2_control robot mode: the pure core (`mt_executor.robot_loop`) and the robot node
 against the free-running simulator, in process (one Context, one executor, bounded waits)."""
+import collections
 import json
 import re
+import subprocess
+
+import time
 
 import numpy as np
 import pytest
 
-from conftest import spin_until
+from conftest import script, script_env, spin_until
 
 import rclpy  # noqa: F401  (the node tests need the built workspace: scripts/run_tests.py)
 from rclpy.executors import SingleThreadedExecutor
@@ -15,7 +19,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from mt_executor.robot_loop import JointMap, RobotEpisode, StateWatchdog
+from mt_executor.robot_loop import (JointMap, RobotEpisode, RobotPorts, RobotRun,
+                                    StateWatchdog)
 from mt_executor.robot_node import COMMAND_QOS, RobotNode
 from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
 from mt_executor.tasks import make_task
@@ -49,6 +54,8 @@ def test_joint_map_picks_the_tasks_joints_by_name_in_the_tasks_order():
     assert applied.tolist() == [0.1, 0.2]
     _, _, applied = joints.pick(['joint1', 'joint2'], [1.0, 2.0], [0.0, 0.0], [])
     assert applied is None, 'no efforts reported: the commanded torque counts'
+    _, _, applied = joints.pick(['joint1', 'joint2'], [1.0, 2.0], [0.0, 0.0], [np.nan] * 2)
+    assert applied is None, 'joint_state_broadcaster\'s NaN: no effort interface'
 
 
 @pytest.mark.parametrize('names, position, velocity, message', [
@@ -104,6 +111,87 @@ def test_leaving_the_joint_limits_is_a_fall_and_a_fault_has_no_return():
     faulted.fault('no joint state')
     result = faulted.result()
     assert faulted.done and result['fault'] == 'no joint state' and 'return' not in result
+
+
+@pytest.mark.parametrize('when', [0, 3], ids=['first-state', 'mid-episode'])
+def test_a_state_that_is_not_finite_is_a_fault_with_zero_torque(when):
+    """It ran the whole episode (first state) or ended it as diverged without a fault
+    (mid-episode): both exited 0."""
+    task = make_task('swingup1', **SHORT)
+    episode = RobotEpisode(task, InitialPolicy(task))
+    for _ in range(when):
+        episode.act([np.pi], [0.0])
+    assert np.all(episode.act([np.nan], [0.0]) == 0.0)
+    result = episode.result()
+    assert episode.done and result['fault'].startswith('a joint state that is not finite')
+    assert np.all(episode.act([np.pi], [0.0]) == 0.0), 'zero torque once over'
+
+
+class Ports:
+    """What a `RobotRun` under test asked for."""
+
+    def __init__(self):
+        self.commands, self.stopped = [], []
+
+    def ports(self):
+        return RobotPorts(None, None, self.commands.append, self.stopped.append)
+
+
+class Log:
+    def __init__(self):
+        self.lines = []
+
+    def info(self, text, **_):
+        self.lines.append(text)
+    error = info
+
+
+def robot_run(tmp_path, first_state_timeout=30.0, max_missed=5):
+    task = make_task('swingup1', **SHORT)
+    ports, log = Ports(), Log()
+    run = RobotRun(RobotEpisode(task, InitialPolicy(task)), JointMap(['joint1']),
+                   StateWatchdog(task.control_period, max_missed), 0, str(tmp_path), log,
+                   collections.Counter(), ports.ports(), '', first_state_timeout,
+                   '/joint_states')
+    return run, ports, log
+
+
+def test_no_first_state_is_a_fault_after_first_state_timeout(tmp_path):
+    """With --no-sim and no robot it waited for ever, without a word."""
+    run, ports, _ = robot_run(tmp_path, first_state_timeout=0.0)
+    run.on_watchdog()
+    assert run.phase == 'done' and len(ports.stopped) == 1
+    assert 'no joint state on /joint_states within first_state_timeout = 0 s' in \
+        ports.stopped[0]
+    assert json.loads((tmp_path / 'robot_result.json').read_text())['fault'].startswith(
+        'no joint state on /joint_states')
+
+
+def test_a_state_stamped_ahead_of_the_clock_is_refused_and_the_fault_names_the_clocks(
+        tmp_path):
+    """It was reported as "no joint state", which sends a user looking for the robot."""
+    run, ports, log = robot_run(tmp_path, first_state_timeout=0.0)
+    now = 10**18  # [ns] the node's clock
+    run.on_state(now + 3600 * 10**9, ['joint1'], [np.pi], [0.0], [], now_ns=now)
+    assert run.counts['future_state'] == 1 and run.phase == 'waiting'
+    assert '3600.000 s ahead of this node\'s clock' in log.lines[-1]
+    run.on_watchdog()
+    assert 'ahead of this node\'s clock; synchronise' in ports.stopped[0]
+
+
+def test_states_stamped_before_one_far_ahead_are_blamed_on_that_one(tmp_path):
+    """A simulator's stamps (simulated time) are far behind the node's clock: one state an
+    hour ahead of the others passes the clock check, and every later one is older."""
+    run, ports, _ = robot_run(tmp_path, max_missed=1)
+    now = 10**18
+    run.on_state(3600 * 10**9, ['joint1'], [np.pi], [0.0], [], now_ns=now)
+    assert run.phase == 'running'
+    for k in range(1, 4):
+        time.sleep(0.015)  # more than a control period each
+        run.on_state(k * 10**7, ['joint1'], [np.pi], [0.0], [], now_ns=now)
+        run.on_watchdog()
+    assert run.phase == 'done'
+    assert 'stamped up to 3600.0 s before one taken earlier' in ports.stopped[0]
 
 
 # --- the nodes ----------------------------------------------------------------------------
@@ -180,6 +268,74 @@ def test_a_robot_that_stops_publishing_is_a_fault_with_zero_torque(context, tmp_
         executor.shutdown()
         robot.destroy_node()
         fake.destroy_node()
+
+
+def fake_robot(context, robot):
+    """(executor, joint state publisher, commands received) of a stand-in robot, matched
+    with ``robot`` (a RobotNode)."""
+    fake = Node('fake_robot', context=context)
+    states = fake.create_publisher(JointState, '/joint_states', 10)
+    commands = []
+    fake.create_subscription(Float64MultiArray, 'effort_controller/commands',
+                             lambda m: commands.append(list(m.data)), COMMAND_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (robot, fake):
+        executor.add_node(node)
+    assert spin_until(executor, lambda: states.get_subscription_count() > 0
+                      and robot.command_pub.get_subscription_count() > 0)
+    return executor, fake, states, commands
+
+
+def joint_state(stamp_ns: int, position: float) -> JointState:
+    msg = JointState(name=['joint1'], position=[position], velocity=[0.0])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    return msg
+
+
+def test_a_robot_reporting_nan_mid_episode_stops_the_node_with_the_fault(context, tmp_path):
+    """It ended the episode as diverged, with `"fault": null` and exit status 0."""
+    robot = robot_node(context, tmp_path, state_timeout_ticks=100)
+    executor, fake, states, commands = fake_robot(context, robot)
+    try:
+        now = robot.get_clock().now().nanoseconds
+        for k, q in enumerate([np.pi, np.pi, np.nan]):
+            states.publish(joint_state(now + k * 10**7, q))
+            spin_until(executor, lambda: len(commands) > k or robot.finished.done(), timeout=2.0)
+        assert spin_until(executor, robot.finished.done)
+        assert robot.finished.result().startswith('fault: a joint state that is not finite')
+        result = json.loads((tmp_path / 'robot_result.json').read_text())
+        assert result['fault'].startswith('a joint state that is not finite')
+        assert spin_until(executor, lambda: commands[-1] == [0.0], timeout=2.0)
+    finally:
+        executor.shutdown()
+        robot.destroy_node()
+        fake.destroy_node()
+
+
+def test_a_robot_whose_clock_is_ahead_is_named_as_such(context, tmp_path):
+    robot = robot_node(context, tmp_path, first_state_timeout=1.0)
+    executor, fake, states, _ = fake_robot(context, robot)
+    try:
+        states.publish(joint_state(robot.get_clock().now().nanoseconds + 3600 * 10**9, np.pi))
+        assert spin_until(executor, robot.finished.done)
+        assert robot.diagnostics.counts['future_state'] == 1
+        assert 'stamped up to 3600.0 s ahead of this node\'s clock' in robot.finished.result()
+    finally:
+        executor.shutdown()
+        robot.destroy_node()
+        fake.destroy_node()
+
+
+def test_run_robot_without_a_robot_ends_with_a_fault_line_and_status_1(tmp_path):
+    """--no-sim and nothing publishes joint states: it waited for ever, without a word."""
+    result = subprocess.run(
+        script('run_robot', 'swingup1', '--no-sim', '--first-state-timeout', '1',
+               '--out', tmp_path / 'robot'),
+        capture_output=True, text=True, timeout=120, env=script_env(23, base=215, span=18))
+    assert result.returncode == 1, result.stderr[-4000:]
+    assert 'fault: no joint state on /joint_states within first_state_timeout = 1 s' in \
+        result.stderr
+    assert json.loads(result.stdout.splitlines()[-1])['fault'].startswith('no joint state')
 
 
 def test_bad_robot_parameters_are_refused_with_a_reason(context, tmp_path):

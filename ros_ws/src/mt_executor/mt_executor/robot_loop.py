@@ -11,11 +11,14 @@ they live here:
 - `StateWatchdog`: the robot does not wait for the learner. A state missing for more
   than ``max_missed`` control periods is a fault: the episode stops, torques go to zero.
 - `RobotEpisode`: a fall is seen from the robot's joint limits (there is no simulator to
-  report it), and a fault ends the episode without a transition (nothing to learn from).
-- `RobotRun`: the node's sequence around them: wait for the first state, reset the robot to
-  the start condition if it can be (and skip the one state that may predate the reset),
-  act on every newer state, end on the episode's end or a fault with zero torque, and write
-  ``robot_result.json`` and ``greedy_rollout*.csv``.
+  report it), and a fault ends the episode without a transition (nothing to learn from):
+  so does a state that is not finite, or one that diverges (a broken robot or driver).
+- `RobotRun`: the node's sequence around them: wait for the first state (a fault after
+  ``first_state_timeout``), reset the robot to the start condition if it can be (and skip
+  the one state that may predate the reset), act on every newer state, end on the
+  episode's end or a fault with zero torque, and write ``robot_result.json`` and
+  ``greedy_rollout*.csv``. A state stamped ahead of the node's clock is refused: a fault
+  it causes says that the clocks disagree, not merely that no state came.
 
 Time inside the episode counts ticks (one per state), as in the simulator; the torque
 really applied (``JointState.effort``, when the robot reports it) enters the reward, so a
@@ -36,6 +39,11 @@ from mt_executor.policy_check import policy_from_file
 from mt_executor.rollout import (BatchRollout, GreedyTrajectory, InitialPolicy, batch_rng,
                                  write_rollout_csv)
 from mt_executor.tasks.task import EpisodeSpec, Task
+
+#: [s] a joint state stamped further ahead of the node's clock is refused (clocks disagree)
+CLOCK_SLACK = 1.0
+CLOCK_ADVICE = ('synchronise the robot\'s clock with this computer\'s (chrony, NTP), or give '
+                'the robot and mt_robot the same use_sim_time')
 
 
 class JointMap:
@@ -63,7 +71,8 @@ class JointMap:
 
         Raises ValueError for a message that cannot be a state of this robot: too few
         positions or velocities, or non-numbers. An effort list of the wrong length (many
-        broadcasters send none) gives ``None``: the commanded torque is used instead.
+        broadcasters send none) or with non-finite values (joint_state_broadcaster's NaN for
+        a joint without an effort interface) gives ``None``: the commanded torque is used.
         """
         index = self.index(names)
         n = len(names)
@@ -73,6 +82,8 @@ class JointMap:
         q = np.asarray(position, dtype=float)[index]
         dq = np.asarray(velocity, dtype=float)[index]
         applied = np.asarray(effort, dtype=float)[index] if len(effort) == n else None
+        if applied is not None and not np.isfinite(applied).all():
+            applied = None
         return q, dq, applied
 
 
@@ -136,6 +147,10 @@ class RobotEpisode:
         if self.done:
             return np.zeros(n)
         q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            # the policy never sees it (`BatchRollout`), and a robot that reports it is broken
+            self.fault(f'a joint state that is not finite: q {q.tolist()}, dq {dq.tolist()}')
+            return np.zeros(n)
         fallen = False
         if self.lower is not None:
             fallen = bool(np.any(q < self.lower) or np.any(q > self.upper))
@@ -148,6 +163,10 @@ class RobotEpisode:
             self.episode = episodes[0]
             trajectories = self.rollout.pop_trajectories()
             self.trajectory = trajectories[0] if trajectories else None
+            if self.episode.diverged:  # finite states: a joint too fast
+                self.fault_reason = ('the episode diverged: a joint faster than '
+                                     f'divergence_velocity = {self.task.divergence_velocity:g} '
+                                     'rad/s')
         return np.zeros(n) if self.rollout.done else u[0]
 
     def fault(self, reason: str) -> None:
@@ -211,25 +230,42 @@ class RobotPorts:
 
 class RobotRun:
     """One greedy episode on the robot, from the first joint state to zero torque
-    (module docstring). ``log``: the node's logger."""
+    (module docstring). ``log``: the node's logger; ``first_state_timeout`` [s]: how long it
+    waits for the first state on ``state_topic`` (and the reset) before it is a fault."""
 
     def __init__(self, episode: RobotEpisode, joints: JointMap, watchdog: StateWatchdog,
                  policy_version: int, rollout_dir: str, log, counts, ports: RobotPorts,
-                 reset_service: str = ''):
+                 reset_service: str = '', first_state_timeout: float = 30.0,
+                 state_topic: str = 'joint_states'):
         self.episode, self.joints, self.watchdog = episode, joints, watchdog
         self.task = episode.task
         self.policy_version, self.rollout_dir = policy_version, rollout_dir
         self.log, self.counts, self.ports = log, counts, ports
         self.reset_service = reset_service
+        self.first_state_timeout, self.state_topic = first_state_timeout, state_topic
         self.phase = 'waiting'  # waiting | resetting | running | done
+        self._since = time.monotonic()  # the wait for the first state began
         self._newest_stamp = -1  # [ns] states not newer than this are repeats or stale
         self._skip_states = 0    # after a reset: one state published before it may still come
+        # [s] since the last state taken: the most a refused state was ahead of the clock,
+        # and the most one came stamped before the newest (what a fault then blames)
+        self._ahead = self._behind = 0.0
 
-    def on_state(self, stamp_ns: int, names, position, velocity, effort) -> None:
-        """A JointState's header stamp [ns] and fields."""
+    def on_state(self, stamp_ns: int, names, position, velocity, effort,
+                 now_ns: int) -> None:
+        """A JointState's header stamp [ns] and fields; ``now_ns``: the node's clock."""
+        if stamp_ns > now_ns + CLOCK_SLACK * 1e9:
+            self.counts['future_state'] += 1
+            self._ahead = max(self._ahead, (stamp_ns - now_ns) / 1e9)
+            self.log.error(f'ignored a joint state stamped {(stamp_ns - now_ns) / 1e9:.3f} s '
+                           f'ahead of this node\'s clock: {CLOCK_ADVICE}',
+                           throttle_duration_sec=1.0)
+            return
         if stamp_ns <= self._newest_stamp:
+            self._behind = max(self._behind, (self._newest_stamp - stamp_ns) / 1e9)
             return  # a repeat, or a reordered old state
         self._newest_stamp = stamp_ns
+        self._ahead = self._behind = 0.0
         try:
             q, dq, applied = self.joints.pick(names, position, velocity, effort)
         except (ValueError, TypeError) as error:
@@ -272,12 +308,36 @@ class RobotRun:
         self.watchdog.seen(time.monotonic())
 
     def on_watchdog(self) -> None:
-        """Every control period: a fault once states stopped coming while running."""
-        if self.phase == 'running' and self.watchdog.expired(time.monotonic()):
-            missed = self.watchdog.missed(time.monotonic())
-            self.episode.fault(f'no joint state for {missed} control periods (more than '
-                               f'state_timeout_ticks = {self.watchdog.max_missed})')
+        """Every control period: a fault once states stopped coming while running, or when
+        the episode has not begun ``first_state_timeout`` after the start."""
+        now = time.monotonic()
+        if self.phase in ('waiting', 'resetting') and now > self._since + self.first_state_timeout:
+            waited = f'within first_state_timeout = {self.first_state_timeout:g} s'
+            self.episode.fault(self._no_state(
+                f'no joint state on {self.state_topic} {waited} (is the robot up, its '
+                'joint_state_broadcaster active, and in this ROS domain?)'
+                if self._newest_stamp < 0 else f'no reset by {self.reset_service} {waited}'))
             self._end()
+        elif self.phase == 'running' and self.watchdog.expired(now):
+            missed = self.watchdog.missed(now)
+            self.episode.fault(self._no_state(
+                f'no joint state for {missed} control periods (more than state_timeout_ticks '
+                f'= {self.watchdog.max_missed})'))
+            self._end()
+
+    def _no_state(self, fault: str) -> str:
+        """``fault`` and, if states came but were not taken, why."""
+        if self._ahead:
+            return (f'{fault}: the states that came were stamped up to {self._ahead:.1f} s '
+                    f'ahead of this node\'s clock; {CLOCK_ADVICE}')
+        if self._behind > CLOCK_SLACK:  # not just a reordered state or two
+            return (f'{fault}: the states that came were stamped up to {self._behind:.1f} s '
+                    'before one taken earlier, which was stamped ahead of the others (a clock '
+                    'that jumped back, or another publisher on the topic); restart the robot\'s '
+                    f'driver, or {CLOCK_ADVICE}')
+        if self.counts['malformed_state']:
+            return f'{fault}: {self.counts["malformed_state"]} malformed state(s), see the log'
+        return fault
 
     def _end(self) -> None:
         self.ports.command(np.zeros(self.task.num_joints))  # safe: the controller holds zeros

@@ -11,7 +11,10 @@ controller (``effort_controllers/JointGroupEffortController`` or
 - publishes ``<controller>/commands`` (std_msgs/Float64MultiArray, reliable, depth 10):
   the torques [N m] in the order of ``joint_names``, one message per state;
 - a state missing for more than ``state_timeout_ticks`` control periods is a fault: zero
-  torque is commanded, the episode ends, the node exits with status 2.
+  torque is commanded, the episode ends, the node exits with status 2; so is no first state
+  within ``first_state_timeout`` seconds, a state that is not finite, and a diverging
+  episode. A state stamped ahead of the node's clock is refused and counted
+  (``future_state``); a fault then names the clocks.
 
 It runs one greedy episode of ``policy_file`` (empty: the task's initial distributions)
 from the state the robot is in, or, with ``reset_service`` set (``mt_sim`` in free-running
@@ -75,6 +78,8 @@ class RobotNode(Node):
                                'the JointState, in the order of the commands')
         timeout = declare_('state_timeout_ticks', 5, '[-] more control periods than this '
                            'without a joint state are a fault', 1, 1000)
+        first_timeout = declare_('first_state_timeout', 30.0, '[s] longest wait for the first '
+                                 'joint state (and the reset); then a fault', 0.0, 1e6)
         condition = declare_('condition', '', 'start condition of the task (empty: its first)')
         self.reset_service = declare_(
             'reset_service', '', 'mt_msgs/ResetEnvs service that puts the robot at the start '
@@ -90,7 +95,8 @@ class RobotNode(Node):
         self.episode, version = robot_episode(self.task, policy_file, joint_names, condition,
                                               lower, upper, model)
         self.policy_version = version
-        self.diagnostics = Diagnostics(self, ('malformed_state',), lambda: self.phase)
+        self.diagnostics = Diagnostics(self, ('malformed_state', 'future_state'),
+                                       lambda: self.phase)
         self.finished = Future()
 
         self.command_pub = self.create_publisher(Float64MultiArray, command_topic(controller),
@@ -103,12 +109,14 @@ class RobotNode(Node):
             version, self.rollout_dir, self.get_logger(), self.diagnostics.counts,
             RobotPorts(self._send_reset if self.reset_client else None,
                        self.reset_client.service_is_ready if self.reset_client else None,
-                       self._command, self._finish), self.reset_service)
+                       self._command, self._finish), self.reset_service, first_timeout,
+            self.resolve_topic_name(topics.JOINT_STATES))
         self.create_timer(self.task.control_period, self.run.on_watchdog)
         self.get_logger().info(
             f'{self.task.name}: one greedy episode of policy version {version} on '
             f'{topics.JOINT_STATES} -> {command_topic(controller)}, joints '
-            f'{", ".join(joint_names)}; a fault after {timeout} missed states')
+            f'{", ".join(joint_names)}; a fault after {timeout} missed states, or without a '
+            f'first state within {first_timeout:g} s')
 
     @property
     def phase(self) -> str:
@@ -117,7 +125,8 @@ class RobotNode(Node):
 
     def _on_state(self, msg: JointState) -> None:
         self.run.on_state(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
-                          msg.name, msg.position, msg.velocity, msg.effort)
+                          msg.name, msg.position, msg.velocity, msg.effort,
+                          self.get_clock().now().nanoseconds)
 
     def _send_reset(self, position, velocity, push) -> None:
         request = ResetEnvs.Request(position=doubles(position), velocity=doubles(velocity),

@@ -240,7 +240,8 @@ def nodes_parameter_file(run_dir: pathlib.Path, params: dict, namespace: str) ->
 def robot_parameters(config: pathlib.Path, task: str, *, sets=(), condition: str | None = None,
                      policy: pathlib.Path | None = None, controller: str = 'effort_controller',
                      joint_names: str | None = None, no_sim: bool = False,
-                     state_timeout_ticks: int = 5) -> dict:
+                     state_timeout_ticks: int = 5,
+                     first_state_timeout: float | None = None) -> dict:
     """run_robot.py's parameter file (its options of the same names): the task file's common
     parameters with the --set changes, and the sections of mt_sim (free running, one
     pendulum) and mt_robot, checked."""
@@ -290,6 +291,8 @@ def robot_parameters(config: pathlib.Path, task: str, *, sets=(), condition: str
              'reset_service': '' if no_sim else topics.RESET_ENVS}
     if joint_names:
         robot['joint_names'] = names
+    if first_state_timeout is not None:
+        robot['first_state_timeout'] = float(first_state_timeout)
     if model.has_limits:  # a fall is leaving them (no simulator reports it to mt_robot)
         robot['joint_lower'], robot['joint_upper'] = list(model.joint_lower), list(model.joint_upper)
     return {'/**': params['/**'], 'mt_sim': {'ros__parameters': sim},
