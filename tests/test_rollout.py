@@ -10,8 +10,9 @@ from mt_executor.tasks.task import EpisodeSpec
 from mt_sim import dynamics
 
 
-def run_batch(task, specs, seed=0, policy=None, corrupt=None, **kwargs):
-    """Run a batch against mt_sim.dynamics; ``corrupt(tick, state)`` may edit the state."""
+def run_batch(task, specs, seed=0, policy=None, corrupt=None, observe=None, **kwargs):
+    """Run a batch against mt_sim.dynamics; ``corrupt(tick, state)`` may edit the state,
+    ``observe(tick, state)`` only what the rollout is shown of it (a sensor's glitch)."""
     model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
     rollout = BatchRollout(task, policy or InitialPolicy(task), specs,
                            np.random.default_rng(seed), **kwargs)
@@ -24,7 +25,8 @@ def run_batch(task, specs, seed=0, policy=None, corrupt=None, **kwargs):
     while not rollout.done:
         if corrupt is not None:
             x = corrupt(tick, x)
-        u = rollout.act(x[:, :n], x[:, n:], dynamics.fallen(model, x), applied)
+        seen = x if observe is None else observe(tick, x)
+        u = rollout.act(seen[:, :n], seen[:, n:], dynamics.fallen(model, x), applied)
         commands.append(u)
         if rollout.done:
             break
@@ -162,6 +164,41 @@ def test_a_non_finite_start_state_never_reaches_the_policy_and_ends_diverged():
     assert not any(e.diverged for i, e in episodes.items() if i != 2)
     assert rollout.policy_errors == 0, 'a bad state is not a bad policy'
     assert all(np.isfinite(c).all() for c in commands)
+
+
+def test_a_non_finite_first_observation_ends_its_episode_at_once_and_the_batch_completes(
+        tmp_path):
+    """A NaN in the first state of a batch, the robot itself fine (a sensor's glitch): the
+    policy never sees it, no torque is commanded on it, its episode ends at once marked
+    diverged, and the learner accepts every record, so the batch completes (it used to get
+    a transition with state [nan, 0] not marked diverged, refuse it and wait forever)."""
+    from mt_executor.messages import episode_to_msg, transition_to_msg
+    from mt_learner.message_checks import episode_problem, transition_problem
+    from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore,
+                                      message_to_record)
+    task = make_task('swingup1', episodes=3, balance_duration=1.0)
+
+    def glitch(tick, x):
+        if tick == 0:
+            x = x.copy()
+            x[2, 0] = np.nan
+        return x
+
+    rollout, commands = run_batch(task, task.episode_specs(), seed=0, observe=glitch,
+                                  policy=FiniteOnlyPolicy(task))
+    transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
+    [bad] = [t for t in transitions if t.env_index == 2]
+    assert bad.diverged and bad.terminal and bad.duration == 0.0
+    assert all(np.all(c[2] == 0.0) for c in commands), 'no torque on an unknown state'
+    assert not any(t.diverged for t in transitions if t.env_index != 2)
+    specs, store = task.template_specs(), RunStore(tmp_path)
+    for t in map(transition_to_msg, transitions):
+        assert transition_problem(t, specs) == '', (t.env_index, t.decision_index)
+        store.add_transition(message_to_record(t, TRANSITION_FIELDS))
+    for e in map(episode_to_msg, episodes):
+        assert episode_problem(e, specs, store.batches) == ''
+        store.add_episode(message_to_record(e, EPISODE_FIELDS))
+    assert store.batch_complete(0)
 
 
 def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewards():

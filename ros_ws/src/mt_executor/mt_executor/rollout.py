@@ -35,7 +35,8 @@ u_t use. The first call of a batch is the observation right after the reset (and
 
 Divergence: a non-finite state or a joint speed above the task's ``divergence_velocity``
 ends the episode; its last transition is kept, marked ``diverged`` (and terminal), so the
-learner can drop it knowingly.
+learner can drop it knowingly. A non-finite state at a decision (the first state of a batch)
+ends the episode at once, before any torque acts on it.
 """
 from __future__ import annotations
 
@@ -353,7 +354,7 @@ class BatchRollout:
         states = task.template_states(q[envs], dq[envs], u_last[envs])
         greedy = self.greedy[envs]
         # a non-finite state never reaches the policy (its kernels may not survive it): such
-        # an env takes the fallback's choice and ends as diverged after its first tick
+        # an env takes the fallback's choice for its record and ends at once (below)
         finite = np.all([np.isfinite(s).all(axis=1) for s in states.values()], axis=0)
         templates = np.zeros(envs.size, dtype=np.int64)
         params: list = [None] * envs.size
@@ -407,6 +408,17 @@ class BatchRollout:
         self._u_start[envs] = u_last[envs]
         self._reward[envs] = 0.0
         self._sigma[envs] = self._episode_ticks[envs] * self.dt
+        if not finite.all():
+            self._end_unknown(envs[~finite], q, dq, u_last)
+
+    def _end_unknown(self, envs: np.ndarray, q, dq, u_last) -> None:
+        """End the episodes of ``envs`` at their decision, diverged: their state is not
+        finite, so no template may act on it. The next tick's state cannot say so (a sensor's
+        glitch may pass), and the learner refuses non-finite records not marked diverged,
+        which would leave the batch incomplete."""
+        diverged = np.zeros(self.num_envs, dtype=bool)
+        diverged[envs] = True
+        self._close(envs, q, dq, u_last, np.zeros(self.num_envs, dtype=bool), diverged)
 
     def _close(self, envs: np.ndarray, q, dq, applied, fell, diverged) -> None:
         """Record the transitions of ``envs`` whose template just ended; decide or finish."""
