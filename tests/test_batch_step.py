@@ -78,6 +78,62 @@ def test_a_refused_update_changes_nothing(tmp_path, monkeypatch):
     learner.close()
 
 
+# the edits of one logged line of issue 44 (each broke every update, or was learned wrong)
+CORRUPTIONS = {
+    'state one value too long': dict(state=[0.1, 0.2]),
+    'state 1e300': dict(state=[1e300]),
+    'NaN reward': dict(reward=float('nan')),
+    '1e308 reward': dict(reward=1e308),
+    'unknown next template': dict(terminal=False, next_allowed=[0, 42], next_states=[0.1]),
+    'next_states one value short': dict(terminal=False, next_allowed=[0], next_states=[]),
+}
+
+
+def edit_line(run_dir, number, edit):
+    path = run_dir / 'data' / 'transitions.jsonl'
+    lines = path.read_text().splitlines()
+    lines[number] = json.dumps({**json.loads(lines[number]), **edit})
+    path.write_text('\n'.join(lines) + '\n')
+
+
+@pytest.mark.parametrize('edit', CORRUPTIONS.values(), ids=CORRUPTIONS)
+def test_a_resumed_learner_refuses_an_edited_line_and_learns_from_the_rest(tmp_path, edit):
+    learner = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3)
+    fill(learner, 0)
+    fill(learner, 1)
+    learner.save(learner.step(SPECS, 0))
+    learner.close()
+    edit_line(tmp_path, 1, edit)  # a transition of the learned batch 0
+
+    again = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3)  # --resume
+    again.latest()
+    assert again.screen(SPECS) == 1 and again.store.refused == 1
+    step = again.step(SPECS, 1)
+    assert step.policy.info['n_support'] == [5], 'six rows, one refused'
+    [entry] = [json.loads(line) for line in
+               (tmp_path / 'data' / 'rejected.jsonl').read_text().splitlines()]
+    assert entry['file'] == 'transitions.jsonl' and entry['reason']
+    assert all(json.dumps(entry['record'][k]) == json.dumps(v) for k, v in edit.items()), \
+        'the record is kept as it was'
+    assert len((tmp_path / 'data' / 'transitions.jsonl').read_text().splitlines()) == 5
+    assert again.store.missing_transitions(2) == 0, 'refused, not missing: it resumes again'
+    again.close()
+
+
+def test_an_update_that_fails_drops_the_refused_records_and_learns_from_the_rest(tmp_path):
+    """A record that never passed the checks (the in-process loop stores the executor's
+    records as they come) breaks the update: it is refused then, and the update goes on."""
+    learner = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3, log=lambda text: None)
+    fill(learner, 0)
+    learner.store.add_transition({**learner.store.transitions[(1, 0)], 'state': [1e300]})
+    step = learner.step(SPECS, 0)
+    assert step.version == 1 and step.policy.info['n_support'] == [2]
+    assert learner.store.refused == 1 and (1, 0) not in learner.store.transitions
+    [entry] = (tmp_path / 'data' / 'rejected.jsonl').read_text().splitlines()
+    assert 'state[0] = 1e+300' in json.loads(entry)['reason']
+    learner.close()
+
+
 def test_the_end_of_an_independent_start_is_told(tmp_path):
     config = LearnerConfig(independent_starts=2, start_batches=2)
     learner = BatchLearner(tmp_path, 'swingup1', config, seed=0)

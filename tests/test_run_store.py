@@ -98,3 +98,29 @@ def test_each_record_is_on_disk_once_and_unusable_lines_are_quarantined(tmp_path
     assert any('rejected.jsonl' in m for m in messages) and any('compacted 1' in m
                                                                  for m in messages)
 
+
+
+def test_refused_records_move_to_rejected_jsonl_and_are_not_missing(tmp_path):
+    messages = []
+    store = RunStore(tmp_path, log=messages.append)
+    for k in range(3):
+        store.add_transition(transition(0, k))
+    store.add_episode(episode(0, 3, in_batch=1))
+    store.add_episode(episode(1, 1, in_batch=1, batch=1))
+    entries = store.refuse(lambda r: 'too far' if r['decision_index'] == 1 else '',
+                           lambda r: 'no' if r['episode_id'] == 1 else '')
+    assert [(e['file'], e['reason']) for e in entries] == [('transitions.jsonl', 'too far'),
+                                                          ('episodes.jsonl', 'no')]
+    assert store.refused == 2 and any('2 record(s) refused' in m for m in messages)
+    assert not store.batch_complete(0) and 1 not in store.batches[1].episodes
+    store.add_transition(transition(1, 0, batch=1))  # the logs are appended to as before
+    store.close()
+
+    again = RunStore(tmp_path)
+    assert sorted(again.transitions) == [(0, 0), (0, 2), (1, 0)]
+    assert sorted(again.episodes) == [0]
+    assert again.missing_transitions(2) == 0, 'refused and kept in rejected.jsonl: not missing'
+    again.close()
+    log = tmp_path / 'data' / 'transitions.jsonl'
+    log.write_text(''.join(log.read_text().splitlines(keepends=True)[1:]))  # cut short
+    assert RunStore(tmp_path).missing_transitions(2) == 1

@@ -7,8 +7,10 @@ loop (`mt_run.pure_loop`) both run a batch through it in two calls:
 
 1. `BatchLearner.step`: one update (`mt_learner.starts.learn_batch`: `learn` with seed
    ``seed + batch_id``, warm-started from the newest policy; independent starts where
-   configured) and the policy as (meta, arrays), to publish. No file is written yet, and
-   a refused update (ValueError) changes nothing.
+   configured) and the policy as (meta, arrays), to publish. No file is written yet. An
+   update that fails (ValueError) moves the records that the learner's checks refuse
+   (`BatchLearner.screen`) to data/rejected.jsonl and learns from the rest; if none is
+   refused, it changes nothing.
 2. `BatchLearner.save`: the batch's greedy return recorded (best.npz), the policy file
    written, the curve row appended, then ``timing.jsonl``.
 
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field
 
 from .config import LearnerConfig
 from .curve import append_row, read_curve, start_curve
+from .message_checks import as_message, episode_problem, transition_problem
 from .policy import Policy, read_policy_file
 from .policy_folder import PolicyFolder
 from .run_store import RunStore
@@ -87,15 +90,37 @@ class BatchLearner:
         """Whether batch ``batch_id`` is complete and not learned yet."""
         return batch_id >= self.version and self.store.batch_complete(batch_id)
 
+    def screen(self, specs) -> int:
+        """Check every stored record against the template ``specs`` (`mt_learner.
+        message_checks`, as the node checks each message); the refused ones go to
+        data/rejected.jsonl. Returns how many. Logged records need it once the specs are
+        known: the log may hold anything (an edited line, an older version's record)."""
+        return len(self.store.refuse(
+            lambda r: transition_problem(as_message(r), specs),
+            lambda r: episode_problem(as_message(r), specs, {})))
+
     def step(self, specs, batch_id: int) -> Step:
-        """The update after batch ``batch_id``; ValueError (bad data) leaves all as it was."""
+        """The update after batch ``batch_id``. If it fails (ValueError) the records that
+        `screen` refuses are dropped and it runs again on the rest; if none is, the
+        ValueError leaves all as it was."""
         started = time.monotonic()
-        policy = learn_batch(self.store, specs, self.config, self.seed, batch_id, self.policy,
-                             self.policies)
+        try:
+            policy = self._learn(specs, batch_id)
+        except ValueError as error:
+            refused = self.screen(specs)
+            if not refused:
+                raise
+            self.store.log(f'the update after batch {batch_id} failed ({error}); learning '
+                           f'again without the {refused} record(s) refused')
+            policy = self._learn(specs, batch_id)
         seconds = time.monotonic() - started
         self.policy, self.version = policy, batch_id + 1
         meta, arrays = policy.to_arrays()
         return Step(batch_id, self.version, policy, meta, arrays, seconds)
+
+    def _learn(self, specs, batch_id: int) -> Policy:
+        return learn_batch(self.store, specs, self.config, self.seed, batch_id, self.policy,
+                           self.policies)
 
     def save(self, step: Step, **timing) -> Step:
         """Record, write and log ``step`` (module docstring); ``timing``: more fields of its

@@ -10,7 +10,8 @@ start publishes the best one's policy) and publishes the next policy version on 
 policy is also written to run_dir/policy/policy_NNNN.npz and the learning curve to
 run_dir/learning_curve.csv. Started in an existing run folder it resumes: it reloads the
 logged transitions and re-publishes the newest policy. A malformed message is refused with
-the reason (`mt_learner.message_checks`), counted, and never stored.
+the reason (`mt_learner.message_checks`), counted, and never stored; once the specs arrive
+the logged records pass the same checks (the refused ones go to data/rejected.jsonl).
 
 What the template ids mean (state sizes, parameter boxes, initial Gaussians) arrives from the
 executor on /mt/templates (latched); the learner imports nothing of the executor's tasks.
@@ -65,8 +66,10 @@ class LearnerNode(Node):
                                     self.keep_policy_every, log=self.get_logger().warning)
         self.store = self.learner.store
         self.diagnostics = Diagnostics(
-            self, ('rejected_transition', 'rejected_episode', 'rejected_templates'),
+            self, ('rejected_transition', 'rejected_episode', 'rejected_templates',
+                   'rejected_record'),
             lambda: f'policy version {self.version}' + ('' if self.specs else ', no specs yet'))
+        self._count_refused_records()
 
         self.policy_pub = topics.create_publisher(self, PolicyMsg, topics.POLICY)
         self.progress_pub = topics.create_publisher(self, LearnerProgress, topics.LEARNER_PROGRESS)
@@ -131,6 +134,8 @@ class LearnerNode(Node):
                                         f'{[s.name for s in self.specs]}')
             return
         self.specs = specs
+        self.learner.screen(specs)  # the logged records, as every message is checked
+        self._count_refused_records()
         pending, self.pending = self.pending, []
         for transition in pending:
             self.on_transition(transition)
@@ -161,6 +166,10 @@ class LearnerNode(Node):
         return self.diagnostics.counts['rejected_transition'] + \
             self.diagnostics.counts['rejected_episode']
 
+    def _count_refused_records(self) -> None:
+        """Logged records refused (unusable lines, or refused by the checks)."""
+        self.diagnostics.counts['rejected_record'] = self.store.refused
+
     def _rejected(self, problem: str, kind: str, what: str) -> bool:
         """Log and count a malformed message of ``kind``; it is never stored."""
         if problem:
@@ -182,6 +191,7 @@ class LearnerNode(Node):
                                     f'policy version {self.version}')
             return
         self.diagnostics.seconds['learning'] += step.seconds
+        self._count_refused_records()
         msg = policy_msg.to_msg(step.meta, step.arrays, step.version, self.task_name)
         msg.header.stamp = self.get_clock().now().to_msg()
         # published before its file is written (`mt_learner.batch_step`)

@@ -8,12 +8,16 @@ its transitions replace the earlier copies instead of counting twice. Each recor
 once: an identical copy is not written again, and a file that holds copies (an older
 version, or a replaced record) is compacted when it is read. A torn last line (crash
 mid-write) is dropped with a warning; a line that is not a usable record (bad JSON, a field
-missing or of the wrong type) goes to `data/rejected.jsonl` with the reason. No rclpy here.
+missing or of the wrong type) goes to `data/rejected.jsonl` with the reason, and so does a
+record that the learner's checks against the template specs refuse (`RunStore.refuse`, once
+the specs are known). A refused transition is not missing: `missing_transitions` counts only
+those that are nowhere. No rclpy here.
 """
 from __future__ import annotations
 
 import json
 import pathlib
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,6 +96,7 @@ class RunStore:
         self.episodes: dict[int, dict] = {}
         self.batches: dict[int, BatchStatus] = {}
         self._per_episode: dict[int, int] = {}
+        self.refused = 0  #: records this store moved to rejected.jsonl
         for record in self._read('transitions.jsonl', TRANSITION_FIELDS,
                                  lambda r: (r['episode_id'], r['decision_index'])):
             self._add_transition(record)
@@ -99,6 +104,7 @@ class RunStore:
             self._add_episode(record)
         self._t_file = open(self.dir / 'transitions.jsonl', 'a')
         self._e_file = open(self.dir / 'episodes.jsonl', 'a')
+        self._refused_keys = self._read_refused_keys()
 
     def _read(self, name: str, fields, key) -> list[dict]:
         """The usable records of a log, each once (the last copy wins); the file is rewritten
@@ -124,8 +130,7 @@ class RunStore:
             else:
                 records[key(record)] = record  # insertion order: first copy's place
         if rejected:
-            with open(self.dir / 'rejected.jsonl', 'a') as f:
-                f.writelines(json.dumps(r) + '\n' for r in rejected)
+            self._write_rejected(rejected)
             self.log(f'{path}: {len(rejected)} unusable line(s) moved to rejected.jsonl '
                      f'(first: line {rejected[0]["line"]}, {rejected[0]["reason"]})')
         if len(records) != len(lines) or text and not text.endswith('\n'):
@@ -136,6 +141,69 @@ class RunStore:
             if copies:
                 self.log(f'{path}: compacted {copies} repeated record(s)')
         return list(records.values())
+
+    def _write_rejected(self, entries: list[dict]) -> None:
+        with open(self.dir / 'rejected.jsonl', 'a') as f:
+            f.writelines(json.dumps(r) + '\n' for r in entries)
+        self.refused += len(entries)
+
+    def _read_refused_keys(self) -> set:
+        """The (episode_id, decision_index) of every transition in rejected.jsonl."""
+        path, keys = self.dir / 'rejected.jsonl', set()
+        for line in path.read_text().splitlines() if path.exists() else ():
+            try:
+                entry = json.loads(line)
+                record = entry['record']
+                key = (record['episode_id'], record['decision_index'])
+            except (json.JSONDecodeError, TypeError, KeyError):
+                continue  # a torn or keyless line names no transition
+            if entry.get('file') == 'transitions.jsonl' and \
+                    all(isinstance(k, int) for k in key):
+                keys.add(key)
+        return keys
+
+    def refuse(self, transition_problem, episode_problem) -> list[dict]:
+        """Move every stored record for which ``transition_problem(record)`` or
+        ``episode_problem(record)`` names a reason to rejected.jsonl, with it, and out of the
+        store and its log (rewritten at once). Returns the rejected.jsonl entries."""
+        entries = []
+        for name, records, problem in (('transitions.jsonl', self.transitions,
+                                        transition_problem),
+                                       ('episodes.jsonl', self.episodes, episode_problem)):
+            refused = {key: reason for key, record in records.items()
+                       for reason in [problem(record)] if reason}
+            if not refused:
+                continue
+            entries += [{'file': name, 'reason': reason, 'record': records[key]}
+                        for key, reason in refused.items()]
+            for key in refused:
+                self._remove(name, key)
+            self._rewrite(name, records)
+        if entries:
+            self._write_rejected(entries)
+            self._refused_keys |= {(e['record']['episode_id'], e['record']['decision_index'])
+                                   for e in entries if e['file'] == 'transitions.jsonl'}
+            self.log(f'{self.dir}: {len(entries)} record(s) refused and moved to rejected.jsonl '
+                     f'(first: {entries[0]["file"]}, {entries[0]["reason"]})')
+        return entries
+
+    def _remove(self, name: str, key) -> None:
+        if name == 'transitions.jsonl':
+            del self.transitions[key]
+            self._per_episode[key[0]] -= 1
+            return
+        record = self.episodes.pop(key)
+        self.batches[record['batch_id']].episodes.pop(key)
+
+    def _rewrite(self, name: str, records: dict) -> None:
+        """Log ``name`` rewritten to hold ``records`` (atomic; its append handle reopened)."""
+        attr = '_t_file' if name == 'transitions.jsonl' else '_e_file'
+        getattr(self, attr).close()
+        path = self.dir / name
+        tmp = path.with_name(name + '.tmp')
+        tmp.write_text(''.join(json.dumps(r) + '\n' for r in records.values()))
+        tmp.replace(path)
+        setattr(self, attr, open(path, 'a'))
 
     def _add_transition(self, record: dict) -> None:
         key = (record['episode_id'], record['decision_index'])
@@ -169,9 +237,11 @@ class RunStore:
         return batch is not None and batch.complete(self._per_episode)
 
     def missing_transitions(self, before_batch: int) -> int:
-        """Transitions that the episodes of batches < ``before_batch`` announce but the log
-        does not hold (0 for a whole log)."""
-        return sum(max(0, e['num_transitions'] - self._per_episode.get(e['episode_id'], 0))
+        """Transitions that the episodes of batches < ``before_batch`` announce but neither
+        the log nor rejected.jsonl holds (0 for a whole log)."""
+        refused = Counter(e for e, d in self._refused_keys if (e, d) not in self.transitions)
+        return sum(max(0, e['num_transitions'] - self._per_episode.get(e['episode_id'], 0)
+                       - refused[e['episode_id']])
                    for e in self.episodes.values() if e['batch_id'] < before_batch)
 
     def batch_returns(self, batch_id: int) -> tuple[float, float]:
