@@ -280,3 +280,79 @@ def test_a_list_setting_is_an_integer_array_parameter(context, tmp_path):
     with pytest.raises(SystemExit, match='template_n_min entries must be 0'):
         LearnerNode(context=context, parameter_overrides=[
             *base, Parameter('template_n_min', value=[1])])
+
+
+def test_a_resumed_learner_refuses_edited_log_lines_and_bad_values_and_goes_on(context,
+                                                                               tmp_path):
+    """Issue 44, case 5: lines of data/transitions.jsonl edited before --resume (a state one
+    value too long, a NaN or 1e308 reward, next_allowed [3, 42], next_states one value short)
+    and a live transition with state [1e300, 1e300] are refused and counted; the next update
+    learns from the rest (it used to fail every time, crash, or learn wrong values)."""
+    from mt_executor.messages import episode_to_msg, transition_to_msg
+    from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
+    from mt_learner.batch_step import BatchLearner
+    from mt_learner.config import LearnerConfig
+    from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, message_to_record
+    from mt_run.pure_loop import collect
+    from mt_sim.batch import BatchSim
+    from mt_sim.robots import make_robot
+    task = make_task(TASK['task'], episodes=TASK['episodes'],
+                     balance_duration=TASK['balance_duration'])
+    specs = task.template_specs()
+    sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)),
+                   task.batch_size(), task.control_period, 4)
+    first = BatchLearner(tmp_path, TASK['task'], LearnerConfig(), seed=0)
+    for batch in (0, 1):  # batch 0 learned, batch 1 complete: the learner stopped between
+        rollout = collect(sim, BatchRollout(task, InitialPolicy(task), task.episode_specs(),
+                                            batch_rng(0, batch), batch_id=batch,
+                                            first_episode_id=batch * task.batch_size()))
+        for t in rollout.pop_transitions():
+            first.store.add_transition(message_to_record(transition_to_msg(t),
+                                                         TRANSITION_FIELDS))
+        for e in rollout.pop_episodes():
+            first.store.add_episode(message_to_record(episode_to_msg(e), EPISODE_FIELDS))
+    first.save(first.step(specs, 0))
+    learned = sum(not r['diverged'] for r in first.store.transitions.values())
+    first.close()
+    path = tmp_path / 'data' / 'transitions.jsonl'
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    going_on = [i for i, r in enumerate(lines) if r['batch_id'] == 0 and r['next_allowed']]
+    edits = [lambda r: {'state': r['state'] + [0.0]}, lambda r: {'reward': float('nan')},
+             lambda r: {'reward': 1e308}, lambda r: {'next_allowed': [3, 42]},
+             lambda r: {'next_states': r['next_states'][:-1]}]
+    for i, edit in zip(going_on, edits):
+        lines[i].update(edit(lines[i]))
+    path.write_text(''.join(json.dumps(r) + '\n' for r in lines))
+
+    node = learner(context, tmp_path)
+    watcher = Watcher(context)
+    templates = watcher.node.create_publisher(TaskTemplates, '/mt/templates', POLICY_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (node, watcher.node):
+        executor.add_node(n)
+    try:
+        assert node.version == 1
+        assert spin_until(executor, lambda: watcher.transitions.get_subscription_count() > 0)
+        watcher.transitions.publish(Transition(
+            batch_id=1, episode_id=99, template_id=0, state=[1e300, 1e300],
+            params=list(specs[0].init_mean), reward=-1.0, duration=0.5, next_allowed=[3, 5],
+            next_states=[0.0] * 4))
+        templates.publish(spec_msg.to_msg(TASK['task'], 0.2, specs))
+        assert spin_until(executor, lambda: any(p.version == 2 for p in watcher.policies)), \
+            'the update after batch 1 learns from the rest'
+        assert node.diagnostics.counts['rejected_record'] == len(edits)
+        assert node.diagnostics.counts['rejected_transition'] == 1
+        rejected = [json.loads(line) for line in
+                    (tmp_path / 'data' / 'rejected.jsonl').read_text().splitlines()]
+        assert len(rejected) == len(edits) and all(r['reason'] for r in rejected)
+        assert sum(node.policy.info['n_support']) == learned - len(edits)
+        assert len(curve_rows(tmp_path)) == 2
+    finally:
+        executor.shutdown()
+        for n in (node, watcher.node):
+            n.destroy_node()
+
+
+def curve_rows(run_dir):
+    with open(run_dir / 'learning_curve.csv', newline='') as f:
+        return list(csv.DictReader(f))

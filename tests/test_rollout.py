@@ -302,6 +302,15 @@ def test_invalid_policy_choices_fall_back_to_the_initial_distributions():
     assert all(e.template_sequence[0] == 0 for e in episodes)  # m5 may not start
     assert rollout.policy_errors >= 2
     assert all(e.policy_version == 3 for e in episodes)
+    # a NaN parameter is a broken choice too: it would stay in the record, and the learner
+    # refuses a record with NaN not marked diverged (its batch would never complete)
+    from mt_executor.messages import transition_to_msg
+    from mt_learner.message_checks import transition_problem
+    rollout, _ = run_batch(task, task.episode_specs(), policy=HeightPolicy(task, np.nan))
+    transitions = rollout.pop_transitions()
+    assert rollout.policy_errors >= 1 and not any(t.diverged for t in transitions)
+    assert all(transition_problem(transition_to_msg(t), task.template_specs()) == ''
+               for t in transitions)
 
 
 def test_flat_task_runs_one_template_per_50_ms_until_its_time_limit():

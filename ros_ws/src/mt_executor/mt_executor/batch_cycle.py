@@ -52,6 +52,19 @@ class Ports:
     stop: Callable                        #: (0 or the reason) -> None, once
 
 
+def state_problem(msg, num_envs: int, num_joints: int) -> str:
+    """Why StateBatch ``msg`` cannot be answered for a batch of ``num_envs`` environments of
+    ``num_joints`` joints ('' if it can): its sizes. Its values may be anything: a
+    non-finite state ends its episode as diverged (`mt_executor.rollout`)."""
+    E, n = msg.num_envs, msg.num_joints
+    sizes = [as_array(values).size for values in (msg.position, msg.velocity, msg.effort)]
+    if n != num_joints or E < num_envs or any(size != E * n for size in sizes) \
+            or len(msg.fallen) != E:
+        return (f'{E} envs x {n} joints with {sizes[0]}/{sizes[1]}/{sizes[2]} values and '
+                f'{len(msg.fallen)} fallen flags; need >= {num_envs} envs x {num_joints}')
+    return ''
+
+
 class BatchCycle:
     """The cycle of one executor (module docstring). ``counts``/``seconds``: the node's
     diagnostics; ``waiting_note``: the log line while the simulator is missing."""
@@ -205,16 +218,14 @@ class BatchCycle:
     def _answer(self, msg) -> None:
         rollout = self.rollout
         B, n, E = rollout.num_envs, self.task.num_joints, msg.num_envs
-        pos, vel, eff = as_array(msg.position), as_array(msg.velocity), as_array(msg.effort)
-        if msg.num_joints != n or E < B or pos.size != E * n or vel.size != E * n \
-                or eff.size != E * n or len(msg.fallen) != E:
+        problem = state_problem(msg, B, n)
+        if problem:
             self.counts['malformed_state'] += 1
-            self.log.error(
-                f'ignored malformed StateBatch (step {msg.step}): {E} envs x '
-                f'{msg.num_joints} joints with {pos.size}/{vel.size}/{eff.size} values and '
-                f'{len(msg.fallen)} fallen flags; need >= {B} envs x {n} '
-                f'[{self.counts["malformed_state"]} so far]', throttle_duration_sec=1.0)
+            self.log.error(f'ignored malformed StateBatch (step {msg.step}): {problem} '
+                           f'[{self.counts["malformed_state"]} so far]',
+                           throttle_duration_sec=1.0)
             return
+        pos, vel, eff = as_array(msg.position), as_array(msg.velocity), as_array(msg.effort)
         self._expected_step = None  # answered; a repeat of this step is ignored
         self.counts['state'] += 1
         started = time.perf_counter()

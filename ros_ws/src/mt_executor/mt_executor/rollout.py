@@ -377,7 +377,9 @@ class BatchRollout:
         bad[ok_id] |= ~allowed[np.flatnonzero(ok_id), templates[ok_id]]
         for i in np.flatnonzero(~bad):
             theta = np.asarray(params[i], dtype=float).reshape(-1)
-            if theta.size != task.templates[templates[i]].num_params:
+            # a NaN would stay in the record, which the learner refuses (an inf is clipped)
+            if theta.size != task.templates[templates[i]].num_params or \
+                    np.isnan(theta).any():
                 bad[i] = True
         if bad.any():  # a broken policy must not stop a robot mid-batch: fall back
             self.policy_errors += int((bad & finite).sum())
