@@ -10,6 +10,7 @@ import pytest
 from mt_executor import accounting, smdp
 
 C1, C2, BETA, DT, HORIZON, MAX_SPEED = 1.0, 0.025, 0.2, 0.01, 20.0 - 1e-9, 50.0
+MAX_TORQUE = 12.0  #: [N m] beyond it an applied torque is a broken driver's
 
 
 def batch(num_envs, num_joints, seed):
@@ -18,6 +19,7 @@ def batch(num_envs, num_joints, seed):
     dq = rng.normal(0.0, 20.0, (num_envs, num_joints))
     applied = rng.normal(0.0, 5.0, (num_envs, num_joints))
     q[1, 0], dq[2, -1], applied[3, 0], dq[4, 0] = np.nan, np.inf, np.nan, 80.0
+    applied[5, -1] = -2e5  # finite, but no joint applies it
     return dict(
         run=rng.random(num_envs) < 0.8, q=q, dq=dq, applied=applied,
         commanded=rng.normal(0.0, 5.0, (num_envs, num_joints)),
@@ -30,7 +32,8 @@ def batch(num_envs, num_joints, seed):
 def numpy_close_tick(b):
     """`BatchRollout._after_tick`'s accounting as numpy (the code before it was compiled)."""
     run = b['run']
-    applied_ok = np.isfinite(b['applied']).all(axis=1)
+    with np.errstate(invalid='ignore'):
+        applied_ok = (np.abs(b['applied']) <= MAX_TORQUE).all(axis=1)  # False for NaN
     applied = np.where(applied_ok[:, None], b['applied'], b['commanded'])
     rate = b['state_cost'] + smdp.torque_rate(applied, C2)
     weight = smdp.tick_discount(b['ticks'], DT, BETA)
@@ -55,7 +58,8 @@ def test_close_tick_is_the_numpy_accounting_bit_for_bit(num_joints):
     applied, finite, fell, diverged = accounting.close_tick(
         got['run'], got['q'], got['dq'], got['applied'], got['commanded'], got['fallen'],
         got['state_cost'], got['reward'], got['episode_return'], got['ticks'],
-        got['episode_ticks'], C2, BETA, DT, smdp.tick_weight(DT, BETA), HORIZON, MAX_SPEED)
+        got['episode_ticks'], C2, BETA, DT, smdp.tick_weight(DT, BETA), HORIZON, MAX_SPEED,
+        np.full(num_joints, MAX_TORQUE))
     got.update(applied=applied, finite=finite, fell=fell, diverged=diverged)
     for key, value in want.items():
         np.testing.assert_array_equal(got[key], value, err_msg=key)  # exact, not close

@@ -96,6 +96,8 @@ def _corrupt(name, arrays, meta):
         m['kernel'] = 'rbf'
     elif name == 'sizes':
         m['templates'][0]['state_dim'] = 0
+    elif name == 'infinite_size':  # JSON's Infinity
+        m['templates'][0]['state_dim'] = float('inf')
     elif name == 'scale':
         a['t0/kernel_scale'][0] = -1.0
     elif name == 'temperature':
@@ -116,8 +118,8 @@ def _corrupt(name, arrays, meta):
 
 
 @pytest.mark.parametrize('name', ['missing', 'shape', 'nan', 'u_range', 'format', 'kernel',
-                                  'sizes', 'scale', 'temperature', 'tree_cycle', 'tree_leaf',
-                                  'non_integer'])
+                                  'sizes', 'infinite_size', 'scale', 'temperature',
+                                  'tree_cycle', 'tree_leaf', 'non_integer'])
 def test_malformed_input_raises_value_error(learned, name):
     policy, _, _ = learned
     meta, arrays = policy.to_arrays()

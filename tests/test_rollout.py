@@ -166,12 +166,14 @@ def test_a_non_finite_start_state_never_reaches_the_policy_and_ends_diverged():
     assert all(np.isfinite(c).all() for c in commands)
 
 
-def test_a_non_finite_first_observation_ends_its_episode_at_once_and_the_batch_completes(
-        tmp_path):
-    """A NaN in the first state of a batch, the robot itself fine (a sensor's glitch): the
-    policy never sees it, no torque is commanded on it, its episode ends at once marked
-    diverged, and the learner accepts every record, so the batch completes (it used to get
-    a transition with state [nan, 0] not marked diverged, refuse it and wait forever)."""
+@pytest.mark.parametrize('column, value', [(0, np.nan), (1, 5e5)], ids=['nan', 'too fast'])
+def test_a_diverged_first_observation_ends_its_episode_at_once_and_the_batch_completes(
+        tmp_path, column, value):
+    """A NaN (or a joint faster than divergence_velocity) in the first state of a batch, the
+    robot itself fine (a sensor's glitch): the policy never sees it, no torque is commanded
+    on it, its episode ends at once marked diverged, and the learner accepts every record,
+    so the batch completes (it used to get a transition with state [nan, 0] not marked
+    diverged, refuse it and wait forever)."""
     from mt_executor.messages import episode_to_msg, transition_to_msg
     from mt_learner.message_checks import episode_problem, transition_problem
     from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore,
@@ -181,7 +183,7 @@ def test_a_non_finite_first_observation_ends_its_episode_at_once_and_the_batch_c
     def glitch(tick, x):
         if tick == 0:
             x = x.copy()
-            x[2, 0] = np.nan
+            x[2, column] = value
         return x
 
     rollout, commands = run_batch(task, task.episode_specs(), seed=0, observe=glitch,
@@ -201,7 +203,12 @@ def test_a_non_finite_first_observation_ends_its_episode_at_once_and_the_batch_c
     assert store.batch_complete(0)
 
 
-def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewards():
+@pytest.mark.parametrize('reading', [np.nan, 2e5])
+def test_a_broken_applied_torque_ends_the_episode_diverged_with_plausible_rewards(reading):
+    """A torque reading that is not finite, or one no joint can apply (2e5 N m against a
+    limit of 3 N m), is a broken driver's: priced as commanded, it ends the episode."""
+    from mt_executor.messages import transition_to_msg
+    from mt_learner.message_checks import transition_problem
     task = make_task('swingup1', episodes=3, balance_duration=1.0)
     model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
     rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
@@ -211,7 +218,7 @@ def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewar
     applied = np.zeros((4, 1))
     for tick in range(5000):
         if tick == 20:
-            applied[1] = np.nan  # the driver reports a broken torque once
+            applied[1] = reading  # the driver reports a broken torque once
         u = rollout.act(x[:, :1], x[:, 1:], dynamics.fallen(model, x), applied)
         if rollout.done:
             break
@@ -222,7 +229,8 @@ def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewar
     assert ep.diverged and np.isfinite(ep.episode_return)
     last = [t for t in transitions if t.env_index == 1][-1]
     assert last.diverged and last.terminal and np.isfinite(last.reward)
-    assert all(np.isfinite(t.reward) for t in transitions)
+    assert all(transition_problem(transition_to_msg(t), task.template_specs()) == ''
+               for t in transitions), 'the learner takes every record'
 
 
 def test_balance2_pushes_falls_and_greedy_files(tmp_path):

@@ -33,9 +33,10 @@ def _sum_of_squares(values):
 @numba.njit('Tuple((float64[:, ::1], boolean[::1], boolean[::1], boolean[::1]))('
             'boolean[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], '
             'boolean[::1], float64[::1], float64[::1], float64[::1], int64[::1], int64[::1], '
-            'float64, float64, float64, float64, float64, float64)', cache=True)
+            'float64, float64, float64, float64, float64, float64, float64[::1])', cache=True)
 def close_tick(run, q, dq, applied, commanded, fallen, state_cost, reward, episode_return,
-               ticks, episode_ticks, c2, beta, dt, tick_weight, horizon, max_speed):
+               ticks, episode_ticks, c2, beta, dt, tick_weight, horizon, max_speed,
+               max_torque):
     """Account for the tick that just ended, in place, for the running envs (``run``).
 
     ``reward``: the template's discounted reward integral, its tick weighted from the
@@ -43,11 +44,12 @@ def close_tick(run, q, dq, applied, commanded, fallen, state_cost, reward, episo
     start, counted while the tick starts before ``horizon`` (the caller's horizon - eps);
     ``ticks`` and ``episode_ticks`` advance by one. The tick's rate is ``state_cost`` (its
     state term, priced when its torque was commanded) plus the torque term of what was
-    applied; a non-finite applied torque (a broken driver) is priced as the commanded one.
+    applied; an applied torque that is not finite or beyond ``max_torque`` (n,) (a broken
+    driver: no joint can apply it) is priced as the commanded one.
 
     Returns (the applied torques so priced, finite, fell, diverged): finite is a finite
-    state and applied torque with every joint speed within ``max_speed``; diverged = running
-    and not finite; fell = running, finite and ``fallen``.
+    state and a usable applied torque with every joint speed within ``max_speed``; diverged
+    = running and not finite; fell = running, finite and ``fallen``.
     """
     num_envs, num_joints = q.shape
     priced = np.empty_like(applied)
@@ -57,7 +59,7 @@ def close_tick(run, q, dq, applied, commanded, fallen, state_cost, reward, episo
     for e in range(num_envs):
         applied_ok = True
         for j in range(num_joints):
-            applied_ok &= np.isfinite(applied[e, j])
+            applied_ok &= abs(applied[e, j]) <= max_torque[j]  # False for NaN and inf
         for j in range(num_joints):
             priced[e, j] = applied[e, j] if applied_ok else commanded[e, j]
         torque_sq = _sum_of_squares(priced[e])

@@ -35,8 +35,8 @@ u_t use. The first call of a batch is the observation right after the reset (and
 
 Divergence: a non-finite state or a joint speed above the task's ``divergence_velocity``
 ends the episode; its last transition is kept, marked ``diverged`` (and terminal), so the
-learner can drop it knowingly. A non-finite state at a decision (the first state of a batch)
-ends the episode at once, before any torque acts on it.
+learner can drop it knowingly. Such a state at a decision (the first state of a batch) ends
+the episode at once, before any torque acts on it.
 """
 from __future__ import annotations
 
@@ -50,6 +50,12 @@ from mt_executor import accounting, smdp
 from mt_executor.smdp import EpisodeRecord, TransitionRecord
 from mt_executor.tasks.task import EpisodeSpec, Task
 from mt_executor.templates import TIME_EPS
+
+
+#: [-] an applied torque beyond this many times its limit is a broken driver's reading (a
+#: real actuator may overshoot its limit a little, a simulator never does); its reward
+#: would be absurd, and the learner refuses absurd records
+BROKEN_TORQUE = 2.0
 
 
 def batch_rng(seed: int, batch_id: int, evaluation: bool = False) -> np.random.Generator:
@@ -196,6 +202,7 @@ class BatchRollout:
         self.num_envs, self.num_joints = B, n
         self._torque_limit = np.broadcast_to(np.asarray(task.torque_limit, dtype=float),
                                              (n,)).copy()
+        self._broken_torque = BROKEN_TORQUE * self._torque_limit
         self.greedy = np.array([s.greedy for s in self.specs], dtype=bool)
         self._template = np.full(B, -1, dtype=np.int64)    # running template, -1: none
         self._theta = np.zeros((B, task.max_params))        # its parameters (padded)
@@ -291,14 +298,14 @@ class BatchRollout:
         # The tick just finished: rate at its start (state cost stored when it was
         # commanded, torque cost of what was applied), integrated exactly against the
         # discount over the tick (smdp module doc), into the template's reward and, up to
-        # the horizon, the episode's return. A non-finite applied torque (a broken driver)
-        # ends the episode as diverged; it is priced as the commanded torque, so rewards and
-        # returns stay finite.
+        # the horizon, the episode's return. A non-finite applied torque, or one beyond
+        # BROKEN_TORQUE times its limit (a broken driver), ends the episode as diverged; it is
+        # priced as the commanded torque, so rewards and returns stay finite and plausible.
         applied, finite, fell, diverged = accounting.close_tick(
             self._active, q, dq, applied, self._commanded, fallen, self._state_cost,
             self._reward, self._return, self._ticks, self._episode_ticks, task.c2,
             task.beta, dt, self._tick_weight, task.eval_horizon - TIME_EPS,
-            task.divergence_velocity)
+            task.divergence_velocity, self._broken_torque)
         ended = diverged | fell
         elapsed = self._ticks * dt
         for p, rows in self._running_groups():
@@ -353,9 +360,11 @@ class BatchRollout:
         task = self.task
         states = task.template_states(q[envs], dq[envs], u_last[envs])
         greedy = self.greedy[envs]
-        # a non-finite state never reaches the policy (its kernels may not survive it): such
-        # an env takes the fallback's choice for its record and ends at once (below)
-        finite = np.all([np.isfinite(s).all(axis=1) for s in states.values()], axis=0)
+        # a diverged state (not finite, or a joint too fast) never reaches the policy (its
+        # kernels may not survive it): such an env takes the fallback's choice for its record
+        # and ends at once (below)
+        finite = np.all([np.isfinite(s).all(axis=1) for s in states.values()], axis=0) & \
+            (np.abs(dq[envs]) <= task.divergence_velocity).all(axis=1)
         templates = np.zeros(envs.size, dtype=np.int64)
         params: list = [None] * envs.size
         if finite.any():
@@ -415,9 +424,10 @@ class BatchRollout:
 
     def _end_unknown(self, envs: np.ndarray, q, dq, u_last) -> None:
         """End the episodes of ``envs`` at their decision, diverged: their state is not
-        finite, so no template may act on it. The next tick's state cannot say so (a sensor's
-        glitch may pass), and the learner refuses non-finite records not marked diverged,
-        which would leave the batch incomplete."""
+        finite or has a joint faster than the task's divergence_velocity, so no template may
+        act on it. The next tick's state cannot say so (a sensor's glitch may pass), and the
+        learner refuses such records not marked diverged, which would leave the batch
+        incomplete."""
         diverged = np.zeros(self.num_envs, dtype=bool)
         diverged[envs] = True
         self._close(envs, q, dq, u_last, np.zeros(self.num_envs, dtype=bool), diverged)

@@ -394,7 +394,7 @@ class Policy:
                 ds, k = int(t['state_dim']), int(t['param_dim'])
                 has, n = bool(t['has_data']), int(t['n_support'])
                 name = str(t['name'])
-            except (KeyError, TypeError, ValueError) as exc:
+            except (KeyError, TypeError, ValueError, OverflowError) as exc:  # int(inf)
                 raise ValueError(f"meta['templates'][{p}] needs name, state_dim, param_dim, "
                                  f'has_data, n_support ({exc})') from None
             if ds < 1 or k < 1 or n < 0 or (has and n < 1):

@@ -36,7 +36,10 @@ def from_msg(msg: PolicyMsg) -> tuple[dict, dict[str, np.ndarray]]:
         raise ValueError(f'meta_json is not valid JSON ({error})') from None
     if not isinstance(meta, dict):
         raise ValueError('meta_json must hold a JSON object')
-    int_arrays = set(meta.pop('int_arrays', []))
+    int_arrays = meta.pop('int_arrays', [])
+    if not isinstance(int_arrays, list) or not all(isinstance(n, str) for n in int_arrays):
+        raise ValueError("meta_json's int_arrays must list array names")
+    int_arrays = set(int_arrays)
     arrays = {}
     for item in msg.arrays:
         if item.name in arrays:
