@@ -267,6 +267,16 @@ class BrokenPolicy:
         return np.full(allowed.shape[0], 5), [np.zeros(2)] * allowed.shape[0]
 
 
+class FailingPolicy:
+    """Fails where the executor's trial selection never asks (an accepted policy whose
+    covariance is broken somewhere): the rollout must fall back, not crash."""
+
+    version = 3
+
+    def select(self, states, allowed, greedy, rng):
+        raise np.linalg.LinAlgError('Eigenvalues did not converge')
+
+
 class HeightPolicy(InitialPolicy):
     """The initial distributions, with m0's height a replaced (a draw beyond the bound)."""
 
@@ -310,6 +320,8 @@ def test_invalid_policy_choices_fall_back_to_the_initial_distributions():
     assert all(e.template_sequence[0] == 0 for e in episodes)  # m5 may not start
     assert rollout.policy_errors >= 2
     assert all(e.policy_version == 3 for e in episodes)
+    rollout, _ = run_batch(task, task.episode_specs(), policy=FailingPolicy())
+    assert rollout.done and rollout.policy_errors >= 2
     # a NaN parameter is a broken choice too: it would stay in the record, and the learner
     # refuses a record with NaN not marked diverged (its batch would never complete)
     from mt_executor.messages import transition_to_msg

@@ -372,10 +372,13 @@ class BatchRollout:
             # an open-loop plan (`mt_executor.open_loop`) needs to know whose decision it is
             which = ({'envs': envs[rows]} if getattr(self.policy, 'per_environment', False)
                      else {})
-            chosen, chosen_params = self.policy.select(
-                {p: s[rows] for p, s in states.items()}, allowed[rows], greedy[rows], self.rng,
-                **which)
-            chosen = np.asarray(chosen, dtype=np.int64).reshape(-1)
+            try:
+                chosen, chosen_params = self.policy.select(
+                    {p: s[rows] for p, s in states.items()}, allowed[rows], greedy[rows],
+                    self.rng, **which)
+                chosen = np.asarray(chosen, dtype=np.int64).reshape(-1)
+            except Exception:  # noqa: BLE001 -- a broken policy's failure: fall back (below)
+                chosen, chosen_params = np.zeros(0, dtype=np.int64), []
             if chosen.shape != (rows.size,) or len(chosen_params) != rows.size:
                 chosen, chosen_params = np.full(rows.size, -1), [None] * rows.size
             templates[rows] = chosen
