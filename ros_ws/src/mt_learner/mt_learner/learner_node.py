@@ -168,7 +168,8 @@ class LearnerNode(Node):
 
     def _count_refused_records(self) -> None:
         """Logged records refused (unusable lines, or refused by the checks)."""
-        self.diagnostics.counts['rejected_record'] = self.store.refused
+        if self.store.refused:
+            self.diagnostics.counts['rejected_record'] = self.store.refused
 
     def _rejected(self, problem: str, kind: str, what: str) -> bool:
         """Log and count a malformed message of ``kind``; it is never stored."""
