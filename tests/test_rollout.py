@@ -10,8 +10,9 @@ from mt_executor.tasks.task import EpisodeSpec
 from mt_sim import dynamics
 
 
-def run_batch(task, specs, seed=0, policy=None, corrupt=None, **kwargs):
-    """Run a batch against mt_sim.dynamics; ``corrupt(tick, state)`` may edit the state."""
+def run_batch(task, specs, seed=0, policy=None, corrupt=None, observe=None, **kwargs):
+    """Run a batch against mt_sim.dynamics; ``corrupt(tick, state)`` may edit the state,
+    ``observe(tick, state)`` only what the rollout is shown of it (a sensor's glitch)."""
     model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
     rollout = BatchRollout(task, policy or InitialPolicy(task), specs,
                            np.random.default_rng(seed), **kwargs)
@@ -24,7 +25,8 @@ def run_batch(task, specs, seed=0, policy=None, corrupt=None, **kwargs):
     while not rollout.done:
         if corrupt is not None:
             x = corrupt(tick, x)
-        u = rollout.act(x[:, :n], x[:, n:], dynamics.fallen(model, x), applied)
+        seen = x if observe is None else observe(tick, x)
+        u = rollout.act(seen[:, :n], seen[:, n:], dynamics.fallen(model, x), applied)
         commands.append(u)
         if rollout.done:
             break
@@ -164,7 +166,49 @@ def test_a_non_finite_start_state_never_reaches_the_policy_and_ends_diverged():
     assert all(np.isfinite(c).all() for c in commands)
 
 
-def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewards():
+@pytest.mark.parametrize('column, value', [(0, np.nan), (1, 5e5)], ids=['nan', 'too fast'])
+def test_a_diverged_first_observation_ends_its_episode_at_once_and_the_batch_completes(
+        tmp_path, column, value):
+    """A NaN (or a joint faster than divergence_velocity) in the first state of a batch, the
+    robot itself fine (a sensor's glitch): the policy never sees it, no torque is commanded
+    on it, its episode ends at once marked diverged, and the learner accepts every record,
+    so the batch completes (it used to get a transition with state [nan, 0] not marked
+    diverged, refuse it and wait forever)."""
+    from mt_executor.messages import episode_to_msg, transition_to_msg
+    from mt_learner.message_checks import episode_problem, transition_problem
+    from mt_learner.run_store import (EPISODE_FIELDS, TRANSITION_FIELDS, RunStore,
+                                      message_to_record)
+    task = make_task('swingup1', episodes=3, balance_duration=1.0)
+
+    def glitch(tick, x):
+        if tick == 0:
+            x = x.copy()
+            x[2, column] = value
+        return x
+
+    rollout, commands = run_batch(task, task.episode_specs(), seed=0, observe=glitch,
+                                  policy=FiniteOnlyPolicy(task))
+    transitions, episodes = rollout.pop_transitions(), rollout.pop_episodes()
+    [bad] = [t for t in transitions if t.env_index == 2]
+    assert bad.diverged and bad.terminal and bad.duration == 0.0
+    assert all(np.all(c[2] == 0.0) for c in commands), 'no torque on an unknown state'
+    assert not any(t.diverged for t in transitions if t.env_index != 2)
+    specs, store = task.template_specs(), RunStore(tmp_path)
+    for t in map(transition_to_msg, transitions):
+        assert transition_problem(t, specs) == '', (t.env_index, t.decision_index)
+        store.add_transition(message_to_record(t, TRANSITION_FIELDS))
+    for e in map(episode_to_msg, episodes):
+        assert episode_problem(e, specs, store.batches) == ''
+        store.add_episode(message_to_record(e, EPISODE_FIELDS))
+    assert store.batch_complete(0)
+
+
+@pytest.mark.parametrize('reading', [np.nan, 2e5])
+def test_a_broken_applied_torque_ends_the_episode_diverged_with_plausible_rewards(reading):
+    """A torque reading that is not finite, or one no joint can apply (2e5 N m against a
+    limit of 3 N m), is a broken driver's: priced as commanded, it ends the episode."""
+    from mt_executor.messages import transition_to_msg
+    from mt_learner.message_checks import transition_problem
     task = make_task('swingup1', episodes=3, balance_duration=1.0)
     model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
     rollout = BatchRollout(task, InitialPolicy(task), task.episode_specs(),
@@ -174,7 +218,7 @@ def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewar
     applied = np.zeros((4, 1))
     for tick in range(5000):
         if tick == 20:
-            applied[1] = np.nan  # the driver reports a broken torque once
+            applied[1] = reading  # the driver reports a broken torque once
         u = rollout.act(x[:, :1], x[:, 1:], dynamics.fallen(model, x), applied)
         if rollout.done:
             break
@@ -185,7 +229,8 @@ def test_a_non_finite_applied_torque_ends_the_episode_diverged_with_finite_rewar
     assert ep.diverged and np.isfinite(ep.episode_return)
     last = [t for t in transitions if t.env_index == 1][-1]
     assert last.diverged and last.terminal and np.isfinite(last.reward)
-    assert all(np.isfinite(t.reward) for t in transitions)
+    assert all(transition_problem(transition_to_msg(t), task.template_specs()) == ''
+               for t in transitions), 'the learner takes every record'
 
 
 def test_balance2_pushes_falls_and_greedy_files(tmp_path):
@@ -220,6 +265,16 @@ class BrokenPolicy:
 
     def select(self, states, allowed, greedy, rng):
         return np.full(allowed.shape[0], 5), [np.zeros(2)] * allowed.shape[0]
+
+
+class FailingPolicy:
+    """Fails where the executor's trial selection never asks (an accepted policy whose
+    covariance is broken somewhere): the rollout must fall back, not crash."""
+
+    version = 3
+
+    def select(self, states, allowed, greedy, rng):
+        raise np.linalg.LinAlgError('Eigenvalues did not converge')
 
 
 class HeightPolicy(InitialPolicy):
@@ -265,6 +320,17 @@ def test_invalid_policy_choices_fall_back_to_the_initial_distributions():
     assert all(e.template_sequence[0] == 0 for e in episodes)  # m5 may not start
     assert rollout.policy_errors >= 2
     assert all(e.policy_version == 3 for e in episodes)
+    rollout, _ = run_batch(task, task.episode_specs(), policy=FailingPolicy())
+    assert rollout.done and rollout.policy_errors >= 2
+    # a NaN parameter is a broken choice too: it would stay in the record, and the learner
+    # refuses a record with NaN not marked diverged (its batch would never complete)
+    from mt_executor.messages import transition_to_msg
+    from mt_learner.message_checks import transition_problem
+    rollout, _ = run_batch(task, task.episode_specs(), policy=HeightPolicy(task, np.nan))
+    transitions = rollout.pop_transitions()
+    assert rollout.policy_errors >= 1 and not any(t.diverged for t in transitions)
+    assert all(transition_problem(transition_to_msg(t), task.template_specs()) == ''
+               for t in transitions)
 
 
 def test_flat_task_runs_one_template_per_50_ms_until_its_time_limit():
