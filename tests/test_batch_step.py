@@ -125,7 +125,7 @@ def test_an_update_that_fails_drops_the_refused_records_and_learns_from_the_rest
     records as they come) breaks the update: it is refused then, and the update goes on."""
     learner = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3, log=lambda text: None)
     fill(learner, 0)
-    learner.store.add_transition({**learner.store.transitions[(1, 0)], 'state': [1e300]})
+    learner.store.transitions[(1, 0)]['state'] = [1e300]  # taken in as it came, unchecked
     step = learner.step(SPECS, 0)
     assert step.version == 1 and step.policy.info['n_support'] == [2]
     assert learner.store.refused == 1 and (1, 0) not in learner.store.transitions
