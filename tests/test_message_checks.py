@@ -1,6 +1,7 @@
 """The learner's checks at the door (mt_learner.message_checks): what a message or a logged
 record must be to be learned from. The fuzzing is in test_message_fuzz.py."""
 import math
+from types import SimpleNamespace
 
 import pytest
 
@@ -82,3 +83,44 @@ def test_episode_summaries_are_checked_too():
     assert 'duration -1' in episode_problem(as_message({**good, 'duration': -1.0,
                                                         'episode_id': 0, 'env_index': 0,
                                                         'policy_version': 0}), SPECS, {})
+
+
+@pytest.mark.parametrize('kernel', ['tree', 'gauss'])
+def test_records_at_the_bounds_still_learn(kernel):
+    """What the checks let through cannot break an update: a batch whose every other
+    record sits at the bounds (states and next states 1e6 state scales out, parameters one
+    range beyond their bounds, rewards of 1e9, durations of 1e9 s) is learned from. (At
+    1e9 rad/s, beyond the bounds, the regressions became singular.)"""
+    import numpy as np
+    from mt_executor.messages import transition_to_msg
+    from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
+    from mt_learner.config import LearnerConfig
+    from mt_learner.learning import learn
+    from mt_learner.run_store import TRANSITION_FIELDS, build_datasets, message_to_record
+    from mt_run.pure_loop import collect
+    from mt_sim.batch import BatchSim
+    from mt_sim.robots import make_robot
+    task = make_task('swingup1', episodes=3)
+    sim = BatchSim(make_robot(task.robot), task.batch_size(), task.control_period)
+    rollout = collect(sim, BatchRollout(task, InitialPolicy(task), task.episode_specs(),
+                                        batch_rng(0, 0)))
+    records = [message_to_record(transition_to_msg(t), TRANSITION_FIELDS)
+               for t in rollout.pop_transitions() if not t.diverged]
+    rng = np.random.default_rng(0)
+    for r in records[::2]:
+        spec, sign = SPECS[r['template_id']], lambda n: rng.choice([-1.0, 1.0], n)
+        span = spec.param_upper - spec.param_lower
+        r.update(state=list(MAX_SCALED * spec.state_scale * sign(spec.state_dim)),
+                 params=list(np.where(sign(spec.param_dim) > 0, spec.param_upper + span,
+                                      spec.param_lower - span)),
+                 next_states=list(np.concatenate([np.zeros(0)] + [
+                     MAX_SCALED * SPECS[k].state_scale * sign(SPECS[k].state_dim)
+                     for k in r['next_allowed']])),
+                 reward=-MAX_MAGNITUDE, duration=MAX_MAGNITUDE)
+        assert transition_problem(as_message(r), SPECS) == ''
+    by_template = {}
+    for r in records:
+        by_template.setdefault(r['template_id'], []).append(r)
+    store = SimpleNamespace(records_by_template=lambda batches: by_template)
+    policy = learn(build_datasets(store, SPECS), SPECS, LearnerConfig(kernel=kernel), seed=0)
+    assert sum(policy.info['n_support']) == len(records)

@@ -134,9 +134,7 @@ class RunStore:
             self.log(f'{path}: {len(rejected)} unusable line(s) moved to rejected.jsonl '
                      f'(first: line {rejected[0]["line"]}, {rejected[0]["reason"]})')
         if len(records) != len(lines) or text and not text.endswith('\n'):
-            tmp = path.with_name(name + '.tmp')
-            tmp.write_text(''.join(json.dumps(r) + '\n' for r in records.values()))
-            tmp.replace(path)  # atomic: a crash leaves the old file or the new one
+            self._write_log(name, records)
             copies = len(lines) - len(rejected) - len(records)
             if copies:
                 self.log(f'{path}: compacted {copies} repeated record(s)')
@@ -195,15 +193,18 @@ class RunStore:
         record = self.episodes.pop(key)
         self.batches[record['batch_id']].episodes.pop(key)
 
-    def _rewrite(self, name: str, records: dict) -> None:
-        """Log ``name`` rewritten to hold ``records`` (atomic; its append handle reopened)."""
-        attr = '_t_file' if name == 'transitions.jsonl' else '_e_file'
-        getattr(self, attr).close()
+    def _write_log(self, name: str, records: dict) -> None:
         path = self.dir / name
         tmp = path.with_name(name + '.tmp')
         tmp.write_text(''.join(json.dumps(r) + '\n' for r in records.values()))
-        tmp.replace(path)
-        setattr(self, attr, open(path, 'a'))
+        tmp.replace(path)  # atomic: a crash leaves the old file or the new one
+
+    def _rewrite(self, name: str, records: dict) -> None:
+        """Log ``name`` rewritten to hold ``records``, its append handle reopened."""
+        attr = '_t_file' if name == 'transitions.jsonl' else '_e_file'
+        getattr(self, attr).close()
+        self._write_log(name, records)
+        setattr(self, attr, open(self.dir / name, 'a'))
 
     def _add_transition(self, record: dict) -> None:
         key = (record['episode_id'], record['decision_index'])
