@@ -59,7 +59,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--state-timeout-ticks', type=int, default=5, metavar='N',
                         help='a fault after more than N control periods without a joint state')
     parser.add_argument('--first-state-timeout', type=float, metavar='S',
-                        help='a fault without a first joint state within S seconds (default 30)')
+                        help='a fault without a first joint state within S seconds '
+                             '(default 30)')
     parser.add_argument('--no-sim', action='store_true',
                         help='do not start mt_sim: drive the robot that is already running')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
@@ -69,8 +70,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.state_timeout_ticks < 1:
         parser.error(f'--state-timeout-ticks must be >= 1, got {args.state_timeout_ticks}')
-    if args.first_state_timeout is not None and not 0 <= args.first_state_timeout <= 1e6:
-        parser.error(f'--first-state-timeout must be 0 .. 1e6 s, got {args.first_state_timeout}')
+    wait = args.first_state_timeout
+    if wait is not None and not 0 <= wait <= 1e6:
+        parser.error(f'--first-state-timeout must be 0 .. 1e6 s, got {wait}')
     for name in ('out', 'policy'):
         if getattr(args, name) is not None:
             setattr(args, name, getattr(args, name).resolve())
