@@ -7,6 +7,9 @@ tests/test_executor_node.py`.
 """
 import dataclasses
 import json
+import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -239,3 +242,70 @@ def test_the_first_batch_waits_for_the_learner_not_for_any_subscriber(context):
         monitor.destroy_node()
         g.close()
 
+
+#: a learner in a process of its own, busy for 3 s when the batch begins (as with an update
+#: in an --overlap run), counting what it got; it publishes /mt/policy: it counts as a learner
+SLOW_LEARNER = """
+import json, sys, time
+import rclpy
+from mt_msgs.msg import EpisodeSummary, Policy, Transition
+from mt_ros import topics
+rclpy.init()
+node = rclpy.create_node('slow_learner')
+node.create_publisher(Policy, 'mt/policy', topics.LATCHED_QOS)
+keys, announced = set(), {}
+
+def on_transition(msg):
+    if not keys:
+        time.sleep(3.0)  # busy for a while, as with an update
+    keys.add((msg.batch_id, msg.episode_id, msg.decision_index))
+
+def on_episode(msg):
+    announced[msg.episode_id] = msg.num_transitions
+
+node.create_subscription(Transition, 'mt/transitions', on_transition, topics.DATA_QOS)
+node.create_subscription(EpisodeSummary, 'mt/episodes', on_episode, topics.DATA_QOS)
+print('ready', flush=True)
+idle = time.monotonic()
+while time.monotonic() < idle + 20 and not (
+        len(announced) == int(sys.argv[1]) and len(keys) == sum(announced.values())):
+    before = len(keys) + len(announced)
+    rclpy.spin_once(node, timeout_sec=0.1)
+    if len(keys) + len(announced) > before:
+        idle = time.monotonic()
+print(json.dumps({'episodes': len(announced), 'announced': sum(announced.values()),
+                  'transitions': len(keys)}), flush=True)
+"""
+
+
+def test_a_batch_beyond_the_topic_depth_reaches_a_busy_learner_whole(context):
+    """A batch of 1001 flat episodes of 20 decisions: 20020 transitions, twice the depth of
+    /mt/transitions, published faster than the learner takes them (this one lost 1480; at
+    20000 episodes a batch lost 9379 of its 78816, never completed, and the executor waited
+    for its policy for the whole policy_timeout)."""
+    params = dict(task='swingup1', flat=True, episodes=1000, flat_horizon=1.0,
+                  eval_horizon=1.0)
+    task = make_task('swingup1', **{k: v for k, v in params.items() if k != 'task'})
+    learner = subprocess.Popen([sys.executable, '-c', SLOW_LEARNER, str(task.batch_size())],
+                               stdout=subprocess.PIPE, text=True,
+                               cwd=pathlib.Path(__file__).resolve().parents[1])
+    sim = node = None
+    try:
+        assert learner.stdout.readline().strip() == 'ready'
+        sim = task_sim_node(context, task, control_period=task.control_period)
+        node = ExecutorNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in {**params, 'max_batches': 1}.items()])
+        executor = SingleThreadedExecutor(context=context)
+        for n in (sim, node):
+            executor.add_node(n)
+        assert spin_until(executor, lambda: node.batch_log, timeout=240), 'no batch ran'
+        got = json.loads(learner.communicate(timeout=120)[0].splitlines()[-1])
+        assert got['announced'] == task.batch_size() * 20 > 2 * TRANSITION_QOS.depth
+        assert got == {'episodes': task.batch_size(), 'announced': got['announced'],
+                       'transitions': got['announced']}, 'transitions were lost'
+    finally:
+        learner.kill()
+        learner.wait()
+        for n in (sim, node):
+            if n is not None:
+                n.destroy_node()

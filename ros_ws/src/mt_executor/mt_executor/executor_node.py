@@ -17,8 +17,9 @@ namespace NS):
   the previous policy stays in use;
 - publishes ``/mt/transitions`` (mt_msgs/Transition, reliable, depth 10000) for every
   executed template, diverged ones marked, and ``/mt/episodes`` (mt_msgs/EpisodeSummary,
-  reliable) for every episode, and once, latched, ``/mt/templates`` (mt_msgs/TaskTemplates:
-  what the template ids mean, for the learner).
+  reliable) for every episode, both paced (`mt_ros.topics.PacedPublisher`: a batch of any
+  size arrives whole), and once, latched, ``/mt/templates`` (mt_msgs/TaskTemplates: what
+  the template ids mean, for the learner).
 
 With ``max_batches`` < 0 it never stops. ``policy_file``: replay a saved policy (greedy
 episodes only, /mt/policy ignored, no waiting); with max_batches = 0 only the evaluation.
@@ -104,8 +105,10 @@ class ExecutorNode(Node):
             self.get_logger().info(f'replaying policy {self.policy_file} (version {version})')
 
         self.effort_pub = topics.create_publisher(self, EffortBatch, topics.EFFORT_BATCH)
-        self.transition_pub = topics.create_publisher(self, Transition, topics.TRANSITIONS)
-        self.episode_pub = topics.create_publisher(self, EpisodeSummary, topics.EPISODES)
+        self.transition_pub, self.episode_pub = (
+            topics.PacedPublisher(topics.create_publisher(self, kind, topic), self.get_logger())
+            for kind, topic in ((Transition, topics.TRANSITIONS),
+                                (EpisodeSummary, topics.EPISODES)))
         # latched: what the template ids of the transitions mean, for the learner
         self.templates_pub = topics.create_publisher(self, TaskTemplates, topics.TEMPLATES)
         self.templates_pub.publish(

@@ -15,6 +15,7 @@ How arrays travel on them: `doubles` fills a float64[] field, `as_array` reads o
 """
 from __future__ import annotations
 
+from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from mt_ros.arrays import as_array, doubles  # noqa: F401  (the nodes use them from here)
@@ -45,11 +46,12 @@ TICK_PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
                          history=HistoryPolicy.KEEP_LAST)
-#: learning data: reliable, deep enough for a whole batch in flight
+#: learning data: reliable; its publishers are `PacedPublisher`s, so that a batch of any size
+#: arrives whole
 DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
-#: one summary per episode
-EPISODE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+#: one summary per episode, paced as well
+EPISODE_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 
 #: every topic of the graph -> its message type, for tools that subscribe to all of them
@@ -89,3 +91,43 @@ def create_publisher(node, msg_type, topic: str, **kwargs):
     records as offered: no publisher of the graph picks its own."""
     return node.create_publisher(msg_type, topic, TOPIC_QOS[topic], **kwargs)
 
+
+
+_NO_WAIT = Duration(seconds=0)
+
+
+class PacedPublisher:
+    """A reliable publisher that lets go of no message before its subscribers have it.
+
+    A keep-last publisher drops the oldest message of its history once ``depth`` newer
+    ones wait there, whether its subscribers got it or not. A subscriber's queue holds at
+    most 5000 messages however deep its QoS (Fast DDS's resource limits), then refuses, and
+    DDS resends the refused ones later from the publisher's history: so a batch of 20000
+    episodes (some 80000 transitions), published faster than a busy learner took them,
+    lost thousands. Once half the depth is unconfirmed, `publish` therefore waits until
+    every reliable subscriber confirmed what it got, with a log line every 10 s while it
+    waits. Confirmations come with DDS's heartbeats, a second or more apart: it first looks
+    without waiting, from a quarter of the depth on. A healthy run publishes the same
+    messages in the same order, at most later. (Fast DDS never resends to a subscriber in
+    the publisher's own process: the learner runs in a process of its own.)
+    """
+
+    def __init__(self, publisher, log):
+        self.publisher, self.log = publisher, log
+        self.topic_name = publisher.topic_name
+        self._limit = max(1, publisher.qos_profile.depth // 2)
+        self._unconfirmed = 0  # published since every subscriber last confirmed all
+
+    def publish(self, msg) -> None:
+        publisher = self.publisher
+        if self._unconfirmed >= self._limit // 2 and publisher.wait_for_all_acked(_NO_WAIT):
+            self._unconfirmed = 0
+        while self._unconfirmed >= self._limit:
+            if publisher.wait_for_all_acked(Duration(seconds=1.0)):
+                self._unconfirmed = 0
+            else:
+                self.log.info(f'{self.topic_name}: waiting for its subscribers to take '
+                              f'{self._unconfirmed} messages, so that none is lost',
+                              throttle_duration_sec=10.0)
+        publisher.publish(msg)
+        self._unconfirmed += 1
