@@ -49,6 +49,14 @@ class Diagnostics:
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self._pub.publish(msg)
 
+    def log(self, text: str) -> None:
+        """``text`` in the node's log, as a warning once something was refused. One call
+        site per severity: rclpy refuses a call site whose severity changes (ValueError)."""
+        if self.rejected():
+            self.node.get_logger().warning(text)
+        else:
+            self.node.get_logger().info(text)
+
     def print_exit_line(self) -> None:
         """The counts as one line on stderr (works after the context is gone)."""
         print(f'[{self.node.get_name()}] {EXIT_MARK}'

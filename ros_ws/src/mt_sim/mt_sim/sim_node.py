@@ -237,11 +237,7 @@ class SimNode(Node):
         return super().destroy_node()
 
     def _log_counts(self) -> None:
-        # one call site per severity: rclpy refuses (ValueError) a call site whose severity changes
-        if self.diagnostics.rejected():
-            self.get_logger().warning(self.stepping.counts_text())
-        else:
-            self.get_logger().info(self.stepping.counts_text())
+        self.diagnostics.log(self.stepping.counts_text())
 
 
 def main(args=None) -> int:
