@@ -1,0 +1,297 @@
+"""The fault harness: short graph runs, each struck by one fault (`mt_run.faults`), resumed to
+their end and checked. `scripts/chaos.py` is its command line.
+
+Every run is the real launcher (``scripts/run_graph.py``, node processes of its own) on a
+small budget. Its fault strikes at a moment named by the run's logs: kill -9 of the
+simulator+executor process, of the learner (both found as the launcher's children in /proc)
+or of the launcher itself; or a SIGTERM stop and one corrupted line of the data logs. Then
+``--resume`` runs it to its end. A kill holds when the curve (wall_s aside), the final greedy
+return and the data equal an uninterrupted run's with the same settings (one reference run
+per settings); a corruption holds when the line is refused and named (data/rejected.jsonl or
+the launcher's one-line refusal names its line) and the run still ends: finished, or refused
+before any node starts, without a traceback.
+
+Concurrent runs share the ROS domain, each in a namespace of its own (``chaos_SLOT``: a job
+slot), so they never meet; their folders live under one root that the caller removes.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import pathlib
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+from mt_run.faults import LAUNCHER, MOMENT_FILES, Fault, Record, corrupt_file, \
+    count_entries, named_refusals
+from mt_run.launcher import NODES
+
+POLL = 0.02  #: [s] how often a run's logs are read for the moment of its fault
+STOP_TIMEOUT = 60.0  #: [s] for a launcher to stop after its fault, and for its nodes to go
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What every run of the harness passes to run_graph.py (``sets``: NAME=VALUE items)."""
+    script: pathlib.Path
+    task: str
+    iterations: int
+    episodes: int
+    sets: tuple = ()
+    domain_id: int | None = None
+    timeout: float = 300.0  #: [s] for one launcher to end
+
+    def arguments(self, overlap: bool) -> list[str]:
+        return [self.task, '--iterations', str(self.iterations), '--episodes',
+                str(self.episodes), *[x for item in self.sets for x in ('--set', item)],
+                *(['--overlap'] if overlap else [])]
+
+
+def node_processes(launcher_pid: int) -> dict[str, int]:
+    """{process name of `launcher.NODES`: pid} of the launcher's children, from /proc."""
+    modules = {module: name for name, module in NODES.items()}
+    found = {}
+    for entry in pathlib.Path('/proc').iterdir():
+        try:
+            stat = (entry / 'stat').read_text() if entry.name.isdigit() else ''
+            if not stat or int(stat.rpartition(')')[2].split()[1]) != launcher_pid:
+                continue
+            argv = (entry / 'cmdline').read_bytes().decode(errors='replace').split('\0')
+        except (OSError, ValueError, IndexError):
+            continue  # gone meanwhile
+        if '-m' in argv[:-1] and argv[argv.index('-m') + 1] in modules:
+            found[modules[argv[argv.index('-m') + 1]]] = int(entry.name)
+    return found
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is no zombie."""
+    try:
+        return pathlib.Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+class Launch:
+    """One launcher process of a run, its stdout and stderr in files; ``live`` holds every
+    launch not waited for yet (for `stop_all`)."""
+    live: set = set()
+    lock = threading.Lock()
+    stopping = threading.Event()  #: set once the harness is interrupted
+
+    def __init__(self, settings: Settings, args: list[str], log: pathlib.Path, slot: int):
+        env = dict(os.environ)
+        env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        domain = [] if settings.domain_id is None else ['--domain-id', str(settings.domain_id)]
+        self.log, self.children = log, {}
+        with Launch.lock, open(log.with_suffix('.out'), 'w') as out, \
+                open(log.with_suffix('.err'), 'w') as err:
+            if Launch.stopping.is_set():
+                raise RuntimeError('the harness is stopping')
+            self.proc = subprocess.Popen([sys.executable, str(settings.script), *args, *domain],
+                                         stdout=out, stderr=err, env=env)
+            Launch.live.add(self)
+
+    def watch(self) -> dict[str, int]:
+        """The node processes now (remembered, to wait for them once the launcher is gone)."""
+        self.children.update(node_processes(self.proc.pid))
+        return self.children
+
+    def wait(self, timeout: float) -> int | None:
+        """The exit status, or None if it ran out of time (then it is stopped: SIGTERM, then
+        SIGKILL of it and its nodes); its nodes are gone afterwards either way."""
+        try:
+            code = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            code = None
+            self.watch()
+            self.proc.terminate()
+            try:
+                self.proc.wait(STOP_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        deadline = time.monotonic() + STOP_TIMEOUT
+        while any(alive(pid) for pid in self.children.values()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        for pid in self.children.values():
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        with Launch.lock:
+            Launch.live.discard(self)
+        return code
+
+    def stderr(self) -> str:
+        return self.log.with_suffix('.err').read_text(errors='replace')
+
+    @classmethod
+    def stop_all(cls) -> None:
+        """Stop every launch still running, and start none (the harness was interrupted)."""
+        with cls.lock:
+            cls.stopping.set()
+        for launch in list(cls.live):
+            launch.watch()
+            launch.proc.send_signal(signal.SIGTERM)
+        for launch in list(cls.live):
+            launch.wait(0)
+
+
+def traceback_of(text: str) -> str:
+    """The last line of the first traceback in ``text`` ('' if none)."""
+    if 'Traceback (most recent call last)' not in text:
+        return ''
+    lines = text.split('Traceback (most recent call last)', 1)[1].splitlines()
+    return next((line for line in lines if line and not line.startswith(' ')), 'traceback')
+
+
+def log_hint(run_dir: pathlib.Path) -> str:
+    """The nodes' last error line ('' if none): why a run went wrong, in a few words."""
+    hits = []
+    for path in sorted((run_dir / 'logs').glob('*.log')):
+        for line in path.read_text(errors='replace').splitlines():
+            if any(word in line for word in ('ERROR', 'Error', 'failed', 'refused', 'rejected')):
+                hits.append(f'{path.stem}: {line.strip()[-160:]}')
+    return hits[-1] if hits else ''
+
+
+class Harness:
+    """Runs faults (`run_fault`) against the references it makes once per overlap setting."""
+
+    def __init__(self, settings: Settings, root: pathlib.Path, jobs: int, say=print):
+        self.settings, self.root, self.say = settings, root, say
+        (root / 'launches').mkdir(parents=True, exist_ok=True)
+        self.slots: queue.Queue = queue.Queue()
+        for slot in range(jobs):
+            self.slots.put(slot)
+        self.references: dict[bool, Record] = {}
+
+    def launch(self, args: list[str], name: str, slot: int) -> Launch:
+        return Launch(self.settings, [*args, '--namespace', f'chaos_{slot}'] if '--resume'
+                      not in args else args, self.root / 'launches' / f'{name}.log', slot)
+
+    def reference(self, overlap: bool) -> Record:
+        """The uninterrupted run of these settings (raises RuntimeError if it fails)."""
+        slot = self.slots.get()
+        try:
+            name = 'reference' + ('-overlap' if overlap else '')
+            out = self.root / name
+            launch = self.launch([*self.settings.arguments(overlap), '--out', str(out)], name,
+                                 slot)
+            code = launch.wait(self.settings.timeout)
+        finally:
+            self.slots.put(slot)
+        if code != 0:
+            raise RuntimeError(f'the uninterrupted run {out} failed (exit {code}): '
+                               f'{(traceback_of(launch.stderr()) or log_hint(out))}')
+        return Record.of(out)
+
+    def run_fault(self, fault: Fault) -> tuple[bool, str]:
+        """(held, what happened) of one run struck by ``fault``."""
+        reference = self.references[fault.overlap]
+        slot = self.slots.get()
+        try:
+            return self._run_fault(fault, reference, slot)
+        finally:
+            self.slots.put(slot)
+
+    def _run_fault(self, fault: Fault, reference: Record, slot: int) -> tuple[bool, str]:
+        name = f'run-{fault.number:03d}'
+        out = self.root / name
+        first = self.launch([*self.settings.arguments(fault.overlap), '--out', str(out)],
+                            f'{name}-1', slot)
+        struck = self._strike(first, out, fault, fault.entry(reference.counts()))
+        if first.wait(STOP_TIMEOUT if struck else self.settings.timeout) is None:
+            return False, f'the launcher did not stop within {STOP_TIMEOUT:g} s of the fault'
+        line = done = None
+        if fault.action == 'corrupt':
+            try:
+                line, done = corrupt_file(out / 'data' / fault.target, fault)
+            except (OSError, ValueError) as error:
+                return False, f'could not corrupt: {error}'
+        resumed = self.launch([self.settings.task, '--resume', str(out)], f'{name}-2', slot)
+        code = resumed.wait(self.settings.timeout)
+        stderr = resumed.stderr()
+        note = '' if struck else ' (the run ended before the moment)'
+        if code is None:
+            return False, f'the resumed run did not end within {self.settings.timeout:g} s ' \
+                f'({log_hint(out)})'
+        if traceback_of(stderr):
+            return False, f'traceback in the resumed launcher: {traceback_of(stderr)}'
+        record = Record.of(out)
+        if fault.action == 'kill':
+            if code != 0:
+                return False, f'the resumed run exited {code} ({log_hint(out)})'
+            found = record.differences(reference)
+            return not found, ('; '.join(found) if found else 'same as uninterrupted') + note
+        where = f'line {line} ({done})'
+        named = named_refusals(out, fault.target, line, stderr)
+        finished = code == 0 and len(record.curve) == self.settings.iterations
+        refused = code == 2 and len(stderr.strip().splitlines()) == 1
+        if named and (finished or refused):
+            return True, f'{where}: refused, {named[0][:160]}; ' + (
+                'the run finished' if finished else 'the resume was refused') + note
+        ended = ('finished' if finished else f'exited {code} with {len(record.curve)} of '
+                 f'{self.settings.iterations} curve rows ({log_hint(out)})')
+        return False, f'{where}: ' + (f'refused ({named[0][:120]}), but the run {ended}' if named
+                                      else f'not named as refused; the run {ended}')
+
+    def _strike(self, launch: Launch, out: pathlib.Path, fault: Fault, entry: int) -> bool:
+        """Wait for the moment (the run's ``entry``-th log entry of its kind), then strike;
+        False if the launcher ended first."""
+        deadline = time.monotonic() + self.settings.timeout
+        while launch.proc.poll() is None and time.monotonic() < deadline:
+            children = launch.watch()
+            if count_entries(out, fault.moment) >= entry:
+                if fault.action == 'corrupt':  # a clean stop first: the only fault is the line
+                    launch.proc.send_signal(signal.SIGTERM)
+                    return True
+                pid = launch.proc.pid if fault.target == LAUNCHER else children.get(fault.target)
+                if pid is None:
+                    return False
+                os.kill(pid, signal.SIGKILL)
+                return True
+            time.sleep(POLL)
+        return False
+
+
+def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs: int,
+              say=print, note=None) -> int:
+    """Run ``faults``, one line each through ``say`` (progress through ``note``); returns
+    how many held. Runs ``jobs`` at a time; an interrupt stops every launcher."""
+    note = note or (lambda text: print(text, file=sys.stderr, flush=True))
+    harness = Harness(settings, root, jobs, say)
+    total, held = len(faults), 0
+    pool = cf.ThreadPoolExecutor(jobs)
+    try:
+        needed = sorted({f.overlap for f in faults})
+        note(f'uninterrupted reference run(s) of {" ".join(settings.arguments(False))}: '
+             + ', '.join('--overlap' if o else 'plain' for o in needed) + ' ...')
+        started = time.monotonic()
+        references = {o: pool.submit(harness.reference, o) for o in needed}
+        for overlap, future in references.items():
+            reference = harness.references[overlap] = future.result()
+            counts = reference.counts()
+            note(f'reference{" --overlap" if overlap else ""}: {counts["transition"]} '
+                 f'transitions, {counts["episode"]} episodes, {counts["row"]} curve rows, '
+                 f'final {reference.final} ({time.monotonic() - started:.0f} s)')
+        futures = {pool.submit(harness.run_fault, fault): fault for fault in faults}
+        for done, future in enumerate(cf.as_completed(futures), 1):
+            fault = futures[future]
+            ok, text = future.result()
+            held += ok
+            counts = harness.references[fault.overlap].counts()
+            say(f'run {fault.number:3d}  {fault.describe(counts)}: '
+                + ('held' if ok else 'FAILED') + f': {text}')
+            note(f'[{done}/{total} done, {held} held, {time.monotonic() - started:.0f} s]')
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        Launch.stop_all()
+        raise
+    finally:
+        pool.shutdown(wait=True)
+    return held
