@@ -32,7 +32,7 @@ import _env
 
 _env.ensure()
 
-from mt_run import chaos, faults, launcher, parameters  # noqa: E402
+from mt_run import chaos, faults, launcher, parameters, pure_loop  # noqa: E402
 
 ROOT = _env.ROOT
 CONFIG = ROOT / 'config'
@@ -53,7 +53,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--out', type=pathlib.Path,
                         help='keep the run folders here (default: a temporary folder)')
     parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID of every run')
-    parser.add_argument('--timeout', type=float, default=300.0,
+    parser.add_argument('--timeout', type=float, default=180.0,
                         help='[s] for one launcher to end before it counts as hung')
     args = parser.parse_args(argv)
     for name in ('runs', 'jobs', 'iterations', 'episodes'):
@@ -72,10 +72,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def run(args: argparse.Namespace) -> int:
     # the settings are refused here, with run_graph.py's line, before any run starts
-    parameters.build_parameters(CONFIG, args.task, iterations=args.iterations,
-                                episodes=args.episodes, sets=args.set)
+    params = parameters.build_parameters(CONFIG, args.task, iterations=args.iterations,
+                                         episodes=args.episodes, sets=args.set)
+    task = pure_loop.task_from_parameters(parameters.flat_parameters(params))
     settings = chaos.Settings(ROOT / 'scripts' / 'run_graph.py', args.task, args.iterations,
-                              args.episodes, tuple(args.set), args.domain_id, args.timeout)
+                              args.episodes, task.batch_size(), tuple(args.set),
+                              args.domain_id, args.timeout)
     drawn = faults.draw_faults(args.seed, args.runs, args.overlap)
     root = args.out or pathlib.Path(tempfile.mkdtemp(prefix='mt-chaos-'))
     try:

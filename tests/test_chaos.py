@@ -4,6 +4,7 @@ import json
 import math
 import os
 import random
+import re
 import subprocess
 import sys
 
@@ -99,7 +100,8 @@ def test_a_run_is_read_against_the_uninterrupted_one_wall_time_aside(tmp_path):
     assert found[1].startswith('curve row 2 is iteration 2 episodes 8 greedy_return -12.5')
     assert found[2] == 'final greedy return -11.0, not -11.5'
     assert found[3:] == [
-        "1 of 2 records of transitions.jsonl extra (first: {'episode_id': 1, 'decision_index': 0})",
+        "1 of 2 records of transitions.jsonl extra (first: {'episode_id': 1, "
+        "'decision_index': 0})",
         "1 of 2 records of transitions.jsonl with other content (first: {'episode_id': 0, "
         "'decision_index': 1})",
         "1 of 1 records of episodes.jsonl missing (first: {'episode_id': 0})"]
@@ -116,6 +118,7 @@ def test_a_refused_line_is_named_by_the_rejected_log_or_the_launchers_refusal(tm
     refusal = 'run_graph.py: error: data/episodes.jsonl line 3: NaN episode_return'
     assert faults.named_refusals(tmp_path, 'episodes.jsonl', 3, f'resuming\n{refusal}\n') == [
         f'launcher: {refusal}']
+    assert faults.named_refusals(tmp_path, 'episodes.jsonl', 3, refusal.replace('3', '31')) == []
 
 
 def test_the_node_processes_are_found_as_the_launchers_children():
@@ -140,3 +143,35 @@ def test_bad_choices_are_refused_with_one_line(tmp_path):
                                 timeout=120)
         assert result.returncode == 2 and message in result.stderr, result.stderr
         assert 'Traceback' not in result.stderr
+
+
+#: three faults that today's code survives: kill -9 of the launcher (at episode 6 of 6),
+#: a truncated transition line, kill -9 of the learner (at episode 4 of 6)
+CI_SEED = 113
+
+
+def test_a_short_chaos_run_holds_and_leaves_no_process(tmp_path):
+    out = tmp_path / 'chaos'
+    result = subprocess.run(
+        script('chaos', '--runs', '3', '--seed', CI_SEED, '--jobs', '4', '--iterations', '2',
+               '--episodes', '2', '--set', 'balance_duration=1.0', '--overlap', 'off',
+               '--out', out),
+        capture_output=True, text=True, timeout=900, env=script_env(59), cwd=ROOT)
+    lines = result.stdout.splitlines()
+    assert result.returncode == 0 and lines[-1] == f'3 of 3 held (runs in {out})', \
+        result.stdout + result.stderr[-3000:]
+    runs = sorted(re.match(r'run +(\d+)  (.+?) at .*: held: ', line).groups()
+                  for line in lines[:-1])
+    assert runs == [('1', 'kill -9 launcher'), ('2', 'corrupt transitions.jsonl (truncate)'),
+                    ('3', 'kill -9 mt_learner')]
+    leftovers = [p for p in os.listdir('/proc') if p.isdigit() and str(out).encode() in
+                 _cmdline(p)]
+    assert leftovers == [], 'processes of the chaos runs are left'
+
+
+def _cmdline(pid: str) -> bytes:
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            return f.read()
+    except OSError:
+        return b''

@@ -37,19 +37,26 @@ STOP_TIMEOUT = 60.0  #: [s] for a launcher to stop after its fault, and for its 
 
 @dataclass(frozen=True)
 class Settings:
-    """What every run of the harness passes to run_graph.py (``sets``: NAME=VALUE items)."""
+    """What every run of the harness passes to run_graph.py (``sets``: NAME=VALUE items);
+    ``batch_size``: the episodes of one batch these settings give."""
     script: pathlib.Path
     task: str
     iterations: int
     episodes: int
+    batch_size: int
     sets: tuple = ()
     domain_id: int | None = None
-    timeout: float = 300.0  #: [s] for one launcher to end
+    timeout: float = 180.0  #: [s] for one launcher to end
 
     def arguments(self, overlap: bool) -> list[str]:
         return [self.task, '--iterations', str(self.iterations), '--episodes',
                 str(self.episodes), *[x for item in self.sets for x in ('--set', item)],
                 *(['--overlap'] if overlap else [])]
+
+    def counts(self) -> dict:
+        """The entries an uninterrupted run logs of each moment kind that the settings tell
+        (its transitions depend on the templates it runs)."""
+        return {'episode': self.iterations * self.batch_size, 'row': self.iterations}
 
 
 def node_processes(launcher_pid: int) -> dict[str, int]:
@@ -84,7 +91,7 @@ class Launch:
     lock = threading.Lock()
     stopping = threading.Event()  #: set once the harness is interrupted
 
-    def __init__(self, settings: Settings, args: list[str], log: pathlib.Path, slot: int):
+    def __init__(self, settings: Settings, args: list[str], log: pathlib.Path):
         env = dict(os.environ)
         env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         domain = [] if settings.domain_id is None else ['--domain-id', str(settings.domain_id)]
@@ -160,19 +167,22 @@ def log_hint(run_dir: pathlib.Path) -> str:
 
 
 class Harness:
-    """Runs faults (`run_fault`) against the references it makes once per overlap setting."""
+    """Runs faults (`run_fault`) against the uninterrupted runs (`reference`, once per
+    overlap setting, futures in ``references``); a run starts beside its reference unless
+    its moment is a transition, whose count only the reference tells."""
 
-    def __init__(self, settings: Settings, root: pathlib.Path, jobs: int, say=print):
-        self.settings, self.root, self.say = settings, root, say
+    def __init__(self, settings: Settings, root: pathlib.Path, jobs: int):
+        self.settings, self.root = settings, root
         (root / 'launches').mkdir(parents=True, exist_ok=True)
         self.slots: queue.Queue = queue.Queue()
         for slot in range(jobs):
             self.slots.put(slot)
-        self.references: dict[bool, Record] = {}
+        self.references: dict[bool, cf.Future] = {}
 
     def launch(self, args: list[str], name: str, slot: int) -> Launch:
+        """run_graph.py ARGS in job slot ``slot``'s namespace (a resumed run keeps its own)."""
         return Launch(self.settings, [*args, '--namespace', f'chaos_{slot}'] if '--resume'
-                      not in args else args, self.root / 'launches' / f'{name}.log', slot)
+                      not in args else args, self.root / 'launches' / f'{name}.log')
 
     def reference(self, overlap: bool) -> Record:
         """The uninterrupted run of these settings (raises RuntimeError if it fails)."""
@@ -188,23 +198,31 @@ class Harness:
         if code != 0:
             raise RuntimeError(f'the uninterrupted run {out} failed (exit {code}): '
                                f'{(traceback_of(launch.stderr()) or log_hint(out))}')
-        return Record.of(out)
+        record = Record.of(out)
+        counts = record.counts()
+        if any(counts[kind] != n for kind, n in self.settings.counts().items()):
+            raise RuntimeError(f'the uninterrupted run {out} logged {counts}, not '
+                               f'{self.settings.counts()}')
+        return record
 
     def run_fault(self, fault: Fault) -> tuple[bool, str]:
         """(held, what happened) of one run struck by ``fault``."""
         reference = self.references[fault.overlap]
+        counts = self.settings.counts() if fault.moment in self.settings.counts() else \
+            reference.result().counts()
         slot = self.slots.get()
         try:
-            return self._run_fault(fault, reference, slot)
+            return self._run_fault(fault, fault.entry(counts), reference, slot)
         finally:
             self.slots.put(slot)
 
-    def _run_fault(self, fault: Fault, reference: Record, slot: int) -> tuple[bool, str]:
+    def _run_fault(self, fault: Fault, entry: int, reference: cf.Future,
+                   slot: int) -> tuple[bool, str]:
         name = f'run-{fault.number:03d}'
         out = self.root / name
         first = self.launch([*self.settings.arguments(fault.overlap), '--out', str(out)],
                             f'{name}-1', slot)
-        struck = self._strike(first, out, fault, fault.entry(reference.counts()))
+        struck = self._strike(first, out, fault, entry)
         if first.wait(STOP_TIMEOUT if struck else self.settings.timeout) is None:
             return False, f'the launcher did not stop within {STOP_TIMEOUT:g} s of the fault'
         line = done = None
@@ -226,12 +244,13 @@ class Harness:
         if fault.action == 'kill':
             if code != 0:
                 return False, f'the resumed run exited {code} ({log_hint(out)})'
-            found = record.differences(reference)
+            found = record.differences(reference.result())
             return not found, ('; '.join(found) if found else 'same as uninterrupted') + note
         where = f'line {line} ({done})'
         named = named_refusals(out, fault.target, line, stderr)
         finished = code == 0 and len(record.curve) == self.settings.iterations
-        refused = code == 2 and len(stderr.strip().splitlines()) == 1
+        last = (stderr.strip().splitlines() or [''])[-1]
+        refused = code == 2 and last.startswith('run_graph.py: error:')  # before any node
         if named and (finished or refused):
             return True, f'{where}: refused, {named[0][:160]}; ' + (
                 'the run finished' if finished else 'the resume was refused') + note
@@ -245,8 +264,8 @@ class Harness:
         False if the launcher ended first."""
         deadline = time.monotonic() + self.settings.timeout
         while launch.proc.poll() is None and time.monotonic() < deadline:
-            children = launch.watch()
             if count_entries(out, fault.moment) >= entry:
+                children = launch.watch()  # also to wait for them if the launcher is killed
                 if fault.action == 'corrupt':  # a clean stop first: the only fault is the line
                     launch.proc.send_signal(signal.SIGTERM)
                     return True
@@ -264,27 +283,31 @@ def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs:
     """Run ``faults``, one line each through ``say`` (progress through ``note``); returns
     how many held. Runs ``jobs`` at a time; an interrupt stops every launcher."""
     note = note or (lambda text: print(text, file=sys.stderr, flush=True))
-    harness = Harness(settings, root, jobs, say)
+    harness = Harness(settings, root, jobs)
     total, held = len(faults), 0
-    pool = cf.ThreadPoolExecutor(jobs)
-    try:
-        needed = sorted({f.overlap for f in faults})
-        note(f'uninterrupted reference run(s) of {" ".join(settings.arguments(False))}: '
-             + ', '.join('--overlap' if o else 'plain' for o in needed) + ' ...')
-        started = time.monotonic()
-        references = {o: pool.submit(harness.reference, o) for o in needed}
-        for overlap, future in references.items():
-            reference = harness.references[overlap] = future.result()
-            counts = reference.counts()
+    pool = cf.ThreadPoolExecutor(jobs + 1)  # a thread more: a run waiting for its reference
+    started = time.monotonic()
+
+    def reported(overlap: bool, future: cf.Future) -> None:
+        if not future.exception():
+            counts = future.result().counts()
             note(f'reference{" --overlap" if overlap else ""}: {counts["transition"]} '
                  f'transitions, {counts["episode"]} episodes, {counts["row"]} curve rows, '
-                 f'final {reference.final} ({time.monotonic() - started:.0f} s)')
+                 f'final {future.result().final} ({time.monotonic() - started:.0f} s)')
+    try:
+        needed = sorted({f.overlap for f in faults})
+        note(f'{total} runs of {" ".join(settings.arguments(False))}, {jobs} at a time, and '
+             'first the uninterrupted ' + ' and '.join('--overlap' if o else 'plain' for o in
+                                                        needed) + ' run ...')
+        for overlap in needed:
+            future = harness.references[overlap] = pool.submit(harness.reference, overlap)
+            future.add_done_callback(lambda f, o=overlap: reported(o, f))
         futures = {pool.submit(harness.run_fault, fault): fault for fault in faults}
         for done, future in enumerate(cf.as_completed(futures), 1):
             fault = futures[future]
             ok, text = future.result()
             held += ok
-            counts = harness.references[fault.overlap].counts()
+            counts = harness.references[fault.overlap].result().counts()
             say(f'run {fault.number:3d}  {fault.describe(counts)}: '
                 + ('held' if ok else 'FAILED') + f': {text}')
             note(f'[{done}/{total} done, {held} held, {time.monotonic() - started:.0f} s]')

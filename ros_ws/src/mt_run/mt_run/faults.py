@@ -17,6 +17,7 @@ import json
 import math
 import pathlib
 import random
+import re
 from dataclasses import dataclass
 
 from mt_run.launcher import COMPOSED
@@ -252,6 +253,6 @@ def named_refusals(run_dir: pathlib.Path, name: str, line: int, stderr: str) -> 
                 and entry.get('reason'):
             found.append(f'rejected.jsonl: {entry["reason"]}')
     last = stderr.strip().splitlines()[-1] if stderr.strip() else ''
-    if name in last and f'line {line}' in last:
+    if name in last and re.search(rf'\bline {line}\b', last):
         found.append(f'launcher: {last}')
     return found
