@@ -60,6 +60,8 @@ def test_every_corruption_makes_the_record_wrong(name, corruption, choice):
 
 
 def test_a_corrupted_file_keeps_its_other_lines_and_spares_diverged_records_a_nan(tmp_path):
+    """One line is corrupted, one there at the moment of the fault, and a NaN only where a
+    record not marked diverged makes it wrong."""
     path = tmp_path / 'transitions.jsonl'
     records = [transition(0, 0, diverged=True), transition(0, 1), transition(1, 0, diverged=True)]
     path.write_text(''.join(json.dumps(r) + '\n' for r in records))
@@ -68,9 +70,10 @@ def test_a_corrupted_file_keeps_its_other_lines_and_spares_diverged_records_a_na
     lines = path.read_text().splitlines(keepends=True)
     assert line == 2 and 'nan' in done and len(lines) == 3 and lines[1].endswith('\n')
     assert [json.loads(x) for k, x in enumerate(lines) if k != 1] == [records[0], records[2]]
-    path.write_text(json.dumps(records[0]) + '\n')
     with pytest.raises(ValueError, match='no line to corrupt'):
-        faults.corrupt_file(path, fault)
+        faults.corrupt_file(path, fault, within=1)  # the lines there at the moment: one
+    truncate = Fault(1, False, 'corrupt', 'transitions.jsonl', 'row', 1.0, 'truncate', 0.99, 5)
+    assert faults.corrupt_file(path, truncate, within=1)[0] == 1
 
 
 def write_run(folder, rows, final, transitions, episodes):
@@ -125,12 +128,14 @@ def test_the_node_processes_are_found_as_the_launchers_children():
     sleeper = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)', '-m',
                                 'mt_learner.learner_node'])
     try:
-        assert chaos.node_processes(os.getpid()) == {'mt_learner': sleeper.pid}
-        assert chaos.alive(sleeper.pid)
+        found = chaos.node_processes(os.getpid())
+        assert list(found) == ['mt_learner'] and found['mt_learner'][0] == sleeper.pid
+        assert chaos.alive(found['mt_learner'])
+        assert not chaos.alive((sleeper.pid, 'another start time'))
     finally:
         sleeper.kill()
         sleeper.wait()
-    assert not chaos.alive(sleeper.pid) and chaos.node_processes(os.getpid()) == {}
+    assert not chaos.alive(found['mt_learner']) and chaos.node_processes(os.getpid()) == {}
 
 
 def test_bad_choices_are_refused_with_one_line(tmp_path):

@@ -27,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from mt_run.faults import LAUNCHER, MOMENT_FILES, Fault, Record, corrupt_file, \
+from mt_run.faults import DATA_FILES, LAUNCHER, Fault, Record, corrupt_file, \
     count_entries, named_refusals
 from mt_run.launcher import NODES
 
@@ -59,29 +59,36 @@ class Settings:
         return {'episode': self.iterations * self.batch_size, 'row': self.iterations}
 
 
-def node_processes(launcher_pid: int) -> dict[str, int]:
-    """{process name of `launcher.NODES`: pid} of the launcher's children, from /proc."""
+def _stat(pid: int | str) -> list[str]:
+    """The fields of /proc/PID/stat after the command name: state, ppid, ... ([] if gone)."""
+    try:
+        return pathlib.Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()
+    except OSError:
+        return []
+
+
+def node_processes(launcher_pid: int) -> dict[str, tuple[int, str]]:
+    """{process name of `launcher.NODES`: (pid, start time)} of the launcher's children,
+    from /proc; the start time tells the process from a later one with its pid."""
     modules = {module: name for name, module in NODES.items()}
     found = {}
     for entry in pathlib.Path('/proc').iterdir():
+        stat = _stat(entry.name) if entry.name.isdigit() else []
+        if len(stat) < 20 or stat[1] != str(launcher_pid):
+            continue
         try:
-            stat = (entry / 'stat').read_text() if entry.name.isdigit() else ''
-            if not stat or int(stat.rpartition(')')[2].split()[1]) != launcher_pid:
-                continue
             argv = (entry / 'cmdline').read_bytes().decode(errors='replace').split('\0')
-        except (OSError, ValueError, IndexError):
+        except OSError:
             continue  # gone meanwhile
         if '-m' in argv[:-1] and argv[argv.index('-m') + 1] in modules:
-            found[modules[argv[argv.index('-m') + 1]]] = int(entry.name)
+            found[modules[argv[argv.index('-m') + 1]]] = (int(entry.name), stat[19])
     return found
 
 
-def alive(pid: int) -> bool:
-    """Whether process ``pid`` exists and is no zombie."""
-    try:
-        return pathlib.Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()[0] != 'Z'
-    except OSError:
-        return False
+def alive(process: tuple[int, str]) -> bool:
+    """Whether ``process`` (pid, start time) still runs (a zombie does not)."""
+    stat = _stat(process[0])
+    return len(stat) >= 20 and stat[19] == process[1] and stat[0] != 'Z'
 
 
 class Launch:
@@ -104,7 +111,7 @@ class Launch:
                                          stdout=out, stderr=err, env=env)
             Launch.live.add(self)
 
-    def watch(self) -> dict[str, int]:
+    def watch(self) -> dict[str, tuple[int, str]]:
         """The node processes now (remembered, to wait for them once the launcher is gone)."""
         self.children.update(node_processes(self.proc.pid))
         return self.children
@@ -124,11 +131,11 @@ class Launch:
                 self.proc.kill()
                 self.proc.wait()
         deadline = time.monotonic() + STOP_TIMEOUT
-        while any(alive(pid) for pid in self.children.values()) and time.monotonic() < deadline:
+        while any(map(alive, self.children.values())) and time.monotonic() < deadline:
             time.sleep(0.1)
-        for pid in self.children.values():
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        for process in self.children.values():
+            if alive(process):
+                os.kill(process[0], signal.SIGKILL)
         with Launch.lock:
             Launch.live.discard(self)
         return code
@@ -157,13 +164,17 @@ def traceback_of(text: str) -> str:
 
 
 def log_hint(run_dir: pathlib.Path) -> str:
-    """The nodes' last error line ('' if none): why a run went wrong, in a few words."""
-    hits = []
+    """The nodes' first error line, else their last refusal ('' if none): why a run went
+    wrong, in a few words."""
+    errors, refusals = [], []
     for path in sorted((run_dir / 'logs').glob('*.log')):
         for line in path.read_text(errors='replace').splitlines():
-            if any(word in line for word in ('ERROR', 'Error', 'failed', 'refused', 'rejected')):
-                hits.append(f'{path.stem}: {line.strip()[-160:]}')
-    return hits[-1] if hits else ''
+            text = f'{path.stem}: {line.strip()[-200:]}'
+            if '[ERROR]' in line or line.startswith('Traceback'):
+                errors.append(text)
+            elif '[WARN]' in line and ('rejected' in line or 'refused' in line):
+                refusals.append(text)
+    return (errors[:1] or refusals[-1:] or [''])[0]
 
 
 class Harness:
@@ -171,8 +182,8 @@ class Harness:
     overlap setting, futures in ``references``); a run starts beside its reference unless
     its moment is a transition, whose count only the reference tells."""
 
-    def __init__(self, settings: Settings, root: pathlib.Path, jobs: int):
-        self.settings, self.root = settings, root
+    def __init__(self, settings: Settings, root: pathlib.Path, jobs: int, note):
+        self.settings, self.root, self.note = settings, root, note
         (root / 'launches').mkdir(parents=True, exist_ok=True)
         self.slots: queue.Queue = queue.Queue()
         for slot in range(jobs):
@@ -211,6 +222,7 @@ class Harness:
         counts = self.settings.counts() if fault.moment in self.settings.counts() else \
             reference.result().counts()
         slot = self.slots.get()
+        self.note(f'run {fault.number} starts: {fault.describe(counts)}')
         try:
             return self._run_fault(fault, fault.entry(counts), reference, slot)
         finally:
@@ -222,60 +234,70 @@ class Harness:
         out = self.root / name
         first = self.launch([*self.settings.arguments(fault.overlap), '--out', str(out)],
                             f'{name}-1', slot)
-        struck = self._strike(first, out, fault, entry)
+        struck, lines = self._strike(first, out, fault, entry)
         if first.wait(STOP_TIMEOUT if struck else self.settings.timeout) is None:
             return False, f'the launcher did not stop within {STOP_TIMEOUT:g} s of the fault'
-        line = done = None
+        line, where = 0, ''
         if fault.action == 'corrupt':
             try:
-                line, done = corrupt_file(out / 'data' / fault.target, fault)
+                line, done = corrupt_file(out / 'data' / fault.target, fault, lines)
             except (OSError, ValueError) as error:
                 return False, f'could not corrupt: {error}'
+            where = f'line {line} ({done}): '
         resumed = self.launch([self.settings.task, '--resume', str(out)], f'{name}-2', slot)
         code = resumed.wait(self.settings.timeout)
         stderr = resumed.stderr()
-        note = '' if struck else ' (the run ended before the moment)'
         if code is None:
-            return False, f'the resumed run did not end within {self.settings.timeout:g} s ' \
-                f'({log_hint(out)})'
+            return False, f'{where}the resumed run did not end within ' \
+                f'{self.settings.timeout:g} s ({log_hint(out)})'
         if traceback_of(stderr):
-            return False, f'traceback in the resumed launcher: {traceback_of(stderr)}'
-        record = Record.of(out)
-        if fault.action == 'kill':
-            if code != 0:
-                return False, f'the resumed run exited {code} ({log_hint(out)})'
-            found = record.differences(reference.result())
-            return not found, ('; '.join(found) if found else 'same as uninterrupted') + note
-        where = f'line {line} ({done})'
-        named = named_refusals(out, fault.target, line, stderr)
-        finished = code == 0 and len(record.curve) == self.settings.iterations
+            return False, f'{where}traceback in the resumed launcher: {traceback_of(stderr)}'
+        held, text = (self._kill_held(out, code, reference.result()) if fault.action == 'kill'
+                      else self._corruption_held(out, code, stderr, fault.target, line))
+        return held, where + text + ('' if struck else ' (the run ended before the moment)')
+
+    def _kill_held(self, out: pathlib.Path, code: int, reference: Record) -> tuple[bool, str]:
+        if code != 0:
+            return False, f'the resumed run exited {code} ({log_hint(out)})'
+        found = Record.of(out).differences(reference)
+        return not found, '; '.join(found) if found else 'same as uninterrupted'
+
+    def _corruption_held(self, out: pathlib.Path, code: int, stderr: str, name: str,
+                         line: int) -> tuple[bool, str]:
+        named = named_refusals(out, name, line, stderr)
+        rows = len(Record.of(out).curve)
+        finished = code == 0 and rows == self.settings.iterations
         last = (stderr.strip().splitlines() or [''])[-1]
         refused = code == 2 and last.startswith('run_graph.py: error:')  # before any node
         if named and (finished or refused):
-            return True, f'{where}: refused, {named[0][:160]}; ' + (
-                'the run finished' if finished else 'the resume was refused') + note
-        ended = ('finished' if finished else f'exited {code} with {len(record.curve)} of '
-                 f'{self.settings.iterations} curve rows ({log_hint(out)})')
-        return False, f'{where}: ' + (f'refused ({named[0][:120]}), but the run {ended}' if named
-                                      else f'not named as refused; the run {ended}')
+            return True, f'refused, {named[0][:160]}; ' + (
+                'the run finished' if finished else 'the resume was refused')
+        ended = 'finished' if finished else \
+            f'exited {code} with {rows} of {self.settings.iterations} curve rows ({log_hint(out)})'
+        return False, (f'refused ({named[0][:120]}), but the run {ended}' if named
+                       else f'not named as refused; the run {ended}')
 
-    def _strike(self, launch: Launch, out: pathlib.Path, fault: Fault, entry: int) -> bool:
-        """Wait for the moment (the run's ``entry``-th log entry of its kind), then strike;
-        False if the launcher ended first."""
+    def _strike(self, launch: Launch, out: pathlib.Path, fault: Fault,
+                entry: int) -> tuple[bool, int | None]:
+        """Wait for the moment (the run's ``entry``-th log entry of its kind), then strike.
+        (whether it struck: False if the launcher ended first, the lines of a corruption's
+        file at the moment: the line is one of these, whatever the stop adds)."""
         deadline = time.monotonic() + self.settings.timeout
         while launch.proc.poll() is None and time.monotonic() < deadline:
             if count_entries(out, fault.moment) >= entry:
                 children = launch.watch()  # also to wait for them if the launcher is killed
                 if fault.action == 'corrupt':  # a clean stop first: the only fault is the line
+                    lines = count_entries(out, DATA_FILES[fault.target])
                     launch.proc.send_signal(signal.SIGTERM)
-                    return True
-                pid = launch.proc.pid if fault.target == LAUNCHER else children.get(fault.target)
+                    return True, lines
+                node = children.get(fault.target, (None,))[0]
+                pid = launch.proc.pid if fault.target == LAUNCHER else node
                 if pid is None:
-                    return False
+                    return False, None
                 os.kill(pid, signal.SIGKILL)
-                return True
+                return True, None
             time.sleep(POLL)
-        return False
+        return False, None
 
 
 def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs: int,
@@ -283,7 +305,7 @@ def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs:
     """Run ``faults``, one line each through ``say`` (progress through ``note``); returns
     how many held. Runs ``jobs`` at a time; an interrupt stops every launcher."""
     note = note or (lambda text: print(text, file=sys.stderr, flush=True))
-    harness = Harness(settings, root, jobs)
+    harness = Harness(settings, root, jobs, note)
     total, held = len(faults), 0
     pool = cf.ThreadPoolExecutor(jobs + 1)  # a thread more: a run waiting for its reference
     started = time.monotonic()

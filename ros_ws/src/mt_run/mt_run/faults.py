@@ -146,11 +146,12 @@ def corrupt_line(line: str, name: str, corruption: str, rng: random.Random) -> t
     raise ValueError(f'unknown corruption {corruption!r}; known: {", ".join(CORRUPTIONS)}')
 
 
-def corrupt_file(path: pathlib.Path, fault: Fault) -> tuple[int, str]:
-    """Corrupt one line of ``path`` as ``fault`` says; (its line number from 1, what was
-    done). Raises ValueError if the file holds no line the corruption makes wrong."""
+def corrupt_file(path: pathlib.Path, fault: Fault, within: int | None = None) -> tuple[int, str]:
+    """Corrupt one line of ``path`` (of its first ``within`` lines) as ``fault`` says; (its
+    line number from 1, what was done). Raises ValueError if no line there is one that the
+    corruption makes wrong."""
     lines = path.read_text().splitlines(keepends=True)
-    candidates = [k for k, line in enumerate(lines)
+    candidates = [k for k, line in enumerate(lines[:within])
                   if line.endswith('\n') and _usable(line, fault.corruption)]
     if not candidates:
         raise ValueError(f'{path.name} holds no line to corrupt ({len(lines)} lines)')
