@@ -300,7 +300,7 @@ def test_a_batch_beyond_the_topic_depth_reaches_a_busy_learner_whole(context):
             executor.add_node(n)
         assert spin_until(executor, lambda: node.batch_log, timeout=240), 'no batch ran'
         got = json.loads(learner.communicate(timeout=120)[0].splitlines()[-1])
-        assert got['announced'] == task.batch_size() * 20 > 2 * TRANSITION_QOS.depth
+        assert got['announced'] == task.batch_size() * 20 > 2 * 10000  # the old depth
         assert got == {'episodes': task.batch_size(), 'announced': got['announced'],
                        'transitions': got['announced']}, 'transitions were lost'
     finally:
@@ -309,3 +309,42 @@ def test_a_batch_beyond_the_topic_depth_reaches_a_busy_learner_whole(context):
         for n in (sim, node):
             if n is not None:
                 n.destroy_node()
+
+
+class FakePublisher:
+    """Stands for an rclpy publisher of depth 8 whose subscribers confirm what they got only
+    after ``confirm_after`` waits (a busy learner): a look without waiting finds nothing."""
+
+    def __init__(self, confirm_after: int):
+        self.qos_profile, self.topic_name = TRANSITION_QOS.__class__(depth=8), '/mt/transitions'
+        self.sent, self.asked, self.confirm_after = [], 0, confirm_after
+        self.unconfirmed = self.most_unconfirmed = 0
+
+    def publish(self, msg):
+        self.sent.append(msg)
+        self.unconfirmed += 1
+        self.most_unconfirmed = max(self.most_unconfirmed, self.unconfirmed)
+
+    def wait_for_all_acked(self, timeout):
+        if timeout.nanoseconds == 0:
+            return False
+        self.asked += 1
+        if self.asked % self.confirm_after:
+            return False
+        self.unconfirmed = 0
+        return True
+
+
+def test_a_paced_publisher_never_lets_half_its_depth_go_unconfirmed():
+    from mt_ros.topics import PacedPublisher
+    fake, lines = FakePublisher(confirm_after=3), []
+
+    class Log:
+        def info(self, text, **_):
+            lines.append(text)
+    paced = PacedPublisher(fake, Log())
+    for k in range(40):
+        paced.publish(k)
+    assert fake.sent == list(range(40)), 'every message, in order'
+    assert fake.most_unconfirmed == 4, 'at most half the depth unconfirmed'
+    assert lines and 'waiting for its subscribers to take 4 messages' in lines[0]

@@ -15,7 +15,7 @@ namespace NS):
   message is validated (task name, JSON, arrays, template names and sizes, and a trial
   selection at the start states); a bad one is rejected with a log line saying why and
   the previous policy stays in use;
-- publishes ``/mt/transitions`` (mt_msgs/Transition, reliable, depth 10000) for every
+- publishes ``/mt/transitions`` (mt_msgs/Transition, reliable, depth 100000) for every
   executed template, diverged ones marked, and ``/mt/episodes`` (mt_msgs/EpisodeSummary,
   reliable) for every episode, both paced (`mt_ros.topics.PacedPublisher`: a batch of any
   size arrives whole), and once, latched, ``/mt/templates`` (mt_msgs/TaskTemplates: what

@@ -46,9 +46,10 @@ TICK_PUB_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
                          history=HistoryPolicy.KEEP_LAST)
-#: learning data: reliable; its publishers are `PacedPublisher`s, so that a batch of any size
-#: arrives whole
-DATA_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
+#: learning data: reliable. The publisher keeps the last 100000 transitions (some 35 MB) for
+#: a learner that lags, so that a batch of thousands of episodes never makes it wait; beyond
+#: that its `PacedPublisher` waits for the learner: a batch of any size arrives whole
+DATA_QOS = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
 #: one summary per episode, paced as well
 EPISODE_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
