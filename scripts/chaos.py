@@ -71,6 +71,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def run(args: argparse.Namespace) -> int:
+    launcher.interrupt_on_signals()
     # the settings are refused here, with run_graph.py's line, before any run starts
     params = parameters.build_parameters(CONFIG, args.task, iterations=args.iterations,
                                          episodes=args.episodes, sets=args.set)
@@ -86,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
     except RuntimeError as error:  # the uninterrupted run failed: nothing to compare with
         print(f'chaos.py: {error}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the launchers were stopped
+        print('chaos.py: interrupted; the runs were stopped', file=sys.stderr)
+        return 130
     finally:
         if args.out is None:
             shutil.rmtree(root, ignore_errors=True)

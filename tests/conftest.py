@@ -266,10 +266,11 @@ def make_two_namespaces(tmp_path_factory) -> dict:
 
 
 #: Run last, in this order: the graph tests, whose runs go on in the background meanwhile,
-#: then the tests that want a quiet machine (real-time timers) or ROS domains the background
-#: runs may hold (fixed domain locks, sweep.py's domains 60 .. 99).
-LAST = ('test_graph.py', 'test_record.py', 'test_launcher.py', 'test_robot.py',
-        'test_sim_node.py', 'test_sweep.py')
+#: the fault harness's graph runs, then the tests that want a quiet machine (real-time
+#: timers) or ROS domains the background runs may hold (fixed domain locks, sweep.py's
+#: domains 60 .. 99).
+LAST = ('test_graph.py', 'test_record.py', 'test_chaos.py', 'test_launcher.py',
+        'test_robot.py', 'test_sim_node.py', 'test_sweep.py')
 
 
 def pytest_collection_modifyitems(items):

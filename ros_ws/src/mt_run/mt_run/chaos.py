@@ -169,7 +169,7 @@ def log_hint(run_dir: pathlib.Path) -> str:
     errors, refusals = [], []
     for path in sorted((run_dir / 'logs').glob('*.log')):
         for line in path.read_text(errors='replace').splitlines():
-            text = f'{path.stem}: {line.strip()[-200:]}'
+            text = f'{path.stem}: {line.split("]: ", 1)[-1].strip()[:200]}'  # no stamp
             if '[ERROR]' in line or line.startswith('Traceback'):
                 errors.append(text)
             elif '[WARN]' in line and ('rejected' in line or 'refused' in line):
@@ -300,11 +300,20 @@ class Harness:
         return False, None
 
 
+_PRINTING = threading.Lock()
+
+
+def _note(text: str) -> None:
+    """A progress line on stderr, whole (the runs' threads print too)."""
+    with _PRINTING:
+        print(text, file=sys.stderr, flush=True)
+
+
 def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs: int,
               say=print, note=None) -> int:
     """Run ``faults``, one line each through ``say`` (progress through ``note``); returns
     how many held. Runs ``jobs`` at a time; an interrupt stops every launcher."""
-    note = note or (lambda text: print(text, file=sys.stderr, flush=True))
+    note = note or _note
     harness = Harness(settings, root, jobs, note)
     total, held = len(faults), 0
     pool = cf.ThreadPoolExecutor(jobs + 1)  # a thread more: a run waiting for its reference
