@@ -138,6 +138,20 @@ def test_the_node_processes_are_found_as_the_launchers_children():
     assert not chaos.alive(found['mt_learner']) and chaos.node_processes(os.getpid()) == {}
 
 
+def test_why_a_run_failed_is_read_off_its_logs(tmp_path):
+    assert chaos.traceback_of('resuming\n') == ''
+    assert chaos.traceback_of('a\nTraceback (most recent call last):\n  File "x", line 1\n'
+                              '    f()\nIndexError: index 99 is out of bounds\nb\n') == \
+        'IndexError: index 99 is out of bounds'
+    (tmp_path / 'logs').mkdir()
+    log = tmp_path / 'logs' / 'mt_learner.log'
+    log.write_text('[WARN] [1.5] [mt_learner]: rejected transition (episode 1, decision 0): x\n')
+    assert chaos.log_hint(tmp_path) == 'mt_learner: rejected transition (episode 1, decision 0): x'
+    log.write_text(log.read_text() + '[ERROR] [2.5] [mt_learner]: update for batch 2 failed\n'
+                   '[ERROR] [3.5] [mt_learner]: update for batch 3 failed\n')
+    assert chaos.log_hint(tmp_path) == 'mt_learner: update for batch 2 failed'
+
+
 def test_bad_choices_are_refused_with_one_line(tmp_path):
     (tmp_path / 'x').mkdir()
     (tmp_path / 'x' / 'f').write_text('')

@@ -20,6 +20,7 @@ import concurrent.futures as cf
 import os
 import pathlib
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -156,24 +157,28 @@ class Launch:
 
 
 def traceback_of(text: str) -> str:
-    """The last line of the first traceback in ``text`` ('' if none)."""
+    """The exception line of the first traceback in ``text`` ('' if none)."""
     if 'Traceback (most recent call last)' not in text:
         return ''
-    lines = text.split('Traceback (most recent call last)', 1)[1].splitlines()
-    return next((line for line in lines if line and not line.startswith(' ')), 'traceback')
+    lines = text.split('Traceback (most recent call last)', 1)[1].splitlines()[1:]
+    exception = re.compile(r'[A-Za-z_][\w.]*(Error|Exception|Interrupt|Exit)\b')
+    return next((line for line in lines if exception.match(line)), 'a traceback')
 
 
 def log_hint(run_dir: pathlib.Path) -> str:
-    """The nodes' first error line, else their last refusal ('' if none): why a run went
-    wrong, in a few words."""
+    """The nodes' first error (a traceback's exception, else an error line), else their
+    last refusal ('' if none): why a run went wrong, in a few words."""
     errors, refusals = [], []
     for path in sorted((run_dir / 'logs').glob('*.log')):
-        for line in path.read_text(errors='replace').splitlines():
-            text = f'{path.stem}: {line.split("]: ", 1)[-1].strip()[:200]}'  # no stamp
-            if '[ERROR]' in line or line.startswith('Traceback'):
-                errors.append(text)
+        text = path.read_text(errors='replace')
+        if traceback_of(text):
+            errors.insert(0, f'{path.stem}: {traceback_of(text)[:200]}')
+        for line in text.splitlines():
+            message = f'{path.stem}: {line.split("]: ", 1)[-1].strip()[:200]}'  # no stamp
+            if '[ERROR]' in line:
+                errors.append(message)
             elif '[WARN]' in line and ('rejected' in line or 'refused' in line):
-                refusals.append(text)
+                refusals.append(message)
     return (errors[:1] or refusals[-1:] or [''])[0]
 
 
