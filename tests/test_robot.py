@@ -235,8 +235,9 @@ def test_robot_node_swings_the_free_running_simulator_through_the_ros2_control_c
         sim.destroy_node()
 
 
-def test_a_robot_that_stops_publishing_is_a_fault_with_zero_torque(context, tmp_path):
-    robot = robot_node(context, tmp_path, state_timeout_ticks=3)
+def fake_robot(context, robot):
+    """(executor, joint state publisher, commands received) of a stand-in robot, matched
+    with ``robot`` (a RobotNode)."""
     fake = Node('fake_robot', context=context)
     states = fake.create_publisher(JointState, '/joint_states', 10)
     commands = []
@@ -245,10 +246,15 @@ def test_a_robot_that_stops_publishing_is_a_fault_with_zero_torque(context, tmp_
     executor = SingleThreadedExecutor(context=context)
     for node in (robot, fake):
         executor.add_node(node)
+    assert spin_until(executor, lambda: states.get_subscription_count() > 0
+                      and robot.command_pub.get_subscription_count() > 0)
+    return executor, fake, states, commands
+
+
+def test_a_robot_that_stops_publishing_is_a_fault_with_zero_torque(context, tmp_path):
+    robot = robot_node(context, tmp_path, state_timeout_ticks=3)
+    executor, fake, states, commands = fake_robot(context, robot)
     try:
-        assert spin_until(executor, lambda: states.get_subscription_count() > 0
-                          and fake.count_subscribers('effort_controller/commands') > 0
-                          and robot.command_pub.get_subscription_count() > 0)
         for k in range(5):  # five states of a hanging pendulum, one every 10 ms
             msg = JointState(name=['joint1'], position=[np.pi], velocity=[0.0])
             msg.header.stamp.nanosec = (k + 1) * 10_000_000
@@ -268,22 +274,6 @@ def test_a_robot_that_stops_publishing_is_a_fault_with_zero_torque(context, tmp_
         executor.shutdown()
         robot.destroy_node()
         fake.destroy_node()
-
-
-def fake_robot(context, robot):
-    """(executor, joint state publisher, commands received) of a stand-in robot, matched
-    with ``robot`` (a RobotNode)."""
-    fake = Node('fake_robot', context=context)
-    states = fake.create_publisher(JointState, '/joint_states', 10)
-    commands = []
-    fake.create_subscription(Float64MultiArray, 'effort_controller/commands',
-                             lambda m: commands.append(list(m.data)), COMMAND_QOS)
-    executor = SingleThreadedExecutor(context=context)
-    for node in (robot, fake):
-        executor.add_node(node)
-    assert spin_until(executor, lambda: states.get_subscription_count() > 0
-                      and robot.command_pub.get_subscription_count() > 0)
-    return executor, fake, states, commands
 
 
 def joint_state(stamp_ns: int, position: float) -> JointState:
