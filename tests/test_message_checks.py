@@ -72,12 +72,17 @@ def test_a_logged_record_may_hold_what_no_message_can():
 
 
 def test_episode_summaries_are_checked_too():
+    # m0 and m3 take 3 parameters each: m3's start at 3
     good = dict(batch_id=0, episodes_in_batch=3, num_transitions=2, template_sequence=[0, 3],
-                episode_return=-5.0, duration=2.0)
+                params=[1.0] * 6, params_offsets=[0, 3], episode_return=-5.0, duration=2.0)
     assert episode_problem(EpisodeSummary(**good), SPECS, {}) == ''
     for edit, reason in ((dict(episode_return=1e300), 'episode_return 1e+300'),
                          (dict(episode_return=math.nan), 'episode_return nan'),
                          (dict(template_sequence=[0, 42]), 'unknown template'),
+                         # as chaos.py's edits of a logged line: these passed before
+                         (dict(params=[1.0] * 7), 'params has 7 values'),
+                         (dict(template_sequence=[0]), 'do not fit template_sequence [0]'),
+                         (dict(params_offsets=[0, 2]), 'parameters start at [0, 3]'),
                          (dict(num_transitions=0), 'announces none')):
         assert reason in episode_problem(EpisodeSummary(**{**good, **edit}), SPECS, {})
     assert 'duration -1' in episode_problem(as_message({**good, 'duration': -1.0,

@@ -142,7 +142,9 @@ def episode_records(draw):
                   greedy=draw(st.booleans()), condition='start',
                   episode_return=draw(st.floats(-2e9, 2e9)),
                   duration=draw(st.floats(-1.0, 2e9)), template_sequence=sequence,
-                  params=[0.0] * len(sequence), params_offsets=list(range(len(sequence))),
+                  params=[0.0] * sum(SPECS[k].param_dim for k in sequence),
+                  params_offsets=[sum(SPECS[k].param_dim for k in sequence[:i])
+                                  for i in range(len(sequence))],
                   num_transitions=len(sequence), fallen=False, diverged=draw(st.booleans()))
     for name in draw(st.lists(st.sampled_from(sorted(record)), max_size=3, unique=True)):
         record[name] = draw(mutation(name, record[name]))
@@ -158,6 +160,8 @@ def test_an_episode_summary_is_refused_cleanly_or_plausible(record):
         assert record['num_transitions'] >= 1 and record['episodes_in_batch'] >= 1
         assert abs(record['episode_return']) <= MAX_MAGNITUDE
         assert all(0 <= p < P for p in record['template_sequence'])
+        assert len(record['params']) == sum(SPECS[k].param_dim
+                                            for k in record['template_sequence'])
 
 
 # -- the executor -----------------------------------------------------------------------

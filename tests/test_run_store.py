@@ -136,6 +136,7 @@ def test_refused_records_move_to_rejected_jsonl_and_are_not_missing(tmp_path):
                            lambda r: 'no' if r['episode_id'] == 1 else '')
     assert [(e['file'], e['reason']) for e in entries] == [('transitions.jsonl', 'too far'),
                                                           ('episodes.jsonl', 'no')]
+    assert [e['line'] for e in entries] == [2, 2], 'each names its line of the log'
     assert store.refused == 2 and any('2 record(s) refused' in m for m in messages)
     assert not store.batch_complete(0) and 1 not in store.batches[1].episodes
     store.add_transition(transition(1, 0, batch=1))  # the logs are appended to as before

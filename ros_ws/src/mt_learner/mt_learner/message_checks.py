@@ -17,6 +17,9 @@ and the executor can produce, checked against the template specs:
   most that far off, `mt_executor.rollout`), |reward| <= `MAX_MAGNITUDE` and
   0 <= duration <= `MAX_MAGNITUDE`.
 
+An episode's template_sequence, params_offsets and params must fit together and the
+templates' parameter counts.
+
 A diverged transition is never learned from; it needs only its sizes and ids (its batch
 must still complete).
 """
@@ -71,12 +74,30 @@ def episode_problem(msg, specs, batches) -> str:
                                                                     msg.episodes_in_batch):
         return (f'episodes_in_batch {msg.episodes_in_batch}, but batch {msg.batch_id} '
                 f'announced {announced.expected_episodes}')
-    if specs is not None and any(not 0 <= p < len(specs) for p in msg.template_sequence):
-        return f'template_sequence {list(msg.template_sequence)} names an unknown template'
+    if specs is not None:
+        problem = _layout_problem(msg, specs)
+        if problem:
+            return problem
     if not abs(msg.episode_return) <= MAX_MAGNITUDE:
         return f'episode_return {msg.episode_return} is not finite or beyond {MAX_MAGNITUDE:g}'
     if not 0 <= msg.duration <= MAX_MAGNITUDE:
         return f'duration {msg.duration} s is not in [0, {MAX_MAGNITUDE:g}]'
+    return ''
+
+
+def _layout_problem(msg, specs) -> str:
+    """Why an episode's template_sequence, params_offsets and params do not fit together
+    and the templates' parameter counts ('' if they do)."""
+    sequence = list(msg.template_sequence)
+    if any(not 0 <= p < len(specs) for p in sequence):
+        return f'template_sequence {sequence} names an unknown template'
+    offsets = np.cumsum([0] + [specs[p].param_dim for p in sequence]).tolist()
+    if list(msg.params_offsets) != offsets[:-1]:
+        return (f'params_offsets {list(msg.params_offsets)} do not fit template_sequence '
+                f'{sequence}: its templates\' parameters start at {offsets[:-1]}')
+    if len(msg.params) != offsets[-1]:
+        return (f'params has {len(msg.params)} values, template_sequence {sequence} needs '
+                f'{offsets[-1]}')
     return ''
 
 

@@ -176,12 +176,13 @@ class RunStore:
         for name, records, problem in (('transitions.jsonl', self.transitions,
                                         transition_problem),
                                        ('episodes.jsonl', self.episodes, episode_problem)):
-            refused = {key: reason for key, record in records.items()
-                       for reason in [problem(record)] if reason}
+            # the log holds the records in the store's order, one a line
+            refused = {key: (line, reason) for line, (key, record) in
+                       enumerate(records.items(), 1) for reason in [problem(record)] if reason}
             if not refused:
                 continue
-            entries += [{'file': name, 'reason': reason, 'record': records[key]}
-                        for key, reason in refused.items()]
+            entries += [{'file': name, 'line': line, 'reason': reason, 'record': records[key]}
+                        for key, (line, reason) in refused.items()]
             for key in refused:
                 self._remove(name, key)
             self._rewrite(name, records)
