@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     root = args.out or pathlib.Path(tempfile.mkdtemp(prefix='mt-chaos-'))
     try:
         held = chaos.run_chaos(settings, drawn, root, args.jobs,
-                               say=lambda line: print(line, flush=True))
+                               say=lambda line: print(line + '\n', end='', flush=True))
     except RuntimeError as error:  # the uninterrupted run failed: nothing to compare with
         print(f'chaos.py: {error}', file=sys.stderr)
         return 1

@@ -310,8 +310,9 @@ _PRINTING = threading.Lock()
 
 def _note(text: str) -> None:
     """A progress line on stderr, whole (the runs' threads print too)."""
-    with _PRINTING:
-        print(text, file=sys.stderr, flush=True)
+    with _PRINTING:  # one write: a line on stdout in the same terminal never splits it
+        sys.stderr.write(text + '\n')
+        sys.stderr.flush()
 
 
 def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs: int,
@@ -344,8 +345,9 @@ def run_chaos(settings: Settings, faults: list[Fault], root: pathlib.Path, jobs:
             ok, text = future.result()
             held += ok
             counts = harness.references[fault.overlap].result().counts()
-            say(f'run {fault.number:3d}  {fault.describe(counts)}: '
-                + ('held' if ok else 'FAILED') + f': {text}')
+            with _PRINTING:
+                say(f'run {fault.number:3d}  {fault.describe(counts)}: '
+                    + ('held' if ok else 'FAILED') + f': {text}')
             note(f'[{done}/{total} done, {held} held, {time.monotonic() - started:.0f} s]')
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
