@@ -83,6 +83,8 @@ def test_episode_summaries_are_checked_too():
                          (dict(params=[1.0] * 7), 'params has 7 values'),
                          (dict(template_sequence=[0]), 'do not fit template_sequence [0]'),
                          (dict(params_offsets=[0, 2]), 'parameters start at [0, 3]'),
+                         (dict(params=[1.0] * 4 + [1e308, 1.0]), 'params[4] = 1e+308'),
+                         (dict(params=[math.nan] + [1.0] * 5), 'params[0] = nan'),
                          (dict(num_transitions=0), 'announces none')):
         assert reason in episode_problem(EpisodeSummary(**{**good, **edit}), SPECS, {})
     assert 'duration -1' in episode_problem(as_message({**good, 'duration': -1.0,

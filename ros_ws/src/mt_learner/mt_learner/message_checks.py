@@ -18,7 +18,7 @@ and the executor can produce, checked against the template specs:
   0 <= duration <= `MAX_MAGNITUDE`.
 
 An episode's template_sequence, params_offsets and params must fit together and the
-templates' parameter counts.
+templates' parameter counts, and its parameters lie within one range of their bounds.
 
 A diverged transition is never learned from; it needs only its sizes and ids (its batch
 must still complete).
@@ -98,6 +98,21 @@ def _layout_problem(msg, specs) -> str:
     if len(msg.params) != offsets[-1]:
         return (f'params has {len(msg.params)} values, template_sequence {sequence} needs '
                 f'{offsets[-1]}')
+    if not sequence:
+        return ''
+    try:  # a logged record's ints may be beyond any float
+        params = np.asarray(msg.params, dtype=float)
+    except OverflowError:
+        return 'params: a value beyond the range of a float'
+    lower = np.concatenate([specs[p].param_lower for p in sequence])
+    upper = np.concatenate([specs[p].param_upper for p in sequence])
+    span = upper - lower
+    bad = ~((params >= lower - span) & (params <= upper + span))  # NaN fails it too
+    if bad.any():
+        i = int(np.argmax(bad))
+        name = specs[sequence[int(np.searchsorted(offsets, i, side='right')) - 1]].name
+        return (f'params[{i}] = {params[i]:g} is outside [{lower[i] - span[i]:g}, '
+                f'{upper[i] + span[i]:g}] (one range beyond the bounds of {name})')
     return ''
 
 
