@@ -1,5 +1,6 @@
-"""CMA-ES over one fixed template sequence: the peer method of the comparisons.
+"""CMA-ES over template sequences: the peer method of the comparisons.
 
+    python scripts/cma_peer.py swingup2 --seed 100      # every sequence the task allows
     python scripts/cma_peer.py swingup2 --sequence m0,m3,m4,m5 --seed 0
     python scripts/cma_peer.py swingup1 --set c2=0.075 --sequence m0,m3,m4,m5 --episodes 1530
     python scripts/cma_peer.py balance2_random --sequence m1,m0 --oracle   # per held-out push
@@ -8,7 +9,10 @@
 Episodic black-box search, what a user might pick instead of a value-based learner: CMA-ES
 (the ``cma`` package) on the concatenated parameters of a fixed sequence of the task's own
 templates (`mt_executor.open_loop`), with the same bounds and the same simulator and rollout
-cores as a learning run. One generation is one batch of a learning run's size: L candidate
+cores as a learning run. Without ``--sequence`` it takes no hint of which sequence: one
+CMA-ES for each sequence of at most ``--max-templates`` templates that the task allows (8:
+up to three peaks on the swing-ups), sharing the one budget by successive halving (the
+better half of the sequences goes on after each round; `mt_run.cma_peer.halving_schedule`). One generation is one batch of a learning run's size: L candidate
 plans plus one episode of the distribution's mean (the "greedy" episode, as in a run), per
 start condition; a candidate's fitness is its return averaged over the conditions. So a
 budget of N episodes is N episodes of either method (default: a default run's,
@@ -16,9 +20,12 @@ budget of N episodes is N episodes of either method (default: a default run's,
 
 The search runs in the unit cube of the bounds, starting at the templates' initial means
 with the initial standard deviations as CMA's per-coordinate step sizes: where the learner's
-exploration starts. The output folder is a run folder (learning_curve.csv, the mean plan's
+exploration starts. The output folder is a run folder (learning_curve.csv, the final plan's
 greedy_rollout.csv, evaluation.json, summary.json with the optimum's fraction, the plots),
-plus plan.json: the final mean plan and the best plan seen, per template.
+plus plan.json: the sequences tried, the final mean plan and the best plan seen, per
+template. The final plan is what the search hands the user: the best plan it evaluated (a
+``*_random`` task: the best sequence's mean plan, since a candidate there met one random
+start).
 """
 from __future__ import annotations
 
@@ -33,7 +40,7 @@ _env.ensure()
 
 from mt_run import parameters, pure_loop  # noqa: E402
 from mt_run.cma_peer import oracle_search, search, start_plan  # noqa: E402
-from mt_executor.open_loop import PlanSpace  # noqa: E402
+from mt_executor.open_loop import PlanSpace, allowed_sequences  # noqa: E402
 
 CONFIG = _env.ROOT / 'config'
 
@@ -42,7 +49,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('task', choices=parameters.task_names(CONFIG))
     ap.add_argument('--sequence', metavar='m0,m3,m4,m5',
-                    help='the fixed template sequence (names or ids), ending the episode')
+                    help='one fixed template sequence (names or ids), ending the episode '
+                         '(default: every sequence the task allows, see --max-templates)')
+    ap.add_argument('--max-templates', type=int, default=8, metavar='N',
+                    help='without --sequence: the longest sequences tried (default 8)')
     ap.add_argument('--start', type=pathlib.Path, metavar='RUN_DIR',
                     help='start from the final greedy plan of a run folder (its '
                          'evaluation.json; its sequence unless --sequence is given)')
@@ -74,15 +84,22 @@ def main(argv=None) -> int:
     start = None
     if args.start is not None:
         sequence, start = start_plan(args.start, params['task'])
+    task = pure_loop.task_from_parameters(params)
     if args.sequence:
         sequence = [s.strip() for s in args.sequence.split(',')]
     elif args.start is None:
-        raise SystemExit('give the template sequence (--sequence m0,m3,m4,m5) or a run '
-                         'folder to start from (--start RUN_DIR)')
+        sequence = None
+        sequences = allowed_sequences(task, args.max_templates)
+        if args.oracle or not sequences:
+            raise SystemExit(f'--max-templates {args.max_templates}: no sequence of '
+                             f'{task.name} ends that soon; give more' if not sequences else
+                             '--oracle needs one sequence: give --sequence')
     try:
-        space = PlanSpace(pure_loop.task_from_parameters(params), sequence)
-        if start is not None:
-            space.split(start)
+        if sequence is not None:
+            space = PlanSpace(task, sequence)
+            sequences = [space.sequence]
+            if start is not None:
+                space.split(start)
     except ValueError as error:
         raise SystemExit(f'--sequence: {error}') from None
 
@@ -99,10 +116,14 @@ def main(argv=None) -> int:
         return 0
 
     def progress(row, total):
-        print(f'\r[cma] generation {row["iteration"]}/{total}: mean plan {row["greedy_return"]:.3f}'
-              f', best {row["best_return"]:.3f}', end='', file=sys.stderr, flush=True)
-    summary = search(params, sequence, out, args.episodes, args.popsize, progress, start,
-                     args.step, args.attribute)
+        print(f'\r[cma] generation {row["iteration"]}/{total} ({" ".join(row["sequence"])}): '
+              f'mean plan {row["greedy_return"]:.3f}, best {row["best_return"]:.3f}\033[K',
+              end='', file=sys.stderr, flush=True)
+    try:
+        summary = search(params, sequences, out, args.episodes, args.popsize, progress, start,
+                         args.step, args.attribute)
+    except ValueError as error:  # a budget too small for the sequences
+        raise SystemExit(f'--episodes: {error}') from None
     print(file=sys.stderr)
     for row in summary.get('attribution', []):
         fraction = row['fraction_of_optimum']
@@ -111,7 +132,9 @@ def main(argv=None) -> int:
     fraction = summary['final_fraction_of_optimum']
     print(f'final {summary["final_greedy_return"]:.4f}, best {summary["best_greedy_return"]:.4f}'
           + (f', {fraction:.3f} of the optimum {summary["optimal_return"]:.4f}'
-             if fraction is not None else '') + f' ({summary["episodes"]} episodes); {out}')
+             if fraction is not None else '')
+          + f' ({" ".join(summary["parameters"]["sequence"])}, {summary["episodes"]} episodes);'
+          f' {out}')
     return 0
 
 

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from mt_executor.open_loop import PlanSpace, SequencePolicy, swapped_plans
+from mt_executor.open_loop import PlanSpace, SequencePolicy, allowed_sequences, swapped_plans
 from mt_executor.rollout import BatchRollout, InitialPolicy
 from mt_executor.tasks import make_task
 from mt_executor.tasks.task import EpisodeSpec
@@ -113,6 +113,52 @@ def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
         assert (a / name).exists(), name
     code, line = refused('swingup1', '--sequence', 'm0,m1,m2,m5', '--out', str(tmp_path / 'c'))
     assert code == 1 and 'm1 may not be template 2' in line, line
+
+
+def test_allowed_sequences_are_the_tasks_own_and_end_an_episode():
+    task = make_task('swingup2')
+    names = [' '.join(task.templates[i].name for i in seq) for seq in allowed_sequences(task, 8)]
+    assert names == ['m0 m5', 'm0 m3 m4 m5', 'm0 m3 m4 m1 m2 m5', 'm0 m3 m4 m1 m2 m3 m4 m5']
+    for seq in allowed_sequences(task, 8):
+        PlanSpace(task, seq)  # each is a whole episode the ordering allows
+    capped = allowed_sequences(make_task('swingup2', max_peaks=1), 8)
+    assert [len(seq) for seq in capped] == [2, 4]
+    assert allowed_sequences(make_task('balance2'), 8) == [[0], [1, 0]]
+
+
+def test_successive_halving_spends_the_budget_exactly():
+    from mt_run.cma_peer import halving_schedule
+    assert halving_schedule(4, 130) == [(4, 10), (2, 21), (1, 48)]
+    assert halving_schedule(1, 130) == [(1, 130)]
+    for arms, generations in ((3, 20), (4, 12), (5, 61)):
+        schedule = halving_schedule(arms, generations)
+        assert sum(n * each for n, each in schedule) == generations
+        assert all(each >= 1 for _, each in schedule) and schedule[-1][0] == 1
+    with pytest.raises(ValueError, match='at least 12'):
+        halving_schedule(4, 11)
+
+
+def test_cma_peer_without_a_sequence_searches_every_allowed_one(tmp_path):
+    """No hint of the sequence: all four of swingup1's up to three peaks share one budget;
+    the final is the best plan evaluated, and the same seed gives the same search."""
+    from mt_run.cma_peer import search
+    task = make_task('swingup1')
+    sequences = allowed_sequences(task, 8)
+    for name in ('a', 'b'):
+        search(peer_parameters(), sequences, tmp_path / name, episodes=84)
+    plan = json.loads((tmp_path / 'a' / 'plan.json').read_text())
+    assert plan == json.loads((tmp_path / 'b' / 'plan.json').read_text())
+    tried = plan['sequences']
+    assert [t['sequence'] for t in tried] == [[task.templates[i].name for i in seq]
+                                              for seq in sequences]
+    assert sorted(t['generations'] for t in tried) == [1, 1, 3, 7]  # rounds (4, 1), (2, 2), (1, 4)
+    assert plan['final'] == 'best plan' and plan['episodes'] == 84
+    assert plan['best_return'] == max(t['best_return'] for t in tried)
+    winner = max(tried, key=lambda t: t['best_return'])
+    assert plan['sequence'] == winner['sequence'] and winner['generations'] == 7
+    assert plan['final_return'] == pytest.approx(plan['best_return'], abs=1e-9)
+    code, line = refused('swingup1', '--episodes', '40', '--out', str(tmp_path / 'c'))
+    assert code == 1 and 'cannot try 4 sequences' in line, line
 
 
 def test_swapped_plans_take_one_template_at_a_time_from_the_other_plan():

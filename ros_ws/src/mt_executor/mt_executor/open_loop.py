@@ -1,8 +1,8 @@
 """Open-loop template plans: a fixed template sequence with one parameter vector per episode.
 
 The peer method of the comparisons (`scripts/cma_peer.py`): episodic black-box search, such
-as CMA-ES, over the parameters of one fixed sequence of the same templates, for example
-m0 m3 m4 m5 on the swing-ups. A plan is the concatenation of the sequence's parameter
+as CMA-ES, over the parameters of fixed sequences of the same templates, for example
+m0 m3 m4 m5 on the swing-ups (`allowed_sequences` lists those a task allows). A plan is the concatenation of the sequence's parameter
 vectors (`PlanSpace`); `SequencePolicy` plays one plan per environment of a `BatchRollout`,
 so a whole population is one batch on the same rollout and simulator cores as the learner's.
 Unlike a learned policy, the plan does not look at the state: the same plan from another
@@ -69,6 +69,23 @@ class PlanSpace:
             raise ValueError(f'a plan of {" ".join(self.names)} has {self.dimension} '
                              f'parameters, got {plan.size}')
         return np.split(np.clip(plan, self.lower, self.upper), np.cumsum(self.sizes)[:-1])
+
+
+def allowed_sequences(task: Task, max_length: int) -> list[list[int]]:
+    """Every template sequence of at most ``max_length`` templates that ``task``'s ordering
+    allows and that ends an episode (``elapsed`` 0 at each step, as in `PlanSpace`), shortest
+    first: the sequences a search without a hint has to choose from."""
+    found = []
+
+    def extend(sequence, allowed):
+        if not allowed.any():
+            found.append(sequence)
+        elif len(sequence) < max_length:
+            for p in np.flatnonzero(allowed):
+                extend(sequence + [int(p)], task.allowed_after(
+                    np.array([p]), np.array([len(sequence)]), np.array([0.0]))[0])
+    extend([], task.start_allowed(1)[0])
+    return sorted(found, key=len)
 
 
 def swapped_plans(space: PlanSpace, plan, other) -> list[tuple[str, np.ndarray]]:

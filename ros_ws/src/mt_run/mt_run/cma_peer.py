@@ -1,9 +1,10 @@
-"""CMA-ES over one fixed template sequence: the peer method of the comparisons.
+"""CMA-ES over template sequences: the peer method of the comparisons.
 
 Episodic black-box search, what a user might pick instead of a value-based learner: CMA-ES
-(the ``cma`` package) on the concatenated parameters of a fixed sequence of the task's own
-templates (`mt_executor.open_loop`), with the same bounds and the same simulator and rollout
-cores as a learning run. One generation is one batch of a learning run's size: L candidate
+(the ``cma`` package) on the concatenated parameters of fixed sequences of the task's own
+templates (`mt_executor.open_loop`), one CMA-ES per sequence sharing one budget by
+successive halving, with the same bounds and the same simulator and rollout cores as a
+learning run. One generation is one batch of a learning run's size: L candidate
 plans plus one episode of the distribution's mean (the "greedy" episode, as in a run), per
 start condition; a candidate's fitness is its return averaged over the conditions. The
 search runs in the unit cube of the bounds, starting at the templates' initial means with
@@ -87,52 +88,109 @@ class PlanEvaluator:
         return pure_loop.write_final_evaluation(self.task, rollout, 0, out)
 
 
-def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = None,
+def halving_schedule(arms: int, generations: int) -> list[tuple[int, int]]:
+    """Successive halving of ``generations`` over ``arms`` sequences: (sequences alive,
+    generations each) per round. ceil(log2 arms) + 1 rounds share the budget equally, the
+    better half goes on after each round, and the last round's one survivor takes what is
+    left, so the rounds spend exactly ``generations``."""
+    alive = [arms]
+    while alive[-1] > 1:
+        alive.append((alive[-1] + 1) // 2)
+    if generations < arms * len(alive):
+        raise ValueError(f'a budget of {generations} generations cannot try {arms} sequences '
+                         f'in {len(alive)} rounds: give at least {arms * len(alive)}')
+    per_round = generations // len(alive)
+    rounds = [(n, per_round // n) for n in alive[:-1]]
+    return rounds + [(1, generations - sum(n * each for n, each in rounds))]
+
+
+class _Arm:
+    """CMA-ES on the plan of one sequence, and the best plan it has evaluated."""
+
+    def __init__(self, params, sequence, popsize, start=None, step=1.0):
+        import cma
+        self.ev = PlanEvaluator(params, sequence, popsize)
+        self.space = space = self.ev.space
+        self.width = space.upper - space.lower
+        x0 = np.concatenate(space.split(start)) if start is not None else space.init_mean
+        options = {'popsize': popsize, 'seed': int(params['seed']) + 1,  # 0: from the clock
+                   'bounds': [0.0, 1.0], 'CMA_stds': space.init_std / self.width,
+                   'verbose': -9}
+        self.es = cma.CMAEvolutionStrategy((x0 - space.lower) / self.width, float(step),
+                                           options)
+        self.best = (-np.inf, None)
+        self.generations = 0
+
+    def plan(self, x):
+        return self.space.lower + np.clip(x, 0.0, 1.0) * self.width
+
+    def generation(self, batch_id: int):
+        """One batch: (the candidates' returns, the mean plan's return)."""
+        xs = np.array(self.es.ask())
+        theta, mean = self.plan(xs), self.plan(self.es.mean)
+        returns, mean_return = self.ev.run(theta, mean, batch_id)
+        self.es.tell(list(xs), list(-returns))  # cma minimises
+        i = int(np.argmax(returns))
+        for value, plan in ((returns[i], theta[i]), (mean_return, mean)):
+            if value > self.best[0]:
+                self.best = (float(value), plan)
+        self.generations += 1
+        return returns, mean_return
+
+
+def search(params: dict, sequences, out: pathlib.Path, episodes: int | None = None,
            popsize: int | None = None, progress=None, start=None, step: float = 1.0,
            attribute: bool = False) -> dict:
-    """CMA-ES on the plan of ``sequence``; writes the run folder ``out``; returns its summary.
+    """CMA-ES on the plans of ``sequences`` (a list of sequences, or one sequence), sharing
+    one budget by `halving_schedule`; writes the run folder ``out``; returns its summary.
 
-    ``start``: the plan to start from (default: the templates' initial means); ``step``: the
-    initial step sizes as a multiple of the templates' initial standard deviations;
-    ``attribute`` (with ``start``): also :func:`attribution` of the start plan against the
-    best plan found, in the summary's ``attribution``."""
+    The final plan is the one the search hands the user: on a task with fixed starts the
+    best plan it evaluated (its return is exact there, as a learning run's kept policy is),
+    on a ``*_random`` task the final mean of the best sequence (a candidate's return there
+    is one random start's). ``start``: the plan to start from (one sequence only; default:
+    the templates' initial means); ``step``: the initial step sizes as a multiple of the
+    templates' initial standard deviations; ``attribute`` (with ``start``): also
+    :func:`attribution` of the start plan against the best plan found, in the summary's
+    ``attribution``."""
+    if not sequences or not isinstance(sequences[0], (list, tuple)):
+        sequences = [sequences]
     if attribute and start is None:
         raise ValueError('attribute=True compares the start plan with the best one: give start')
-    import cma
-    seed = int(params['seed'])
+    if start is not None and len(sequences) > 1:
+        raise ValueError('a start plan belongs to one sequence; give that one')
     popsize = int(popsize or params['episodes'])
-    ev = PlanEvaluator(params, sequence, popsize)
-    space = ev.space
-    budget = int(episodes or int(params['max_batches']) * ev.batch)
-    generations = max(1, budget // ev.batch)
-    width = space.upper - space.lower
-    x0 = (np.concatenate(space.split(start)) if start is not None else space.init_mean)
-    options = {'popsize': popsize, 'seed': seed + 1,  # cma: seed 0 means "from the clock"
-               'bounds': [0.0, 1.0], 'CMA_stds': space.init_std / width, 'verbose': -9}
-    es = cma.CMAEvolutionStrategy((x0 - space.lower) / width, float(step), options)
+    arms = [_Arm(params, sequence, popsize, start, step) for sequence in sequences]
+    batch = arms[0].ev.batch
+    budget = int(episodes or int(params['max_batches']) * batch)
+    generations = max(1, budget // batch)
+    try:
+        schedule = halving_schedule(len(arms), generations)
+    except ValueError as error:
+        raise ValueError(f'{budget} episodes, generations of {batch}: {error}') from None
     out.mkdir(parents=True, exist_ok=True)
     start_curve(out)
-    best = (-np.inf, None)
     started = time.monotonic()
-    for g in range(generations):
-        xs = np.array(es.ask())
-        theta = space.lower + np.clip(xs, 0.0, 1.0) * width
-        mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
-        returns, mean_return = ev.run(theta, mean, g)
-        es.tell(list(xs), list(-returns))  # cma minimises
-        i = int(np.argmax(returns))
-        if returns[i] > best[0]:
-            best = (float(returns[i]), theta[i])
-        row = {'iteration': g + 1, 'episodes': (g + 1) * ev.batch,
-               'greedy_return': mean_return, 'mean_return': float(returns.mean()),
-               'best_return': best[0]}
-        append_row(out, g + 1, row['episodes'], mean_return, row['mean_return'],
-                   time.monotonic() - started)
-        if progress is not None:
-            progress(row, generations)
-    mean = space.lower + np.clip(es.mean, 0.0, 1.0) * width
-    final = ev.evaluate(mean, out)['mean_return']
+    alive, g = list(range(len(arms))), 0
+    for _, per_arm in schedule:
+        for i in alive:
+            for _ in range(per_arm):
+                returns, mean_return = arms[i].generation(g)
+                g += 1
+                row = {'iteration': g, 'episodes': g * batch, 'greedy_return': mean_return,
+                       'mean_return': float(returns.mean()),
+                       'best_return': max(a.best[0] for a in arms),
+                       'sequence': arms[i].space.names}
+                append_row(out, g, row['episodes'], mean_return, row['mean_return'],
+                           time.monotonic() - started)
+                if progress is not None:
+                    progress(row, generations)
+        alive = sorted(alive, key=lambda i: -arms[i].best[0])[:(len(alive) + 1) // 2]
+    winner = max(arms, key=lambda a: a.best[0])
+    mean = winner.plan(winner.es.mean)
+    handed = mean if winner.ev.task.spread is not None else winner.best[1]
+    final = winner.ev.evaluate(handed, out)['mean_return']
 
+    space = winner.space
     names = np.split(np.array([n.split('.', 1)[1] for n in space.param_names]),
                      np.cumsum(space.sizes)[:-1])
 
@@ -141,15 +199,18 @@ def search(params: dict, sequence, out: pathlib.Path, episodes: int | None = Non
                 for template, keys, theta in zip(space.names, names, space.split(plan))]
     (out / 'plan.json').write_text(json.dumps({
         'sequence': space.names, 'generations': generations, 'popsize': popsize,
-        'episodes': generations * ev.batch, 'final_return': final, 'mean_plan':
-        per_template(mean), 'best_return': best[0], 'best_plan': per_template(best[1])},
-        indent=2))
-    summary = run_folder.write_summary(out, ev.task.name, {**params, 'method': 'cma-es',
-                                                           'sequence': space.names},
+        'episodes': generations * batch, 'final_return': final,
+        'final': 'mean plan' if handed is mean else 'best plan', 'mean_plan':
+        per_template(mean), 'best_return': winner.best[0],
+        'best_plan': per_template(winner.best[1]),
+        'sequences': [{'sequence': a.space.names, 'generations': a.generations,
+                       'best_return': a.best[0]} for a in arms]}, indent=2))
+    summary = run_folder.write_summary(out, winner.ev.task.name,
+                                       {**params, 'method': 'cma-es', 'sequence': space.names},
                                        time.monotonic() - started)
     run_folder.write_plots(out)
     if attribute:
-        summary['attribution'] = attribution(params, sequence, start, best[1], out,
+        summary['attribution'] = attribution(params, sequences[0], start, winner.best[1], out,
                                              summary.get('optimal_return'))
     return summary
 
