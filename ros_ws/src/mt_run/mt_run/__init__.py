@@ -8,7 +8,7 @@
 - optimal_reference: the trajectory-optimisation reference that computes the optima
 - project: where the repository's results/ live
 - benchmarks: many pure-loop runs in worker processes, graph runs through the launcher
-- cma_peer: CMA-ES over one fixed template sequence (the peer method)
+- cma_peer: CMA-ES over template sequences (the peer method)
 - generalise: the held-out comparison of MT-Tree, CMA-ES and the per-condition oracle
 - report: the paper reproduced in one report (REPORT.md, figures, claims)
 - sweep: a grid of graph runs, in parallel here or on a Ray cluster
