@@ -4,6 +4,8 @@
     python scripts/optimal_reference.py swingup1 --set c2=0.075        # a paper variant
     python scripts/optimal_reference.py swingup2 --set torque_limit=[6.0,3.0]
     python scripts/optimal_reference.py swingup2 --warm-start runs/swingup2-...  # refine a run
+    python scripts/optimal_reference.py swingup2 --set torque_limit=[5.0,2.5] \
+        --warm-start results/optimal/swingup2-u6_3 --warm-start runs/cma-swingup2-...  # and more
     python scripts/optimal_reference.py swingup2 --single-push   # no shoulder torque reversal
     python scripts/optimal_reference.py swingup1_random --held-out    # its held-out starts
 
@@ -13,8 +15,11 @@ multi-start direct multiple shooting (casadi + IPOPT) on the simulator's discret
 the project's reward (the method: `mt_run.optimal_reference`). ``--set`` takes task and
 robot parameters (e.g. ``--set link_mass=[1.5]``); ``--horizon`` seconds are optimised,
 ending upright at rest, then ``--tail`` seconds of upright LQR hold are simulated;
-``--warm-start`` also takes an ``optimal_torques.csv``, so an optimum can be carried to a
-neighbouring setting.
+``--warm-start`` (repeatable) adds a run folder's greedy rollout (MT's or the CMA-ES
+peer's) or a stored optimum's ``optimal_torques.csv`` (its torques clipped to this setting's
+limits) as one more start each: the best template plans known, and continuation from a
+neighbouring robot, so the optimum is at least as good as each. optimal.json names the start
+that won (``best_start``) and each warm start's own return (``warm_starts``).
 
 Output (``--out DIR``, default ``runs/optimal-<task>-<time>/``): ``optimal_torques.csv``
 (``t,q1[,q2],dq1[,dq2],u1[,u2]`` per tick), ``optimal.png`` (torques and angles vs time),
@@ -76,9 +81,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--tail', type=float, default=DEFAULT_TAIL,
                         help=f'[s] upright LQR hold simulated after the horizon '
                              f'(default {DEFAULT_TAIL:g})')
-    parser.add_argument('--warm-start', type=pathlib.Path, metavar='RUN_DIR',
-                        help='a run folder (or its greedy_rollout.csv): refine its greedy '
-                             'rollout and print its own return')
+    parser.add_argument('--warm-start', type=pathlib.Path, metavar='DIR', action='append',
+                        default=[],
+                        help='a run folder (its greedy_rollout.csv) or a stored optimum (its '
+                             'optimal_torques.csv), or the CSV itself: one more start; '
+                             'repeatable')
     parser.add_argument('--out', type=pathlib.Path, metavar='DIR',
                         help='output folder (default runs/optimal-TASK-<time>)')
     parser.add_argument('--single-push', action='store_true',
@@ -115,23 +122,22 @@ def main(argv=None) -> int:
         raise SystemExit(f'bad task parameter: {error}') from None
     if args.held_out:
         return held_out_main(args)
-    rollout = None
-    if args.warm_start:
-        path = args.warm_start
-        if path.is_dir():
-            path = path / 'greedy_rollout.csv'
-        if not path.is_file():
-            raise SystemExit(f'--warm-start: no {path}')
-        rollout = read_rollout_csv(path)
+    rollouts = []
+    for path in args.warm_start:
+        try:
+            rollouts.append(read_rollout_csv(path))
+        except (OSError, ValueError) as error:
+            raise SystemExit(f'--warm-start {path}: no greedy_rollout.csv or '
+                             f'optimal_torques.csv to read ({error})') from None
     out = args.out or ROOT / 'runs' / f'optimal-{args.task}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
     print(f'{args.task} ({describe_overrides(args.overrides)})'
           f'{" single push (u1 >= -10 % of its limit)" if args.single_push else ""}: '
           f'horizon {args.horizon:g} s, '
-          f'{args.starts} start(s){" + warm start" if rollout is not None else ""}, '
+          f'{args.starts} start(s) + {len(rollouts)} warm start(s), '
           f'seed {args.seed}', flush=True)
     result = optimal_return(args.task, args.overrides, horizon=args.horizon, starts=args.starts,
-                            seed=args.seed, warm_start=rollout, tail=args.tail,
+                            seed=args.seed, warm_start=rollouts, tail=args.tail,
                             jit=False if args.no_jit else None,
                             shoulder_sign=1 if args.single_push else 0,
                             log=lambda line: print(line, flush=True))
@@ -150,16 +156,17 @@ def main(argv=None) -> int:
           f'{result.reversals_below_horizontal} of them before link 1 first rises above the '
           f'horizontal' + ('' if result.horizontal_time is None
                            else f' at {result.horizontal_time:.2f} s'))
-    if rollout is not None:
+    summary['warm_starts'] = []
+    for path, rollout in zip(args.warm_start, rollouts):
         learned = rollout_report(p, rollout)
-        summary['warm_start'] = {'path': str(args.warm_start), **learned}
-        print(f'warm start {args.warm_start}: its own return {learned["return"]:.6f} over '
+        summary['warm_starts'].append({'path': str(path), **learned})
+        print(f'warm start {path}: its own return {learned["return"]:.6f} over '
               f'{learned["duration_s"]:.2f} s (largest one-tick defect against mt_sim '
-              f'{learned["max_step_defect"]:.1e}); optimum - learned = '
+              f'{learned["max_step_defect"]:.1e}); optimum - it = '
               f'{result.return_ - learned["return"]:+.6f}')
         if learned['max_step_defect'] > 1e-6:
-            print('  (its rows do not follow this setting\'s dynamics: it was run with other '
-                  'parameters or torque limits, so its return here means little)')
+            print('  (its rows do not follow this setting\'s dynamics: another robot or '
+                  'torque limit, a continuation start; its own return here means little)')
     write_csv(out / 'optimal_torques.csv', result)
     write_plot(out / 'optimal.png', result)
     (out / 'optimal.json').write_text(json.dumps(summary, indent=2) + '\n')

@@ -37,7 +37,8 @@ from mt_run.optimal_reference.equations import (casadi_bias_forces,  # noqa: E40
 from mt_run.optimal_reference.feedback import upright_gain  # noqa: E402
 from mt_run.optimal_reference.guesses import (first_push, interp_guess,  # noqa: E402
                                               mirror_guess, pump_guess, random_guess,
-                                              template_guesses, upright_target)
+                                              template_guesses, upright_target,
+                                              warm_start_guess)
 from mt_run.optimal_reference.local_optimum import optimise_start  # noqa: E402
 from mt_run.optimal_reference.problem import project_return, simulate  # noqa: E402
 from mt_run.optimal_reference.transcription import Transcription  # noqa: E402
@@ -257,6 +258,28 @@ def test_warm_start_refines_a_template_rollout(tmp_path):
                             warm_start=tmp_path / 'run', jit=False)
     assert [s['label'] for s in result.starts] == ['warm-start']
     assert result.return_ > learned['return']
+
+
+def test_warm_starts_from_plans_and_a_neighbouring_robot(tmp_path):
+    """Several warm starts, one of them a stored optimum of a stronger robot (its torques
+    clipped to this limit): each is a start of its own, and the optimum is at least as good
+    as each start's own return."""
+    problem = make_problem('swingup1', {}, horizon=5.0)
+    guesses = template_guesses(problem, 2, seed=1, episodes=50)
+    N = problem.ticks
+    for k, guess in enumerate(guesses):
+        traj = GreedyTrajectory(env_index=0, episode_id=0, condition='start',
+                                t=np.arange(N) * DT, template=np.zeros(N, dtype=int),
+                                q=guess.X[:N, :1], dq=guess.X[:N, 1:], u=guess.U * 1.5)
+        (tmp_path / f'run{k}').mkdir()
+        write_rollout_csv(tmp_path / f'run{k}' / 'greedy_rollout.csv', traj)
+    clipped = warm_start_guess(problem, read_rollout_csv(tmp_path / 'run0'))
+    assert np.abs(clipped.U).max() <= problem.torque_limit[0]
+    result = optimal_return('swingup1', {}, horizon=5.0, starts=0, tail=0.0, jit=False,
+                            warm_start=[tmp_path / 'run0', tmp_path / 'run1'])
+    assert [s['label'] for s in result.starts] == ['warm-start 1', 'warm-start 2']
+    assert result.label in ('warm-start 1', 'warm-start 2')
+    assert result.return_ == max(s['return'] for s in result.starts if s['return'] is not None)
 
 
 @pytest.mark.skipif(shutil.which('gcc') is None and shutil.which('cc') is None,

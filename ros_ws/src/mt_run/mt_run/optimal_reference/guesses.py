@@ -203,14 +203,16 @@ def mirror_guess(problem: Problem, guess: Guess) -> Guess:
                  flip(guess.target[None, :])[0])
 
 
-def warm_start_guess(problem: Problem, rollout: dict) -> Guess:
+def warm_start_guess(problem: Problem, rollout: dict, label: str = 'warm-start') -> Guess:
     """The rollout's states and torques over the horizon (padded with its last state and zero
-    torque), to the upright nearest to where it is at the end of the horizon."""
+    torque; the torques clipped to this problem's limits, so a neighbouring robot's optimum
+    serves too), to the upright nearest to where it is at the end of the horizon."""
     N, n = problem.ticks, problem.n
     if rollout['q'].shape[1] != n:
         raise ValueError(f'the rollout has {rollout["q"].shape[1]} joints, {problem.task} {n}')
     states = np.hstack([rollout['q'], rollout['dq']])
     K = states.shape[0]
     X = np.vstack([states[:N + 1], np.repeat(states[-1:], max(0, N + 1 - K), axis=0)])
-    U = np.vstack([rollout['u'][:N], np.zeros((max(0, N - K), n))])
-    return Guess('warm-start', X, U, upright_target(problem, X[N, :n]))
+    U = np.clip(np.vstack([rollout['u'][:N], np.zeros((max(0, N - K), n))]),
+                -problem.torque_limit, problem.torque_limit)
+    return Guess(label, X, U, upright_target(problem, X[N, :n]))

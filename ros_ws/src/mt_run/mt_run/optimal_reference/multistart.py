@@ -115,8 +115,10 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
     its start state (or ``x0``) by multi-start trajectory optimisation (package docstring).
 
     ``starts`` default initial guesses (`default_guesses`, random ones seeded by ``seed``);
-    ``warm_start``: a greedy_rollout.csv path, its folder, or `read_rollout_csv`'s dict,
-    used as one more initial guess (first); ``guesses``: more, own `Guess` objects.
+    ``warm_start``: a rollout (a greedy_rollout.csv or optimal_torques.csv path, a folder
+    holding one, or `read_rollout_csv`'s dict) or a list of them, each one more initial
+    guess (first; labelled 'warm-start', or 'warm-start K' of several); ``guesses``: more,
+    own `Guess` objects.
     ``jit``: compile the derivatives to C (`Transcription`; None: if a compiler exists).
     ``shoulder_sign`` +1 (or -1): the best *single push*, u1 >= -10 % of its limit (or
     <= +10 %) on every tick, so no shoulder reversal is possible (`Transcription`).
@@ -127,9 +129,12 @@ def optimal_return(task_name: str, overrides: Optional[dict] = None, *,
                            robot_overrides=robot_overrides, x0=x0)
     tr = Transcription(problem, jit=jit, shoulder_sign=shoulder_sign)
     candidates: list[Guess] = []
-    if warm_start is not None:
-        rollout = warm_start if isinstance(warm_start, dict) else read_rollout_csv(warm_start)
-        candidates.append(warm_start_guess(problem, rollout))
+    warm = [] if warm_start is None else (
+        list(warm_start) if isinstance(warm_start, (list, tuple)) else [warm_start])
+    for k, rollout in enumerate(warm):
+        rollout = rollout if isinstance(rollout, dict) else read_rollout_csv(rollout)
+        label = 'warm-start' if len(warm) == 1 else f'warm-start {k + 1}'
+        candidates.append(warm_start_guess(problem, rollout, label))
     candidates += list(guesses or [])
     candidates += default_guesses(problem, tr, starts, seed)
     if not candidates:

@@ -11,11 +11,13 @@ from mt_sim import dynamics
 
 
 def read_rollout_csv(path) -> dict[str, np.ndarray]:
-    """A greedy_rollout.csv (`mt_executor.rollout.write_rollout_csv`): t (K,), template (K,),
-    q, dq, u (K, n) per control tick (state at the tick start, torque of the tick)."""
+    """A greedy_rollout.csv (`mt_executor.rollout.write_rollout_csv`) or an
+    optimal_torques.csv, or the folder of one: t (K,), template (K,; 0 if absent), q, dq,
+    u (K, n) per control tick (state at the tick start, torque of the tick)."""
     path = pathlib.Path(path)
-    if path.is_dir():
-        path = path / 'greedy_rollout.csv'
+    if path.is_dir():  # a run folder, or a stored optimum's
+        path = next((path / name for name in ('greedy_rollout.csv', 'optimal_torques.csv')
+                     if (path / name).is_file()), path / 'greedy_rollout.csv')
     data = np.genfromtxt(path, delimiter=',', names=True)
     if data.size == 0:
         raise ValueError(f'{path}: no rows')
