@@ -1,0 +1,76 @@
+"""The robot-variants benchmark (`mt_run.robot_variants`, scripts/bench_robots.py) and the
+rule that a stored optimum is a bound: no stored template plan may beat it."""
+import dataclasses
+import json
+import pathlib
+
+import pytest
+
+from mt_run import robot_variants
+from mt_run.parameters import run_parameters
+from mt_sim.robots import robot_from_parameters
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize('task', sorted(robot_variants.VARIANTS))
+def test_every_variant_is_a_robot_the_task_file_runs(task):
+    variants = robot_variants.VARIANTS[task]
+    assert len(variants) >= 8 and variants[0].name == 'default' and not variants[0].sets
+    names = [v.name for v in variants]
+    assert len(set(names)) == len(names)
+    for k, v in enumerate(variants):
+        assert not v.after or v.after in names[:k], f'{v.name} continues from a later one'
+        params = run_parameters(ROOT / 'config', task, seed=100, sets=list(v.sets))
+        robot_from_parameters(params['robot'], params)  # a robot the simulator builds
+    with pytest.raises(ValueError, match='has no variant nope'):
+        robot_variants.plan([task], 100, ['default', 'nope'])
+
+
+def _fake(runs, job, kind, content):
+    folder = job.folder(runs, kind)
+    folder.mkdir(parents=True)
+    for name, record in content.items():
+        (folder / name).write_text(json.dumps(record))
+
+
+def test_a_plan_that_beats_the_optimum_is_marked(tmp_path):
+    jobs = robot_variants.plan(['swingup1'], 100, ['default', 'u2'])
+    for job, optimum in zip([j for j in jobs if j.kind == 'optimum'], (-8.0, -9.0)):
+        _fake(tmp_path, job, 'mt', {'summary.json': {
+            'best_greedy_return': -8.5, 'final_greedy_return': -8.6, 'worst_of_last_10': -9.5,
+            'episodes': 6630}})
+        _fake(tmp_path, job, 'peer', {'summary.json': {}, 'plan.json': {
+            'best_return': -8.4, 'final_return': -8.4, 'sequence': ['m0', 'm3', 'm4', 'm5'],
+            'episodes': 6630}})
+        _fake(tmp_path, job, 'optimum', {'optimal.json': {
+            'return': optimum, 'shoulder_torque_reversals': 2, 'best_start': 'warm-start 2'}})
+    rows = robot_variants.table_rows(jobs, tmp_path)
+    assert [(r['variant'], r['bound']) for r in rows] == [('default', True), ('u2', False)]
+    assert rows[0]['best_plan'] == -8.4 and rows[0]['mt_fraction'] == pytest.approx(8 / 8.6)
+    table = robot_variants.format_table(rows)
+    assert 'NOT A BOUND' not in table.splitlines()[2] and 'NOT A BOUND' in table.splitlines()[3]
+    incomplete = dataclasses.replace(jobs[0], variant=robot_variants.VARIANTS['swingup1'][1])
+    assert robot_variants.table_rows([incomplete], tmp_path) == []
+
+
+def test_no_stored_template_plan_beats_its_stored_optimum():
+    """results/robots: every row's optimum is at least its best template plan;
+    results/optimal: every warm start of the same robot (it follows the dynamics) scores at
+    most the optimum it started."""
+    stored = ROOT / 'results' / 'robots' / 'robots.json'
+    rows = json.loads(stored.read_text())['rows'] if stored.exists() else []
+    for r in rows:
+        assert r['optimum'] >= r['best_plan'] - 1e-9, (r['task'], r['variant'])
+    checked = 0
+    for path in sorted((ROOT / 'results' / 'optimal').glob('*/optimal.json')):
+        entry = json.loads(path.read_text())
+        for start in entry.get('warm_starts', []):
+            if isinstance(start, dict) and start.get('max_step_defect', 1.0) < 1e-6:
+                assert entry['return'] >= start['return'] - 1e-9, (path, start['path'])
+                checked += 1
+        for start in entry.get('starts', []):
+            if start.get('return') is not None:
+                assert entry['return'] >= start['return'] - 1e-9, (path, start['label'])
+                checked += 1
+    assert checked > 0, 'no stored optimum records its starts'
