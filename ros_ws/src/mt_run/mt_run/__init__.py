@@ -9,6 +9,7 @@
 - project: where the repository's results/ live
 - benchmarks: many pure-loop runs in worker processes, graph runs through the launcher
 - cma_peer: CMA-ES over template sequences (the peer method)
+- robot_variants: one task file on many robots, MT-Tree and the peer against the optimum
 - generalise: the held-out comparison of MT-Tree, CMA-ES and the per-condition oracle
 - report: the paper reproduced in one report (REPORT.md, figures, claims)
 - sweep: a grid of graph runs, in parallel here or on a Ray cluster
