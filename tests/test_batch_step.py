@@ -30,7 +30,7 @@ def fill(learner, batch, episodes=3):
             batch_id=batch, episodes_in_batch=episodes, episode_id=e, env_index=k,
             policy_version=batch, greedy=k == episodes - 1, condition='start',
             episode_return=-1.0 - k, duration=0.5, template_sequence=[0], params=[0.2 * k],
-            params_offsets=[0, 1], num_transitions=1, fallen=False, diverged=False))
+            params_offsets=[0], num_transitions=1, fallen=False, diverged=False))
 
 
 def curve(run_dir):
