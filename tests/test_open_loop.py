@@ -116,7 +116,7 @@ def test_cma_peer_writes_a_run_folder_and_is_deterministic(tmp_path):
 
 
 def test_allowed_sequences_are_the_tasks_own_and_end_an_episode():
-    task = make_task('swingup2')
+    task = make_task('swingup2', max_peaks=5)
     names = [' '.join(task.templates[i].name for i in seq) for seq in allowed_sequences(task, 8)]
     assert names == ['m0 m5', 'm0 m3 m4 m5', 'm0 m3 m4 m1 m2 m5', 'm0 m3 m4 m1 m2 m3 m4 m5']
     for seq in allowed_sequences(task, 8):
