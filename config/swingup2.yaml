@@ -19,7 +19,7 @@
     eval_horizon: 20.0           # [s] H: a return is the discounted reward of the first H s
     divergence_velocity: 100.0   # [rad/s] a joint faster than this ends the episode (diverged)
     balance_duration: 20.0       # [s] how long the balancer m5 runs before the episode ends
-    max_peaks: 1                 # [-] torque peaks allowed after m0; then only m5
+    max_peaks: 5                 # [-] torque peaks allowed after m0; then only m5
     angle_features: wrap         # joint angles for the learner: wrap (to [-pi, pi)) or sincos
 
 mt_sim:

@@ -23,8 +23,10 @@ def test_every_variant_is_a_robot_the_task_file_runs(task):
         assert not v.after or v.after in names[:k], f'{v.name} continues from a later one'
         params = run_parameters(ROOT / 'config', task, seed=100, sets=list(v.sets))
         robot_from_parameters(params['robot'], params)  # a robot the simulator builds
-    with pytest.raises(ValueError, match='has no variant nope'):
+    with pytest.raises(ValueError, match='no variant nope'):
         robot_variants.plan([task], 100, ['default', 'nope'])
+    both = robot_variants.plan(sorted(robot_variants.VARIANTS), 100, ['u5_2.5'])
+    assert {(j.task, j.variant.name) for j in both} == {('swingup2', 'u5_2.5')}
 
 
 def _fake(runs, job, kind, content):

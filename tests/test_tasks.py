@@ -98,57 +98,35 @@ def test_swingup2_parameter_counts_follow_the_paper():
                                1 / np.sqrt([6.36, 2.38, 3.18, 1.06]))
 
 
-def _slow_period_hanging(task):
-    """[s] period of the slow mode of the robot linearised hanging at rest."""
-    from mt_sim import dynamics
-    model = dynamics.make_robot(task.robot, torque_limit=tuple(task.torque_limit))
-    q0 = np.array([[np.pi, 0.0]])
-    M = np.asarray(dynamics.mass_matrix(model, q0)).reshape(2, 2)
-    eps, zero = 1e-6, np.zeros((1, 2))
-    K = np.column_stack([
-        (np.asarray(dynamics.bias_forces(model, q0 + eps * e, zero)).ravel()
-         - np.asarray(dynamics.bias_forces(model, q0 - eps * e, zero)).ravel()) / (2 * eps)
-        for e in np.eye(2)])
-    omega2 = np.linalg.eigvals(np.linalg.solve(M, K)).real
-    assert np.all(omega2 > 0), 'hanging down must be a stable equilibrium'
-    return 2 * np.pi / np.sqrt(omega2.min())
+@pytest.mark.parametrize('name', ['swingup1', 'swingup2', 'swingup1_random', 'swingup2_random'])
+@pytest.mark.parametrize('limit', [0.5, 1.0, 1.7])
+def test_initial_distributions_follow_the_bounds_and_the_physics_only(name, limit):
+    """Every peak template starts at the middle of its bounds with a quarter of their width as
+    standard deviation, the shoulder's height at its limit; nothing moves with anything but
+    the bounds (here: the torque limit scaled)."""
+    from mt_executor.tasks.task import bounds_prior
+    base = make_task(name).torque_limit
+    task = make_task(name, torque_limit=[limit * u for u in base])
+    U = task.torque_limit
+    for t in task.templates[:M5]:
+        mean, std = bounds_prior(t.lower, t.upper)
+        if t.param_names[0].startswith('a'):  # m0, m1, m3: the shoulder's height first
+            assert t.init_mean[0] == pytest.approx(U[0]) and t.upper[0] == pytest.approx(U[0])
+            mean[0] = U[0]
+        np.testing.assert_allclose(t.init_mean, mean, err_msg=t.name)
+        np.testing.assert_allclose(t.init_std, std, err_msg=t.name)
+    lqr = task.templates[M5].init_mean  # the balancer: LQR gains, physics of the robot
+    assert lqr[0] > 10.0 and np.all(task.templates[M5].lower <= lqr)
 
 
-@pytest.mark.parametrize('limit', [(6.0, 3.0), (10.0, 5.0)])
-def test_swingup2_initial_peaks_last_half_the_slow_period_elbow_against_shoulder(limit):
-    task = make_task('swingup2', torque_limit=list(limit))
-    period = _slow_period_hanging(task)
-    assert 2.2 < period < 2.5  # 2.34 s for two 1 m, 1 kg rods (module docstring)
-    m0, m3, m4 = task.templates[M0], task.templates[M3], task.templates[M4]
-    zero = np.zeros((1, 2))
-    # a negative peak of the initial means: m3 rises for d, m4 falls for its d
-    peak = m3.init_mean[-1] + m4.init_mean[-1]
-    assert abs(peak - period / 2) < 0.1 * period / 2
-    mid = m3.torque(zero, zero, np.array([m3.init_mean[-1] / 2]), m3.init_mean[None], zero)[0]
-    assert mid[0] < -0.8 * limit[0] and mid[1] > 0.3 * limit[1], 'elbow against shoulder'
-    # bang-bang, as the optimum: the shoulder is near its limit a third into the rise
-    early = m3.torque(zero, zero, np.array([m3.init_mean[-1] / 3]), m3.init_mean[None], zero)[0]
-    assert early[0] < -0.9 * limit[0]
-    # m0 is the first push, about a fifth of the slow period at nearly full torque
-    assert 0.15 * period < m0.init_mean[-1] < 0.25 * period
-    for t in (0.0, m0.init_mean[-1]):
-        push = m0.torque(zero, zero, np.array([t]), m0.init_mean[None], zero)[0]
-        assert push[0] > 0.85 * limit[0] and push[1] < -0.2 * limit[1], t
-    # the 1-link task keeps its own means (its half period, 0.82 s) and its rise's wide o
-    one_link = make_task('swingup1').templates
-    np.testing.assert_allclose(one_link[M0].init_mean, [2.7, 0.9, 0.45])
-    np.testing.assert_allclose(one_link[M3].init_mean, [2.4, 1.5, 0.4])
-    np.testing.assert_allclose(one_link[M3].init_std, [0.75, 0.5, 0.12])
-    np.testing.assert_allclose(m3.init_std[[1, 3]], [0.15, 0.15])  # swingup2's rise rates
-
-
-def test_swingup2_allows_one_peak_after_m0_by_default():
+def test_swingups_cap_peaks_only_to_bound_the_episode():
     task = make_task('swingup2')
-    assert task.max_peaks == 1 and make_task('swingup1').max_peaks == 5
+    assert task.max_peaks == 5 and make_task('swingup1').max_peaks == 5
     assert allowed(task, M0, 1) == {'m3', 'm5'}
-    assert allowed(task, M4, 3) == {'m5'}
-    assert allowed(make_task('swingup2', max_peaks=2), M4, 3) == {'m1', 'm5'}
-    assert allowed(make_task('swingup2', max_peaks=5), M2, 5) == {'m3', 'm5'}
+    assert allowed(task, M4, 3) == {'m1', 'm5'}  # m5 after any finished peak
+    assert allowed(task, M2, 8) == {'m3', 'm5'}  # four peaks done: a fifth may follow
+    assert allowed(task, M4, 10) == {'m5'}  # m0 and five peaks: 11 templates
+    assert allowed(make_task('swingup2', max_peaks=1), M4, 3) == {'m5'}
 
 
 def test_balance2_templates_rules_and_conditions():

@@ -83,8 +83,14 @@ def variants(task: str, names=None) -> list[Variant]:
 
 
 def plan(tasks, seed: int, names=None, sets=()) -> list[Job]:
+    """The jobs of ``tasks``' variants (``names``: only those, of whichever task has them)."""
+    known = {v.name for task in tasks for v in VARIANTS[task]}
+    unknown = sorted(set(names or ()) - known)
+    if unknown:
+        raise ValueError(f'no variant {", ".join(unknown)} in {", ".join(tasks)}; they have '
+                         f'{", ".join(sorted(known))}')
     return [Job(kind, task, v, seed, tuple(sets)) for task in tasks
-            for v in variants(task, names) for kind in KINDS]
+            for v in VARIANTS[task] if names is None or v.name in names for kind in KINDS]
 
 
 def done(job: Job, runs: pathlib.Path) -> bool:
@@ -125,9 +131,10 @@ def _optimum(job: Job, params: dict, runs: pathlib.Path) -> None:
     stored = optima.known_optimum(job.task, params)
     if stored is not None:
         warm.append(optima.ROOT / stored['folder'])
-    if job.variant.after:
-        warm.append(dataclasses.replace(job, variant=variants(job.task, [job.variant.after])[0])
-                    .folder(runs))
+    if job.variant.after:  # its neighbour's optimum, where that was run (--variants)
+        neighbour = dataclasses.replace(job, variant=variants(job.task, [job.variant.after])[0])
+        if done(neighbour, runs):
+            warm.append(neighbour.folder(runs))
     result = optimal_return(job.task, overrides, horizon=HORIZON, warm_start=warm)
     folder = job.folder(runs)
     folder.mkdir(parents=True, exist_ok=True)

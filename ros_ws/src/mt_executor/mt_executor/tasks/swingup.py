@@ -33,14 +33,11 @@ templates", so the balancer only ever takes over from a finished peak, and an un
 (uniform) template choice meets half as many coin flips per peak, which keeps long
 swing-ups reachable for the initial exploration. m5 is terminal: it runs
 ``balance_duration`` = 20 s (paper), then the episode ends. To bound episodes, after m0 and
-``max_peaks`` further peaks only m5 is allowed: swingup1 5 (at most 11 peak templates),
-swingup2 1 (m0, a negative peak, m5: at most 3 peak templates). For swingup2
-`scripts/optimal_reference.py` finds at most one shoulder reversal from (10, 5) down to
-(5, 2) N m (two at (4, 2)), which m0 and one peak cover. With more peaks allowed the learner
-settles on longer plans that the optimum does not need: with 5 the greedy policies of
-(6, 3) N m chained up to 5 peaks, each a precise step whose small changes from one update
-to the next made the greedy return jump between -21 and -50; with 2 every run learned a
-short kick, a negative and a positive peak (0.70-0.80 of the optimum).
+``max_peaks`` further peaks only m5 is allowed: 5 on both swing-ups (at most 11 peak
+templates), more than the optima of `scripts/bench_robots.py`'s robots need (up to 3
+shoulder reversals), so the learner chooses the number of peaks itself. A cap of 1 (the
+shape of the (6, 3) N m optimum) was an answer hint: on a weaker robot the learner could not
+find the plan it needed.
 
 Random starts (``swingup1_random``, ``swingup2_random``; beyond the paper): the exploration
 episodes start uniformly within +-``start_angle_spread`` of hanging and
@@ -80,56 +77,26 @@ Values the paper leaves open, chosen here (all are task parameters or documented
   torque ends at the zero crossing (`SigmoidFall` ``one_sided``) instead of overshooting
   into a push of the other sign, which is the next template's job; earlier versions let
   m0 reach 3 U and overshoot, so m0 alone did the work of a peak.
-- Initial Gaussians, 1 link: the pendulum's natural half period at the bottom is
-  pi / sqrt(4.9 / (1/3)) = 0.82 s, so peaks of about that length, pushing at
-  most of the limit: m0 a = 0.9 U, o = 0.9 s, d = 0.45 s (torque 0.69 U at the start,
-  0.41 U at the end); m1/m3 a = 0.8 U, o = 1.5, d = 0.4 s (the rise a tanh(3 o t / d)
-  reaches 0.9 a after half of d); m2/m4 o = d = 0.3 s. Standard deviations: heights
-  0.15 U (m0) and 0.25 U (m1/m3; the elbow's a_2 0.4 U_2 resp. 0.3 U_2), offsets and
-  durations 0.1-0.2 s, but 0.5 for m1/m3's rise rate o: from the earlier o = 0.5 with
-  0.15 (a rise over all of d) the learned negative peaks stayed slow (o 0.74-0.78 in the
-  tuning runs that ended 3-4 % below the optimum, against 1.76 in the best), and Eq. 8's
-  weighted means move only slowly where the draws do not reach. Measured with
-  `scripts/initial_success.py swingup1 --batches 16` (800 episodes): 17 % of the initial
-  swingup1 episodes end balanced (|q| < 0.1 rad, |dq| < 0.5 rad/s), best -8.40 against the
-  optimum -7.88 (with the earlier o: 14 %, best -8.84).
-- Initial Gaussians, 2 links (the same standard deviations), from this robot's own
-  physics instead of the 1-link half period used before: linearised at the bottom, the
-  double pendulum has a slow mode (both links swinging together, q2/q1 = 0.43) of period
-  2.34 s and a fast one (the elbow against the shoulder) of 0.87 s. So each peak lasts
-  about half the slow period, as the 1-link peaks last half the 1-link period: m1/m3
-  a_1 = 0.95 U_1, o_1 = 3 (bang-bang: the rise reaches tanh(3) = 99.5 % of a_1 after a
-  third of d, where o_1 = 1 takes all of d), d = 0.8 s, then m2/m4 (o = d = 0.3 s): 1.1 s
-  of torque against the half period 1.17 s. m0 is the first push: a_1 = 0.95 U_1,
-  o_1 = 2.0 s, d = 0.5 s (m0 runs d seconds; 0.95 U_1 tanh((2 - t) / 1) stays above
-  0.86 U_1), about a fifth of the slow period, after which the negative peak goes with the
-  swing it started. The elbow pushes
-  against the shoulder in every template (a_2 = -0.5 U_2, o_2 = 1.0 s in m0 and 0.5 in
-  m1/m3; the sign of m1/m3 applies to both channels). This is the shape of the optimum of
-  `scripts/optimal_reference.py` at (6, 3) N m (+6/-3 N m for 0.5 s, then -6/+3 for
-  1.6 s), and its bang-bang form: with c2 = 0.025 the optimal torques sit at the limits
-  until the balancer takes over. Table 1's forms and bounds are unchanged; only where the
-  exploration starts moves. Why these means and not the earlier ones (m0 a kick of 0.1 s,
-  o_1 = 0.7 s; peaks rising over all of d, o_1 = 1.0): from the kick, the learner found
-  the mirror image of the optimum's plan (a negative peak first, then a positive one), with
-  peaks that rise slowly and stop short of the limit, at 0.70-0.80 of the optimum on every
-  seed, and Eq. 8's weighted means move towards a parameter bound only slowly. From these
-  means, with ``max_peaks`` 1 and the double estimator (swingup2's task file), the learned
-  plans keep the optimum's shape. Measured with
-  `scripts/initial_success.py` (1,200 initial episodes each, (6, 3) N m): 0.67 % balance
-  (8 episodes; best -13.85, as m0 m3 m4 m5), with ``max_peaks`` 1.
-  The earlier means, with 5 peaks allowed unless said: the 1-link means balanced
-  0.17 % (best -35.0); the kick and slow peaks with the elbow at 0 on average 0.5 %, with
-  the elbow against the shoulder 0.8-1.7 % (two seeds of the episodes; best -16.5), with
-  ``max_peaks`` 2 0.6 %; m1/m3 of the whole half period (d = 1.2 s, o_1 = 1.5, m2/m4
-  o = (0.2, 0.15) s, d = 0.5 s: 1.3-1.8 %, but learned worse). At (10, 5) N m (the
-  earlier default): 16.5 % against 7.7 % with the 1-link means (600 episodes, best -11.7
-  against -14.0, optimum -9.26).
-  m5: the rounded LQR gain of the linearised
-  upright pendulum (Q = diag(1, 0.1), R = 0.025: k = (12.9, 3.5)), mean (13, 3.5) with
-  std (3, 1). 2-link m5: rounded LQR gains of the linearised double pendulum
-  (Q = diag(1, 1, 0.1, 0.1), R = 0.025 I): K1 = [[40, 9], [8, 13]], K2 = [[15, 4],
-  [4, 3.5]], std 15 % of each entry (at least 1).
+- Initial Gaussians (the paper gives none; its own were "by no means optimal"): every peak
+  template's parameters start from `task.bounds_prior`, the one rule for all tasks: mean
+  at the middle of the bounds, standard deviation a quarter of their width (offsets
+  1.53 +- 0.74, durations 1.03 +- 0.49 s, the elbow's a_2 0 +- U_2 / 2), nothing from an
+  optimum or a learned run. Two physics priors, known before the task is solved:
+  - the shoulder's peak heights a_1 start at the limit (mean U_1, std U_1 / 4): a
+    swing-up's limit is below the largest gravity torque (4.9 N m, 14.7 N m at the 2-link
+    shoulder), so the pendulum must be pumped, and pumping against gravity takes all the
+    torque there is;
+  - the gains of m5 are the rounded LQR gains of the linearised upright pendulum
+    (Q = diag(1, 0.1), R = c2 = 0.025: k = (12.9, 3.5)), mean (13, 3.5), std (3, 1);
+    2 links (Q = diag(1, 1, 0.1, 0.1), R = 0.025 I): K1 = [[40, 9], [8, 13]],
+    K2 = [[15, 4], [4, 3.5]], std 15 % of each entry (at least 1).
+  Their effect on the initial episodes (`scripts/initial_success.py TASK --batches 12`,
+  600 episodes; the share that ends balanced, |q| < 0.1 rad, |dq| < 0.5 rad/s): swingup1
+  21.7 % (heights from the bounds, mean U / 2: 4.3 %; m5 from its bounds, mean (30, 10):
+  18.2 %), swingup2 1.2 % (0.17 %; m5 from its bounds, mean gain 0: none). On learning
+  (docs/tuning/initial-heights.md, tuning seeds): with the heights from the bounds alone
+  swingup2 ended at 0.81 of the optimum on average, worst 0.73; at the limit 0.89, worst
+  0.81; swingup1 0.991 and 0.993.
 - State scales for the learner's kernels: the paper's Gaussian bandwidth
   D = diag(30, 3) for (theta, theta') and diag(30, 3, 1) with u_t, i.e. scales
   1 / sqrt(D) = (0.183 rad, 0.577 rad/s, 1 N m). For the 2-link pendulum the paper gives
@@ -142,7 +109,7 @@ from __future__ import annotations
 import numpy as np
 
 from mt_executor.tasks.task import (StartCondition, StartSpread, Task, TaskParameter,
-                                     common_parameters)
+                                     bounds_prior, common_parameters)
 from mt_executor.templates import ANGLE_FEATURES, LinearController, SigmoidFall, SigmoidRise
 
 M0, M1, M2, M3, M4, M5 = range(6)
@@ -154,9 +121,9 @@ TORQUE_LIMIT = {1: (3.0,), 2: (6.0, 3.0)}  #: [N m] per joint (see the module do
 ROBOT = {1: 'pendulum1', 2: 'pendulum2'}
 C1 = 1.0  #: [1/(rad^2 s)] weight of the squared wrapped angles
 C2 = 0.025  #: [1/(N^2 m^2 s)] the paper's middle variant
-#: [-] peaks allowed after m0 (module docstring, "Ordering"): swingup2's optimum reverses
-#: the shoulder torque once, swingup1's twice
-MAX_PEAKS = {1: 5, 2: 1}
+#: [-] peaks allowed after m0 (module docstring, "Ordering"): only a bound on an episode's
+#: length, above what any optimum needs
+MAX_PEAKS = {1: 5, 2: 5}
 BALANCE_DURATION = 20.0  #: [s] m5 runs this long, then the episode ends (paper)
 #: ``*_random`` (module docstring, "Random starts"): half-widths of the start box per joint
 START_ANGLE_SPREAD = {1: 0.3, 2: 0.2}  #: [rad] around hanging
@@ -173,19 +140,6 @@ STATE_SCALE_2 = 1.0 / np.sqrt([6.36, 2.38, 3.18, 1.06])  #: (q1, q2, dq1, dq2)
 LQR_1 = (13.0, 3.5)
 LQR_2_K1 = ((40.0, 9.0), (8.0, 13.0))
 LQR_2_K2 = ((15.0, 4.0), (4.0, 3.5))
-#: Initial means of the peak templates (module docstring, "Initial Gaussians"): heights as
-#: fractions of the joint limits, offsets o per joint and the duration d. 1-link: peaks of
-#: the pendulum's half period at the bottom (0.82 s).
-INITIAL_1 = {'m0_a': np.array([0.9]), 'm0_o': 0.9, 'm0_d': 0.45,
-             'rise_a': np.array([0.8]), 'rise_o': 1.5, 'rise_o_std': 0.5, 'rise_d': 0.4}
-#: 2-link: from the slow mode of the hanging double pendulum (period 2.34 s): m0 pushes
-#: for about a fifth of it, the next peak for about half of it, both at nearly full torque
-#: from the start (bang-bang, as the optimum), the elbow against the shoulder.
-INITIAL_2 = {'m0_a': np.array([0.95, -0.5]), 'm0_o': np.array([2.0, 1.0]), 'm0_d': 0.5,
-             'rise_a': np.array([0.95, -0.5]), 'rise_o': np.array([3.0, 0.5]),
-             'rise_o_std': 0.15, 'rise_d': 0.8}
-
-
 def random_parameters(num_joints: int) -> list[TaskParameter]:
     """The start distribution of ``swingup1_random`` / ``swingup2_random`` (module doc)."""
     n = num_joints
@@ -271,34 +225,35 @@ def build(name: str, config: dict, table) -> SwingupTask:
         scale = np.r_[scale[:n], scale[:n], scale[n:]]
     scale_ext = np.concatenate([scale, U / 3.0])
     a2_low = np.zeros(n) if n == 1 else np.array([0.0, -1.0])  # channel 2 either sign
-    init = INITIAL_1 if n == 1 else INITIAL_2
+    peak_lower = np.r_[per_channel(a2_low * U, 0.05), 0.05]
+    peak_upper = np.r_[per_channel(U, 3.0), 2.0]
+    fall_lower, fall_upper = np.r_[np.full(n, 0.05), 0.05], np.r_[np.full(n, 3.0), 2.0]
+
+    def peak_prior():
+        """`bounds_prior`, but the shoulder's height at its limit: the physics prior of
+        "Initial Gaussians" (module doc)."""
+        mean, std = bounds_prior(peak_lower, peak_upper)
+        mean[0] = peak_upper[0]
+        return mean, std
 
     # m0: a_j, o_j per joint, then d
     m0 = SigmoidFall(
-        'm0', n, amplitude_from_start=False, one_sided=True,
-        lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
-        upper=np.r_[per_channel(U, 3.0), 2.0],
-        init_mean=np.r_[per_channel(init['m0_a'] * U, init['m0_o']), init['m0_d']],
-        init_std=np.r_[per_channel(np.r_[0.15, np.full(n - 1, 0.4)] * U, 0.2), 0.12],
+        'm0', n, amplitude_from_start=False, one_sided=True, lower=peak_lower,
+        upper=peak_upper, init_mean=peak_prior()[0], init_std=peak_prior()[1],
         angle_features=features, state_scale=scale,
         description='start: descending half of a positive peak')
 
     def rise(name, sign):
         return SigmoidRise(
-            name, n, sign,
-            lower=np.r_[per_channel(a2_low * U, 0.05), 0.05],
-            upper=np.r_[per_channel(U, 3.0), 2.0],
-            init_mean=np.r_[per_channel(init['rise_a'] * U, init['rise_o']), init['rise_d']],
-            init_std=np.r_[per_channel(np.r_[0.25, np.full(n - 1, 0.3)] * U,
-                                       init['rise_o_std']), 0.12],
-            angle_features=features, state_scale=scale,
+            name, n, sign, lower=peak_lower, upper=peak_upper, init_mean=peak_prior()[0],
+            init_std=peak_prior()[1], angle_features=features, state_scale=scale,
             description=f'ascending half of a {"positive" if sign > 0 else "negative"} peak')
 
     def fall(name, sign):
         return SigmoidFall(
-            name, n, amplitude_from_start=True,
-            lower=np.r_[np.full(n, 0.05), 0.05], upper=np.r_[np.full(n, 3.0), 2.0],
-            init_mean=np.r_[np.full(n, 0.3), 0.3], init_std=np.r_[np.full(n, 0.1), 0.1],
+            name, n, amplitude_from_start=True, lower=fall_lower, upper=fall_upper,
+            init_mean=bounds_prior(fall_lower, fall_upper)[0],
+            init_std=bounds_prior(fall_lower, fall_upper)[1],
             angle_features=features, state_scale=scale_ext,
             description=f'descending half of a {"positive" if sign > 0 else "negative"} peak '
                         f'from u_t')

@@ -109,6 +109,20 @@ class TaskParameter:
             raise ValueError(f'{where} must be <= {self.upper}, got {value}')
 
 
+#: The initial distribution of a template's parameter follows from its bounds alone, never
+#: from an optimum or a learned run (the paper's were "by no means optimal"): the mean at
+#: the middle of [lower, upper], the standard deviation a quarter of its width, so mean
+#: +- 2 std spans the range. A task states any physics prior it adds on top.
+PRIOR_MEAN_AT = 0.5
+PRIOR_STD_FRACTION = 0.25
+
+
+def bounds_prior(lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) of a parameter box's initial Gaussian by the rule above."""
+    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    return lower + PRIOR_MEAN_AT * (upper - lower), PRIOR_STD_FRACTION * (upper - lower)
+
+
 def common_parameters(name: str, robot: str, num_joints: int, *, control_period: float,
                       c1: float, c2: float, torque_limit: Sequence[float], episodes: int,
                       flat_horizon: float, eval_horizon: float,
