@@ -81,27 +81,27 @@ def main(argv=None) -> int:
     except ValueError as error:
         ap.error(str(error))
     params = parameters.run_parameters(CONFIG, args.task, seed=args.seed, sets=args.set)
+    task = pure_loop.task_from_parameters(params)
     start = None
     if args.start is not None:
         sequence, start = start_plan(args.start, params['task'])
-    task = pure_loop.task_from_parameters(params)
     if args.sequence:
         sequence = [s.strip() for s in args.sequence.split(',')]
-    elif args.start is None:
-        sequence = None
-        sequences = allowed_sequences(task, args.max_templates)
-        if args.oracle or not sequences:
-            raise SystemExit(f'--max-templates {args.max_templates}: no sequence of '
-                             f'{task.name} ends that soon; give more' if not sequences else
-                             '--oracle needs one sequence: give --sequence')
-    try:
-        if sequence is not None:
+    if args.sequence or args.start is not None:
+        try:
             space = PlanSpace(task, sequence)
-            sequences = [space.sequence]
             if start is not None:
                 space.split(start)
-    except ValueError as error:
-        raise SystemExit(f'--sequence: {error}') from None
+        except ValueError as error:
+            raise SystemExit(f'--sequence: {error}') from None
+        sequences = [space.sequence]
+    elif args.oracle:
+        raise SystemExit('--oracle needs one sequence: give --sequence')
+    else:
+        sequences = allowed_sequences(task, args.max_templates)
+        if not sequences:
+            raise SystemExit(f'--max-templates {args.max_templates}: no sequence of '
+                             f'{task.name} ends that soon; give more')
 
     if args.oracle:
         record = oracle_search(params, sequence, out, args.episodes, args.popsize,
