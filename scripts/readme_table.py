@@ -1,7 +1,9 @@
-"""The README's results table from results/claims.json: `python scripts/readme_table.py`.
+"""The README's results tables: `python scripts/readme_table.py`.
 
 Rewrites the block between `<!-- results:begin -->` and `<!-- results:end -->` in README.md
-(mt_run/claims_table.py renders it). `--check` writes nothing and exits 1 when the block
+from results/claims.json (mt_run/claims_table.py renders it), and the one between
+`<!-- robots:begin -->` and `<!-- robots:end -->` from results/robots/robots.json
+(`mt_run.robot_variants.readme_block`). `--check` writes nothing and exits 1 when the block
 differs from what claims.json gives, 0 when it is up to date.
 """
 from __future__ import annotations
@@ -14,7 +16,7 @@ import _env
 
 _env.ensure()
 
-from mt_run import claims_table  # noqa: E402
+from mt_run import claims_table, robot_variants  # noqa: E402
 
 README = _env.ROOT / 'README.md'
 RESULTS = _env.ROOT / 'results'
@@ -30,13 +32,18 @@ def main() -> int:
                                     (RESULTS / 'REPORT.md').read_text())
         text = README.read_text()
         new = claims_table.replace_block(text, block)
+        robots = robot_variants.readme_block(
+            json.loads((RESULTS / 'robots' / 'robots.json').read_text()))
+        new = claims_table.replace_block(new, robots, robot_variants.README_BEGIN,
+                                         robot_variants.README_END)
     except (OSError, ValueError) as error:
         print(f'readme_table.py: {error}', file=sys.stderr)
         return 2
     if args.check:
         if new != text:
-            print('readme_table.py: README.md\'s results table differs from results/claims.json; '
-                  'run python scripts/readme_table.py', file=sys.stderr)
+            print('readme_table.py: README.md\'s results tables differ from results/claims.json '
+                  'and results/robots/robots.json; run python scripts/readme_table.py',
+                  file=sys.stderr)
             return 1
         return 0
     if new != text:

@@ -39,6 +39,16 @@ def test_results_table_is_generated_from_claims():
         'README.md\'s results table is stale: run python scripts/readme_table.py'
 
 
+def test_robots_table_is_generated_from_the_benchmark():
+    from mt_run import robot_variants
+    block = robot_variants.readme_block(
+        json.loads((ROOT / 'results' / 'robots' / 'robots.json').read_text()))
+    text = README.read_text()
+    assert claims_table.replace_block(text, block, robot_variants.README_BEGIN,
+                                      robot_variants.README_END) == text, \
+        'README.md\'s robots table is stale: run python scripts/readme_table.py'
+
+
 def test_readme_is_short():
     lines = len(README.read_text().splitlines())
     assert lines <= MAX_LINES, f'README.md has {lines} lines (at most {MAX_LINES}): move a topic to docs/'

@@ -104,12 +104,12 @@ def render(claims: list[dict], report: str) -> str:
     return '\n'.join(lines)
 
 
-def replace_block(text: str, block: str) -> str:
-    """``text`` with what lies between `BEGIN` and `END` replaced by ``block``; a ValueError
-    when the markers are missing, repeated or out of order."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f'README.md needs one {BEGIN} line followed by one {END} line')
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    return f'{head}{BEGIN}\n{block}\n{END}{tail}'
+def replace_block(text: str, block: str, begin: str = BEGIN, end: str = END) -> str:
+    """``text`` with what lies between ``begin`` and ``end`` replaced by ``block``; a
+    ValueError when the markers are missing, repeated or out of order."""
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f'README.md needs one {begin} line followed by one {end} line')
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    return f'{head}{begin}\n{block}\n{end}{tail}'
 
