@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument('--tasks', nargs='+', default=list(robot_variants.VARIANTS),
                     choices=list(robot_variants.VARIANTS))
     ap.add_argument('--variants', nargs='+', metavar='NAME',
-                    help='only these variants (default: all of each task)')
+                    help='only these variants, NAME or TASK:NAME (default: all of each task)')
     ap.add_argument('--seed', type=int, default=1000)
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                     help='for every job, e.g. --set max_batches=10 for a smaller benchmark')

@@ -27,6 +27,8 @@ def test_every_variant_is_a_robot_the_task_file_runs(task):
         robot_variants.plan([task], 100, ['default', 'nope'])
     both = robot_variants.plan(sorted(robot_variants.VARIANTS), 100, ['u5_2.5'])
     assert {(j.task, j.variant.name) for j in both} == {('swingup2', 'u5_2.5')}
+    one = robot_variants.plan(sorted(robot_variants.VARIANTS), 100, ['swingup2:default', 'u2'])
+    assert {(j.task, j.variant.name) for j in one} == {('swingup2', 'default'), ('swingup1', 'u2')}
 
 
 def _fake(runs, job, kind, content):

@@ -83,14 +83,17 @@ def variants(task: str, names=None) -> list[Variant]:
 
 
 def plan(tasks, seed: int, names=None, sets=()) -> list[Job]:
-    """The jobs of ``tasks``' variants (``names``: only those, of whichever task has them)."""
-    known = {v.name for task in tasks for v in VARIANTS[task]}
+    """The jobs of ``tasks``' variants; ``names``: only those, NAME of whichever task has it
+    or TASK:NAME of one task."""
+    known = {v.name for task in tasks for v in VARIANTS[task]} | {
+        f'{task}:{v.name}' for task in tasks for v in VARIANTS[task]}
     unknown = sorted(set(names or ()) - known)
     if unknown:
         raise ValueError(f'no variant {", ".join(unknown)} in {", ".join(tasks)}; they have '
-                         f'{", ".join(sorted(known))}')
-    return [Job(kind, task, v, seed, tuple(sets)) for task in tasks
-            for v in VARIANTS[task] if names is None or v.name in names for kind in KINDS]
+                         f'{", ".join(sorted(k for k in known if ":" not in k))}')
+    return [Job(kind, task, v, seed, tuple(sets)) for task in tasks for v in VARIANTS[task]
+            if names is None or v.name in names or f'{task}:{v.name}' in names
+            for kind in KINDS]
 
 
 def done(job: Job, runs: pathlib.Path) -> bool:
