@@ -48,7 +48,7 @@ def main() -> int:
         return 0
     if new != text:
         README.write_text(new)
-        print('readme_table.py: rewrote the results table in README.md')
+        print('readme_table.py: rewrote the results tables in README.md')
     return 0
 
 

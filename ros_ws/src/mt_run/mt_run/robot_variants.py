@@ -105,14 +105,14 @@ def execute(config: pathlib.Path, job: Job, runs: pathlib.Path) -> str:
     """Run one job (in a worker process); 'reused' if its folder is complete."""
     if done(job, runs):
         return 'reused'
+    from mt_run import pure_loop
     folder, params = job.folder(runs), job.params(config)
     if job.kind == 'mt':
-        from mt_run import pure_loop
         pure_loop.run(params, folder)
     elif job.kind == 'peer':
         from mt_executor.open_loop import allowed_sequences
         from mt_run import cma_peer
-        task = cma_peer.pure_loop.task_from_parameters(params)
+        task = pure_loop.task_from_parameters(params)
         episodes = run_folder.read_curve(job.folder(runs, 'mt'))[-1]['episodes']
         cma_peer.search(params, allowed_sequences(task, PEER_TEMPLATES), folder,
                         episodes=int(episodes))
