@@ -149,3 +149,21 @@ def test_the_end_of_an_independent_start_is_told(tmp_path):
 
 def test_the_learner_s_cores_import_without_rclpy():
     assert_imports_without_rclpy('mt_learner.batch_step', 'mt_learner.message_checks')
+
+
+@pytest.mark.parametrize('max_batches', [2, -1])
+def test_the_step_after_the_last_batch_hands_over_the_best_evaluated_policy(tmp_path,
+                                                                             max_batches):
+    learner = BatchLearner(tmp_path, 'swingup1', CONFIG, seed=3, max_batches=max_batches)
+    fill(learner, 0)
+    first = learner.save(learner.step(SPECS, 0))
+    fill(learner, 1)  # its greedy episode evaluated policy 1
+    last = learner.save(learner.step(SPECS, 1))
+    best = json.loads((tmp_path / 'policy' / 'best.json').read_text())
+    assert (best['version'], best['greedy_return']) == (1, -3.0)
+    if max_batches == 2:  # policy 2 is policy 1 again: what the final evaluation runs
+        assert last.version == 2 and last.sizes == [3]
+        np.testing.assert_array_equal(last.arrays['t0/q'], first.arrays['t0/q'])
+    else:  # no last batch: an update on both batches
+        assert last.sizes == [6]
+    learner.close()

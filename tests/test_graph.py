@@ -207,7 +207,9 @@ def test_a_run_that_ends_with_the_choice_of_its_starts_hands_over_the_kept_best(
         min(greedy[2 * kept:2 * kept + 2] + [summary['final_greedy_return']]), rel=1e-5)
 
 
-def test_best_policy_is_kept_and_named_in_the_summary(short_run):
+def test_best_policy_is_kept_named_in_the_summary_and_is_the_final_one(short_run):
+    """After the last batch the learner publishes its best evaluated policy as the final
+    one: the final evaluation scores that policy's greedy return again."""
     out, _ = short_run
     summary = json.loads((out / 'summary.json').read_text())
     best = summary['best_policy']
@@ -215,6 +217,8 @@ def test_best_policy_is_kept_and_named_in_the_summary(short_run):
     # the curve CSV holds 6 significant digits
     assert best['greedy_return'] == pytest.approx(summary['best_greedy_return'], rel=1e-5)
     assert best['version'] >= 1
+    assert json.loads((out / 'evaluation.json').read_text())['policy_version'] == 2
+    assert summary['final_greedy_return'] == pytest.approx(best['greedy_return'], rel=1e-5)
 
 
 def test_replaying_best_npz_gives_the_return_it_was_kept_for(short_run, graph_runs):

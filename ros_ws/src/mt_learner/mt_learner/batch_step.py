@@ -14,6 +14,11 @@ loop (`mt_run.pure_loop`) both run a batch through it in two calls:
 2. `BatchLearner.save`: the batch's greedy return recorded (best.npz), the policy file
    written, the curve row appended, then ``timing.jsonl``.
 
+The final policy, the one the run hands the user, is its best evaluated one: given the run's
+``max_batches``, the step after the last batch publishes best.npz instead of one more
+update that only the final evaluation would judge, and the final evaluation runs it. The CMA-ES peer
+keeps the best plan it evaluated by the same rule, so a comparison selects alike.
+
 Why two: the node publishes the policy between them, so the executor starts the next batch
 while this process deflates the file on the other core. The curve row still follows the
 file, so a learner that dies in between resumes at the previous version and learns this one
@@ -67,9 +72,11 @@ class BatchLearner:
     files (`PolicyFolder`)."""
 
     def __init__(self, run_dir, task: str, config: LearnerConfig, seed: int,
-                 keep_policy_every: int = 10, log=print, origin: str = ''):
+                 keep_policy_every: int = 10, log=print, origin: str = '',
+                 max_batches: int = -1):
         self.run_dir = pathlib.Path(run_dir)
         self.config, self.seed = config, int(seed)
+        self.last_batch = int(max_batches) - 1 if max_batches > 0 else None
         self.policies = PolicyFolder(self.run_dir, task, keep_policy_every, origin)
         self.store = RunStore(self.run_dir, log=log)
         start_curve(self.run_dir)
@@ -120,6 +127,14 @@ class BatchLearner:
         return Step(batch_id, self.version, policy, meta, arrays, seconds)
 
     def _learn(self, specs, batch_id: int) -> Policy:
+        # what the final evaluation runs: the final policy (a start's end hands over its
+        # kept start's best, the best of the run so far)
+        if batch_id == self.last_batch and not Starts.of(self.config).ends_start(batch_id):
+            self.policies.record(self.store.batch_policy_version(batch_id),
+                                 self.store.batch_returns(batch_id)[0])
+            best = self.policies.load()
+            if best is not None:
+                return best
         return learn_batch(self.store, specs, self.config, self.seed, batch_id, self.policy,
                            self.policies)
 

@@ -61,13 +61,17 @@ class LearnerNode(Node):
         origin = self.declare_parameter('policy_origin', '', ParameterDescriptor(
             read_only=True, description='JSON: the robot and task settings of this run (the '
             'launcher sets it), recorded in every policy file')).value
+        max_batches = self.declare_parameter('max_batches', -1, ParameterDescriptor(
+            read_only=True, description="the executor's batches (the launcher sets it): the "
+            'update after the last one publishes the best evaluated policy, the final one; '
+            '-1: no last batch')).value
         self.config = self._declare_learner_config()
         self.specs = None  # from /mt/templates
         self.pending: list[Transition] = []  # transitions that came before the specs
         self.run_dir = pathlib.Path(run_dir or f'runs/{self.task_name}-learner').resolve()
         self.learner = BatchLearner(self.run_dir, self.task_name, self.config, self.seed,
                                     self.keep_policy_every, log=self.get_logger().warning,
-                                    origin=origin)
+                                    origin=origin, max_batches=max_batches)
         self.store = self.learner.store
         self.diagnostics = Diagnostics(
             self, ('rejected_transition', 'rejected_episode', 'rejected_templates',

@@ -97,7 +97,11 @@ class PolicyFolder:
 
     def load_start(self, start: int) -> Policy | None:
         """The best evaluated policy of independent start ``start`` (None if none was)."""
-        path = self.dir / f'{_start_name(start)}.npz'
+        return self.load(_start_name(start))
+
+    def load(self, name: str = 'best') -> Policy | None:
+        """The policy NAME.npz (`best`: the run's best evaluated one), None if there is none."""
+        path = self.dir / f'{name}.npz'
         if not path.exists():
             return None
         meta, arrays, _ = read_policy_file(path)

@@ -407,8 +407,9 @@ def resume_parameters(run_dir: pathlib.Path, iterations: int | None) -> tuple[di
     # folders written before run-folder paths were relative named themselves absolutely
     params['mt_learner']['ros__parameters']['run_dir'] = '.'
     executor['rollout_dir'] = '.'
-    if iterations is not None:
+    if iterations is not None:  # the learner's copy too (parameters.build_parameters)
         executor['max_batches'] = iterations
+        params['mt_learner']['ros__parameters']['max_batches'] = iterations
         check_resumed_total(params)
     # with a policy lag the first batch runs with an older version than the newest, which
     # is all the learner re-publishes: the executor reads it from its file

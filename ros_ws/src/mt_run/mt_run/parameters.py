@@ -154,6 +154,8 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
               f'batches {why} has one start', file=sys.stderr)
         nodes['mt_learner']['independent_starts'] = 1
     nodes['mt_sim']['num_envs'] = made.num_envs()
+    # the learner hands over its best evaluated policy after the last batch (batch_step)
+    nodes['mt_learner']['max_batches'] = nodes['mt_executor']['max_batches']
     # /joint_states and /mt/markers show the greedy episode of the first start condition
     shown = nodes['mt_sim'].setdefault('joint_state_env', made.episodes)
     if not 0 <= shown < made.num_envs():

@@ -118,7 +118,7 @@ def run(params: dict, run_dir, progress=None) -> dict:
     config = config_from_parameters(params, task.flat, task.beta)
     learner = BatchLearner(run_dir, task.name, config, seed,
                            int(params.get('keep_policy_every', 10)),
-                           origin=params.get('policy_origin', ''))
+                           origin=params.get('policy_origin', ''), max_batches=iterations)
     started = learner.started
     specs = task.template_specs()
     version = 0
