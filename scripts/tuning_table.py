@@ -36,7 +36,9 @@ def rows(folders, by) -> list[dict]:
         summary = json.loads((pathlib.Path(folder) / 'summary.json').read_text())
         if summary['seed'] not in TUNING_SEEDS:
             raise SystemExit(f'{folder}: seed {summary["seed"]} is not a tuning seed (100-199)')
-        key = (summary['task'],) + tuple(str(summary['parameters'].get(b)) for b in by)
+        # a parameter the run did not set: the task file's or the learner's default
+        key = (summary['task'],) + tuple(str(summary['parameters'].get(b, 'default'))
+                                         for b in by)
         groups.setdefault(key, []).append(summary)
     out = []
     for key, runs in sorted(groups.items()):
