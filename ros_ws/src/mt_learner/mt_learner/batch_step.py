@@ -15,9 +15,9 @@ loop (`mt_run.pure_loop`) both run a batch through it in two calls:
    written, the curve row appended, then ``timing.jsonl``.
 
 The final policy, the one the run hands the user, is its best evaluated one: given the run's
-``max_batches``, the step after the last batch publishes best.npz instead of one more
-update that only the final evaluation would judge, and the final evaluation runs it. The CMA-ES peer
-keeps the best plan it evaluated by the same rule, so a comparison selects alike.
+``max_batches``, the step after the last batch publishes best.npz instead of one more update
+that only the final evaluation would judge, and the final evaluation runs it. The CMA-ES
+peer keeps the best plan it evaluated by the same rule, so a comparison selects alike.
 
 Why two: the node publishes the policy between them, so the executor starts the next batch
 while this process deflates the file on the other core. The curve row still follows the
@@ -69,7 +69,8 @@ class Step:
 class BatchLearner:
     """The learner of one run folder (see the module docstring); ``log`` takes the data
     log's warnings; ``origin``: what the policies are learned for (JSON), recorded in their
-    files (`PolicyFolder`)."""
+    files (`PolicyFolder`); ``max_batches``: the run's batches (-1: no last one), after
+    which the final policy is handed over."""
 
     def __init__(self, run_dir, task: str, config: LearnerConfig, seed: int,
                  keep_policy_every: int = 10, log=print, origin: str = '',
