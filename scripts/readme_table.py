@@ -3,8 +3,8 @@
 Rewrites the block between `<!-- results:begin -->` and `<!-- results:end -->` in README.md
 from results/claims.json (mt_run/claims_table.py renders it), and the one between
 `<!-- robots:begin -->` and `<!-- robots:end -->` from results/robots/robots.json
-(`mt_run.robot_variants.readme_block`). `--check` writes nothing and exits 1 when the block
-differs from what claims.json gives, 0 when it is up to date.
+(`mt_run.robot_variants.readme_block`). `--check` writes nothing and exits 1 when a block
+differs from what its JSON gives, 0 when both are up to date.
 """
 from __future__ import annotations
 

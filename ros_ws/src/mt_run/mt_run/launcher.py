@@ -393,7 +393,7 @@ def resume_parameters(run_dir: pathlib.Path, iterations: int | None) -> tuple[di
     """(the parameters that continue the run in ``run_dir``, the batches it has done);
     ``iterations``: a new total. Refused if its transition log lacks learned batches."""
     from mt_learner.policy_folder import PolicyFolder
-    from mt_run.parameters import check_resumed_total
+    from mt_run.parameters import check_resumed_total, share_max_batches
     params = yaml.safe_load((run_dir / 'params.yaml').read_text())
     rows = run_folder.read_curve(run_dir)
     done = int(rows[-1]['iteration']) if rows else 0  # the version, even after a gap
@@ -407,9 +407,9 @@ def resume_parameters(run_dir: pathlib.Path, iterations: int | None) -> tuple[di
     # folders written before run-folder paths were relative named themselves absolutely
     params['mt_learner']['ros__parameters']['run_dir'] = '.'
     executor['rollout_dir'] = '.'
-    if iterations is not None:  # the learner's copy too (parameters.build_parameters)
+    if iterations is not None:
         executor['max_batches'] = iterations
-        params['mt_learner']['ros__parameters']['max_batches'] = iterations
+        share_max_batches(params)
         check_resumed_total(params)
     # with a policy lag the first batch runs with an older version than the newest, which
     # is all the learner re-publishes: the executor reads it from its file

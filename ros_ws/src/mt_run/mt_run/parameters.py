@@ -154,8 +154,7 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
               f'batches {why} has one start', file=sys.stderr)
         nodes['mt_learner']['independent_starts'] = 1
     nodes['mt_sim']['num_envs'] = made.num_envs()
-    # the learner hands over its best evaluated policy after the last batch (batch_step)
-    nodes['mt_learner']['max_batches'] = nodes['mt_executor']['max_batches']
+    share_max_batches(params)
     # /joint_states and /mt/markers show the greedy episode of the first start condition
     shown = nodes['mt_sim'].setdefault('joint_state_env', made.episodes)
     if not 0 <= shown < made.num_envs():
@@ -171,6 +170,13 @@ def build_parameters(config: pathlib.Path, task: str, *, seed: int | None = None
         nodes['mt_executor']['max_batches'] = 0
         nodes['mt_executor']['wait_for_policy'] = False
     return params
+
+
+def share_max_batches(params: dict) -> None:
+    """Give the learner the executor's max_batches: after the last batch it hands over its
+    best evaluated policy (`mt_learner.batch_step`)."""
+    params['mt_learner']['ros__parameters']['max_batches'] = \
+        params['mt_executor']['ros__parameters']['max_batches']
 
 
 def check_declared(params: dict) -> None:

@@ -73,13 +73,9 @@ class Job:
                                          sets=list(self.variant.sets) + list(self.sets))
 
 
-def variants(task: str, names=None) -> list[Variant]:
-    known = {v.name: v for v in VARIANTS[task]}
-    unknown = sorted(set(names or ()) - set(known))
-    if unknown:
-        raise ValueError(f'{task} has no variant {", ".join(unknown)}; it has '
-                         f'{", ".join(known)}')
-    return [v for v in VARIANTS[task] if names is None or v.name in names]
+def variant(task: str, name: str) -> Variant:
+    """``task``'s variant ``name`` (an ``after`` of `VARIANTS`)."""
+    return next(v for v in VARIANTS[task] if v.name == name)
 
 
 def plan(tasks, seed: int, names=None, sets=()) -> list[Job]:
@@ -135,7 +131,7 @@ def _optimum(job: Job, params: dict, runs: pathlib.Path) -> None:
     if stored is not None:
         warm.append(optima.ROOT / stored['folder'])
     if job.variant.after:  # its neighbour's optimum, where that was run (--variants)
-        neighbour = dataclasses.replace(job, variant=variants(job.task, [job.variant.after])[0])
+        neighbour = dataclasses.replace(job, variant=variant(job.task, job.variant.after))
         if done(neighbour, runs):
             warm.append(neighbour.folder(runs))
     result = optimal_return(job.task, overrides, horizon=HORIZON, warm_start=warm)
@@ -158,7 +154,7 @@ def run_jobs(config: pathlib.Path, jobs: list[Job], runs: pathlib.Path, workers:
     def depth(job):
         v, d = job.variant, 0
         while v.after:
-            v, d = variants(job.task, [v.after])[0], d + 1
+            v, d = variant(job.task, v.after), d + 1
         return d
     waves = [[j for j in jobs if j.kind == 'mt'], [j for j in jobs if j.kind == 'peer']]
     optimum_jobs = [j for j in jobs if j.kind == 'optimum']

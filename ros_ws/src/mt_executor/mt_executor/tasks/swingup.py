@@ -229,31 +229,29 @@ def build(name: str, config: dict, table) -> SwingupTask:
     peak_upper = np.r_[per_channel(U, 3.0), 2.0]
     fall_lower, fall_upper = np.r_[np.full(n, 0.05), 0.05], np.r_[np.full(n, 3.0), 2.0]
 
-    def peak_prior():
-        """`bounds_prior`, but the shoulder's height at its limit: the physics prior of
-        "Initial Gaussians" (module doc)."""
-        mean, std = bounds_prior(peak_lower, peak_upper)
-        mean[0] = peak_upper[0]
-        return mean, std
+    # `bounds_prior`, but the shoulder's height at its limit: the physics prior of "Initial
+    # Gaussians" (module doc)
+    peak_mean, peak_std = bounds_prior(peak_lower, peak_upper)
+    peak_mean[0] = peak_upper[0]
+    fall_mean, fall_std = bounds_prior(fall_lower, fall_upper)
 
     # m0: a_j, o_j per joint, then d
     m0 = SigmoidFall(
         'm0', n, amplitude_from_start=False, one_sided=True, lower=peak_lower,
-        upper=peak_upper, init_mean=peak_prior()[0], init_std=peak_prior()[1],
+        upper=peak_upper, init_mean=peak_mean, init_std=peak_std,
         angle_features=features, state_scale=scale,
         description='start: descending half of a positive peak')
 
     def rise(name, sign):
         return SigmoidRise(
-            name, n, sign, lower=peak_lower, upper=peak_upper, init_mean=peak_prior()[0],
-            init_std=peak_prior()[1], angle_features=features, state_scale=scale,
+            name, n, sign, lower=peak_lower, upper=peak_upper, init_mean=peak_mean,
+            init_std=peak_std, angle_features=features, state_scale=scale,
             description=f'ascending half of a {"positive" if sign > 0 else "negative"} peak')
 
     def fall(name, sign):
         return SigmoidFall(
             name, n, amplitude_from_start=True, lower=fall_lower, upper=fall_upper,
-            init_mean=bounds_prior(fall_lower, fall_upper)[0],
-            init_std=bounds_prior(fall_lower, fall_upper)[1],
+            init_mean=fall_mean, init_std=fall_std,
             angle_features=features, state_scale=scale_ext,
             description=f'descending half of a {"positive" if sign > 0 else "negative"} peak '
                         f'from u_t')
