@@ -53,6 +53,19 @@ def wait_for_type(node: Node, topic: str, timeout: float = 5.0) -> str:
                      'in this ROS_DOMAIN_ID? (python scripts/topics.py list)')
 
 
+def settle(node, quiet_s: float = 1.0, most_s: float = 5.0) -> None:
+    """Spin until discovery has settled: the graph's nodes and topics unchanged for
+    ``quiet_s`` (at most ``most_s``). A fixed wait missed the nodes of busy processes,
+    which announce their names late on a loaded machine."""
+    start = time.monotonic()
+    seen, changed = None, start
+    while time.monotonic() - changed < quiet_s and time.monotonic() - start < most_s:
+        rclpy.spin_once(node, timeout_sec=0.1)
+        now = (node.get_node_names_and_namespaces(), node.get_topic_names_and_types())
+        if now != seen:
+            seen, changed = now, time.monotonic()
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('command', choices=('list', 'nodes', 'echo', 'hz'))
@@ -70,9 +83,7 @@ def main() -> int:
     mine = namespace.rstrip('/') + '/'  # what names of this namespace start with
     try:
         if args.command in ('list', 'nodes'):
-            end = time.monotonic() + 1.0  # let discovery complete
-            while time.monotonic() < end:
-                rclpy.spin_once(node, timeout_sec=0.1)
+            settle(node)
             if args.command == 'list':
                 for name, types in sorted(node.get_topic_names_and_types()):
                     if name.startswith(mine):
@@ -80,8 +91,8 @@ def main() -> int:
             else:
                 for name, ns in sorted(node.get_node_names_and_namespaces()):
                     full = f'{ns.rstrip("/")}/{name}'
-                    if full.startswith(mine):
-                        print(full)
+                    if full.startswith(mine) and full != node.get_fully_qualified_name():
+                        print(full)  # (not this tool's own node)
             return 0
         topic = node.resolve_topic_name(args.topic)  # as the graph's nodes resolve it
         cls = message_class(wait_for_type(node, topic))

@@ -235,12 +235,24 @@ def make_two_namespaces(tmp_path_factory) -> dict:
     def seen_all(ns):
         return nodes[ns] >= {f'/{ns}/{node}' for node in NODE_NAMES}
 
-    def watch_graph():  # from the start, so that a short run cannot end unseen
-        while any(procs[ns].poll() is None and not seen_all(ns) for ns in runs):
-            seen = subprocess.run(script('topics', 'nodes'), capture_output=True, text=True,
-                                  timeout=60, env=env).stdout
-            for ns in runs:
-                nodes[ns] |= {name for name in seen.split() if name.startswith(f'/{ns}/')}
+    def watch_graph():
+        # a node of its own in the runs' domain, polling the graph as `ros2 node list` reads
+        # it, from the start: a CLI query every few seconds could miss all of /a's short life
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.node import Node
+        context = Context()
+        rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+        node = Node('graph_watcher', context=context)
+        try:
+            while any(procs[ns].poll() is None and not seen_all(ns) for ns in runs):
+                for name, namespace in node.get_node_names_and_namespaces():
+                    if namespace.strip('/') in nodes:
+                        nodes[namespace.strip('/')].add(f'{namespace}/{name}')
+                time.sleep(0.05)
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
     watcher = threading.Thread(target=watch_graph)
     watcher.start()
     try:

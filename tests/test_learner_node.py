@@ -292,29 +292,14 @@ def test_a_resumed_learner_refuses_edited_log_lines_and_bad_values_and_goes_on(c
     value too long, a NaN or 1e308 reward, next_allowed [3, 42], next_states one value short)
     and a live transition with state [1e300, 1e300] are refused and counted; the next update
     learns from the rest (it used to fail every time, crash, or learn wrong values)."""
-    from mt_executor.messages import episode_to_msg, transition_to_msg
-    from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
     from mt_learner.batch_step import BatchLearner
     from mt_learner.config import LearnerConfig
-    from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, message_to_record
-    from mt_run.pure_loop import collect
-    from mt_sim.batch import BatchSim
-    from mt_sim.robots import make_robot
     task = make_task(TASK['task'], episodes=TASK['episodes'],
                      balance_duration=TASK['balance_duration'])
     specs = task.template_specs()
-    sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)),
-                   task.batch_size(), task.control_period, 4)
     first = BatchLearner(tmp_path, TASK['task'], LearnerConfig(), seed=0)
-    for batch in (0, 1):  # batch 0 learned, batch 1 complete: the learner stopped between
-        rollout = collect(sim, BatchRollout(task, InitialPolicy(task), task.episode_specs(),
-                                            batch_rng(0, batch), batch_id=batch,
-                                            first_episode_id=batch * task.batch_size()))
-        for t in rollout.pop_transitions():
-            first.store.add_transition(message_to_record(transition_to_msg(t),
-                                                         TRANSITION_FIELDS))
-        for e in rollout.pop_episodes():
-            first.store.add_episode(message_to_record(episode_to_msg(e), EPISODE_FIELDS))
+    for batch in initial_batches(task, 2):  # batch 0 learned, batch 1 complete: stopped between
+        log(first.store, *batch)
     first.save(first.step(specs, 0))
     learned = sum(not r['diverged'] for r in first.store.transitions.values())
     first.close()
@@ -351,6 +336,73 @@ def test_a_resumed_learner_refuses_edited_log_lines_and_bad_values_and_goes_on(c
         assert len(rejected) == len(edits) and all(r['reason'] for r in rejected)
         assert sum(node.policy.info['n_support']) == learned - len(edits)
         assert len(curve_rows(tmp_path)) == 2
+    finally:
+        executor.shutdown()
+        for n in (node, watcher.node):
+            n.destroy_node()
+
+
+def initial_batches(task, count):
+    """The messages (transitions, episodes) of batches 0 .. count - 1, collected with the
+    initial policy on the in-process simulator."""
+    from mt_executor.messages import episode_to_msg, transition_to_msg
+    from mt_executor.rollout import BatchRollout, InitialPolicy, batch_rng
+    from mt_run.pure_loop import collect
+    from mt_sim.batch import BatchSim
+    from mt_sim.robots import make_robot
+    sim = BatchSim(make_robot(task.robot, torque_limit=tuple(task.torque_limit)),
+                   task.batch_size(), task.control_period, 4)
+    for batch in range(count):
+        rollout = collect(sim, BatchRollout(task, InitialPolicy(task), task.episode_specs(),
+                                            batch_rng(0, batch), batch_id=batch,
+                                            first_episode_id=batch * task.batch_size()))
+        yield ([transition_to_msg(t) for t in rollout.pop_transitions()],
+               [episode_to_msg(e) for e in rollout.pop_episodes()])
+
+
+def log(store, transitions, episodes):
+    """Log the messages in ``store`` as the learner node does."""
+    from mt_learner.run_store import EPISODE_FIELDS, TRANSITION_FIELDS, message_to_record
+    for msg in transitions:
+        store.add_transition(message_to_record(msg, TRANSITION_FIELDS))
+    for msg in episodes:
+        store.add_episode(message_to_record(msg, EPISODE_FIELDS))
+
+
+def test_a_logged_batch_is_learned_before_a_later_one_that_came_before_the_specs(
+        context, tmp_path):
+    """A resumed learner with batch 0 complete on disk, not learned, receives all of batch 1
+    before the executor's template specs (discovery order under load): it learns batch 0,
+    then batch 1, in order (it used to learn batch 1 first and skip batch 0)."""
+    from mt_learner.run_store import RunStore
+    task = make_task(TASK['task'], episodes=TASK['episodes'],
+                     balance_duration=TASK['balance_duration'])
+    logged, (later, later_episodes) = initial_batches(task, 2)
+    store = RunStore(tmp_path)
+    log(store, *logged)
+    store.close()
+    node = learner(context, tmp_path)
+    watcher = Watcher(context)
+    episodes = watcher.node.create_publisher(EpisodeSummary, '/mt/episodes', DATA_QOS)
+    templates = watcher.node.create_publisher(TaskTemplates, '/mt/templates', POLICY_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (node, watcher.node):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: watcher.transitions.get_subscription_count() > 0
+                          and episodes.get_subscription_count() > 0)
+        for msg in later:
+            watcher.transitions.publish(msg)
+        for msg in later_episodes:
+            episodes.publish(msg)
+        assert spin_until(executor, lambda: len(node.pending) == len(later)
+                          and len(node.store.episodes) == 2 * len(later_episodes))
+        templates.publish(spec_msg.to_msg(TASK['task'], 0.2, task.template_specs()))
+        assert spin_until(executor, lambda: len(watcher.progress) >= 2)
+        assert [p.iteration for p in watcher.progress] == [1, 2]
+        rows = curve_rows(tmp_path)
+        assert [(row['iteration'], row['episodes']) for row in rows] == [('1', '3'), ('2', '6')], \
+            'a row counts the episodes up to its batch, not those logged already'
     finally:
         executor.shutdown()
         for n in (node, watcher.node):

@@ -56,7 +56,7 @@ class Step:
     seconds: float      #: [s] wall time of the update
     greedy: float = math.nan   #: the batch's greedy return (the previous policy's evaluation)
     mean: float = math.nan     #: the batch's mean exploration return
-    episodes: int = 0          #: episodes received so far
+    episodes: int = 0          #: episodes of batches 0 .. batch_id
     wall_s: float = 0.0        #: [s] since the run started
     sizes: list = field(default_factory=list)  #: rows per template the update learned from
 
@@ -148,7 +148,7 @@ class BatchLearner:
         self.policies.record(store.batch_policy_version(step.batch_id), step.greedy)
         self.policies.save(step.meta, step.arrays, step.version)
         step.wall_s = self.wall_offset + time.monotonic() - self.started
-        step.episodes = store.num_episodes()
+        step.episodes = store.num_episodes(through=step.batch_id)
         append_row(self.run_dir, step.version, step.episodes, step.greedy, step.mean,
                    step.wall_s)
         step.sizes = step.policy.info.get('n_support', [])

@@ -144,11 +144,13 @@ class LearnerNode(Node):
         self.specs = specs
         self.learner.screen(specs)  # the logged records, as every message is checked
         self._count_refused_records()
+        # the logged batches first: a later batch that completes among the pending
+        # transitions must not be learned before an earlier one complete on disk
+        for batch_id in sorted(self.store.batches):
+            self._maybe_learn(batch_id)
         pending, self.pending = self.pending, []
         for transition in pending:
             self.on_transition(transition)
-        for batch_id in sorted(self.store.batches):
-            self._maybe_learn(batch_id)
 
     def on_transition(self, msg: Transition) -> None:
         if self.specs is None:

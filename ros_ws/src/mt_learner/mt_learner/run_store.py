@@ -279,8 +279,10 @@ class RunStore:
                     if e['greedy']}
         return max(versions) if versions else -1
 
-    def num_episodes(self) -> int:
-        return len(self.episodes)
+    def num_episodes(self, through: int) -> int:
+        """The episodes of batches 0 .. ``through``: what the run had spent when it learned
+        from batch ``through`` (a later batch may be logged already: --overlap, a resume)."""
+        return sum(e['batch_id'] <= through for e in self.episodes.values())
 
     def records_by_template(self, batches=None) -> dict[int, list[dict]]:
         """The transitions to learn from (not diverged; ``batches``: only of the batch ids it
