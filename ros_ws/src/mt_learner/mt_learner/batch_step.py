@@ -128,16 +128,8 @@ class BatchLearner:
         return Step(batch_id, self.version, policy, meta, arrays, seconds)
 
     def _learn(self, specs, batch_id: int) -> Policy:
-        # what the final evaluation runs: the final policy (a start's end hands over its
-        # kept start's best, the best of the run so far)
-        if batch_id == self.last_batch and not Starts.of(self.config).ends_start(batch_id):
-            self.policies.record(self.store.batch_policy_version(batch_id),
-                                 self.store.batch_returns(batch_id)[0])
-            best = self.policies.load()
-            if best is not None:
-                return best
         return learn_batch(self.store, specs, self.config, self.seed, batch_id, self.policy,
-                           self.policies)
+                           self.policies, last=batch_id == self.last_batch)
 
     def save(self, step: Step, **timing) -> Step:
         """Record, write and log ``step`` (module docstring); ``timing``: more fields of its

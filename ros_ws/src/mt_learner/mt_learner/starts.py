@@ -90,17 +90,19 @@ class Starts:
 
 
 def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_id: int,
-                previous: Policy | None, policies: PolicyFolder) -> Policy:
+                previous: Policy | None, policies: PolicyFolder, last: bool = False) -> Policy:
     """The policy to publish after batch ``batch_id``: one learner update (`learn`, seed
     ``seed + batch_id``, warm-started from ``previous``, the policy published before) on the
     batches of its start, or at a start's end the next start's initial policy or the kept
-    start's best policy (module docstring). Without starts: `learn` on every batch."""
+    start's best policy (module docstring). Without starts: `learn` on every batch. After
+    the run's ``last`` batch: the best evaluated policy of the run, the final one (a start's
+    end hands over the kept start's best, which is that)."""
     starts = Starts.of(config)
     start = starts.start_of(batch_id)
+    version, greedy = store.batch_policy_version(batch_id), store.batch_returns(batch_id)[0]
     if start is not None and not starts.cold(batch_id):  # (a first batch ran the initial)
         # the batch's greedy episode evaluated a policy this start learned
-        policies.record_start(start, store.batch_policy_version(batch_id),
-                              store.batch_returns(batch_id)[0])
+        policies.record_start(start, version, greedy)
     if starts.ends_start(batch_id):  # its own update would never be evaluated: none
         if start + 1 < starts.count:
             return Policy.initial(specs, config)
@@ -109,6 +111,11 @@ def learn_batch(store: RunStore, specs, config: LearnerConfig, seed: int, batch_
         policies.record_starts(chosen, scores, starts.batches)
         kept = policies.load_start(chosen)
         return kept if kept is not None else Policy.initial(specs, config)
+    if last:  # the same: an update after it would never be evaluated
+        policies.record(version, greedy)
+        best = policies.load()
+        if best is not None:
+            return best
     chosen = None
     if starts.choosing_batches and start is None:
         choice = policies.starts()
