@@ -206,7 +206,8 @@ def search(params: dict, sequences, out: pathlib.Path, episodes: int | None = No
         'sequences': [{'sequence': a.space.names, 'generations': a.generations,
                        'best_return': a.best[0]} for a in arms]}, indent=2))
     summary = run_folder.write_summary(out, winner.ev.task.name,
-                                       {**params, 'method': 'cma-es', 'sequence': space.names},
+                                       {**params, 'method': 'cma-es', 'sequence': space.names,
+                                        'popsize': popsize, 'step': float(step)},
                                        time.monotonic() - started)
     run_folder.write_plots(out)
     if attribute:
