@@ -9,11 +9,11 @@ lengths, whose optima need 0 to 3 shoulder reversals) it runs MT-Tree with the t
 unchanged but for the robot, the CMA-ES peer over every sequence the task allows with the
 same episodes, and the optimal reference warm-started from both and from its neighbouring
 robot's optimum. It prints and writes (OUT/robots.md, OUT/robots.json) one row per variant:
-the optimum's reversals, the optimum, the best template plan known, MT's final, its
-fraction of the optimum and the worst greedy return of its last 10 policies, the peer's
-final and sequence, and the episodes of each method. The run folders go to OUT/runs/ and
-are reused when complete, so a stopped benchmark resumes. The default seed is a report
-seed; tune on 100-199.
+the optimum's shoulder reversals (and the elbow's), the optimum, the best template plan
+known, MT's final, its fraction of the optimum and of that plan, and the worst greedy
+return of its last 10 policies, the peer's final and sequence, and the episodes of each
+method. The run folders go to OUT/runs/ and are reused when complete, so a stopped
+benchmark resumes. The default seed is a report seed; tune on 100-199.
 """
 from __future__ import annotations
 

@@ -48,14 +48,29 @@ def test_a_plan_that_beats_the_optimum_is_marked(tmp_path):
             'best_return': -8.4, 'final_return': -8.4, 'sequence': ['m0', 'm3', 'm4', 'm5'],
             'episodes': 6630}})
         _fake(tmp_path, job, 'optimum', {'optimal.json': {
-            'return': optimum, 'shoulder_torque_reversals': 2, 'best_start': 'warm-start 2'}})
+            'return': optimum, 'shoulder_torque_reversals': 2, 'best_start': 'warm-start 2',
+            'settings': {'torque_limit_Nm': [3.0]}}})
     rows = robot_variants.table_rows(jobs, tmp_path)
     assert [(r['variant'], r['bound']) for r in rows] == [('default', True), ('u2', False)]
     assert rows[0]['best_plan'] == -8.4 and rows[0]['mt_fraction'] == pytest.approx(8 / 8.6)
+    assert rows[0]['mt_of_best_plan'] == pytest.approx(8.4 / 8.6)
+    assert rows[0]['elbow_reversals'] is None, 'one joint, no elbow'
     table = robot_variants.format_table(rows)
     assert 'NOT A BOUND' not in table.splitlines()[2] and 'NOT A BOUND' in table.splitlines()[3]
     incomplete = dataclasses.replace(jobs[0], variant=robot_variants.VARIANTS['swingup1'][1])
     assert robot_variants.table_rows([incomplete], tmp_path) == []
+
+
+def test_the_elbow_reversals_are_counted_until_the_pendulum_balances(tmp_path):
+    """u2 +2, -2 (a blip below 10 % of the limit between), +2, then after the swing-up
+    time a -2 that does not count: 2 reversals."""
+    u2 = [2.0] * 5 + [0.1] + [-2.0] * 5 + [2.0] * 5 + [-2.0] * 5
+    rows = [f'{0.01 * k:.2f},0,0,0,0,0,{u}' for k, u in enumerate(u2)]
+    (tmp_path / 'optimal_torques.csv').write_text('t,q1,q2,dq1,dq2,u1,u2\n' + '\n'.join(rows))
+    optimum = {'swingup_time_s': 0.16,
+               'settings': {'torque_limit_Nm': [6.0, 3.0], 'control_period_s': 0.01}}
+    assert robot_variants.elbow_reversals(tmp_path, optimum) == 2
+    assert robot_variants.elbow_reversals(tmp_path, {**optimum, 'swingup_time_s': None}) == 3
 
 
 def test_no_stored_template_plan_beats_its_stored_optimum():

@@ -183,27 +183,49 @@ def table_rows(jobs: list[Job], runs: pathlib.Path) -> list[dict]:
         rows.append({
             'task': job.task, 'variant': job.variant.name, 'sets': list(job.variant.sets),
             'seed': job.seed, 'reversals': optimum['shoulder_torque_reversals'],
+            'elbow_reversals': elbow_reversals(job.folder(runs), optimum),
             'optimum': optimum['return'], 'optimum_start': optimum['best_start'],
             'best_plan': best_plan, 'mt_final': mt['final_greedy_return'],
             'mt_worst_of_last_10': mt['worst_of_last_10'],
             'mt_fraction': optima.fraction_of_optimum(mt['final_greedy_return'],
                                                       optimum['return']),
+            'mt_of_best_plan': optima.fraction_of_optimum(mt['final_greedy_return'],
+                                                          best_plan),
             'peer_final': peer['final_return'], 'peer_sequence': ' '.join(peer['sequence']),
             'episodes': mt['episodes'], 'peer_episodes': peer['episodes'],
             'bound': optimum['return'] >= best_plan - 1e-9})
     return rows
 
 
+def elbow_reversals(folder: pathlib.Path, optimum: dict) -> int | None:
+    """Sign changes of the optimum's elbow torque u2 before it balances, counted as the
+    shoulder's are (|u2| above 10 % of its limit); None for one joint. The peak templates
+    give both joints one timing, so a plan can follow few of them."""
+    import numpy as np
+    settings = optimum['settings']
+    if len(settings['torque_limit_Nm']) < 2:
+        return None
+    ticks = np.loadtxt(folder / 'optimal_torques.csv', delimiter=',', skiprows=1)
+    dt = settings['control_period_s']
+    until = optimum['swingup_time_s']
+    u2 = ticks[:len(ticks) if until is None else int(round(until / dt)), 6]
+    return max(0, len(run_folder.push_segments(
+        u2, dt, 0.1 * settings['torque_limit_Nm'][1])) - 1)
+
+
 def format_table(rows: list[dict]) -> str:
     """The rows as a Markdown table; an optimum beaten by a plan is marked NOT A BOUND."""
-    lines = ['| task | variant | reversals | optimum | best plan known | MT final | '
-             'MT fraction | MT worst of last 10 | peer final (sequence) | episodes |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+    lines = ['| task | variant | reversals (elbow) | optimum | best plan known | MT final | '
+             'MT fraction | MT of the best plan | MT worst of last 10 | '
+             'peer final (sequence) | episodes |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
+        elbow = '' if r['elbow_reversals'] is None else f' ({r["elbow_reversals"]})'
         lines.append(
-            f'| {r["task"]} | {r["variant"]} {" ".join(r["sets"])} | {r["reversals"]} | '
+            f'| {r["task"]} | {r["variant"]} {" ".join(r["sets"])} | {r["reversals"]}{elbow} | '
             f'{r["optimum"]:.3f}{"" if r["bound"] else " NOT A BOUND"} | '
             f'{r["best_plan"]:.3f} | {r["mt_final"]:.3f} | {r["mt_fraction"]:.3f} | '
+            f'{r["mt_of_best_plan"]:.3f} | '
             f'{r["mt_worst_of_last_10"]:.3f} | {r["peer_final"]:.3f} ({r["peer_sequence"]}) | '
             f'{r["episodes"]} |')
     return '\n'.join(lines) + '\n'
