@@ -97,10 +97,11 @@ def test_no_stored_template_plan_beats_its_stored_optimum():
 
 def test_the_readme_block_summarises_each_task():
     rows = [{'task': 'swingup1', 'seed': 1000, 'reversals': r, 'mt_fraction': f,
-             'mt_final': m, 'peer_final': p}
-            for r, f, m, p in ((0, 0.99, -8.0, -8.05), (2, 0.90, -9.0, -8.0), (3, 0.95, -8.5, -8.5))]
+             'mt_of_best_plan': b, 'mt_final': m, 'peer_final': p}
+            for r, f, b, m, p in ((0, 0.99, 1.0, -8.0, -8.05), (2, 0.90, 0.89, -9.0, -8.0),
+                                  (3, 0.95, 1.0, -8.5, -8.5))]
     block = robot_variants.readme_block({'command': 'python scripts/bench_robots.py',
                                          'rows': rows})
     line = next(x for x in block.splitlines() if x.startswith('| `swingup1`'))
-    assert line == '| `swingup1` | 3 | 0, 2, 3 | 0.947 (0.900) | 2 of 3 |'
+    assert line == '| `swingup1` | 3 | 0, 2, 3 | 0.947 (0.900) | 0.963 (0.890) | 2 of 3 |'
     assert 'seed 1000' in block
