@@ -220,9 +220,8 @@ def make_two_namespaces(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp('namespaces')
     env = script_env(19)
     runs = {'a': [*SHORT_RUN[1:], '--separate', '--out', 'a'],
-            # b (composed) runs 8 batches: several seconds in all, long enough for topics.py (a
-            # few seconds a query) to see its nodes while they run (with 4, one CI-like run
-            # missed them)
+            # b (composed) runs 8 batches: several seconds in all, so that the two graphs
+            # overlap in the domain
             'b': ['--iterations', '8', '--episodes', '3', '--seed', '1',
                   '--set', 'link_mass=[1.5]', '--out', str(root / 'b')]}
     procs = {ns: subprocess.Popen(
