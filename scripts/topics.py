@@ -53,7 +53,7 @@ def wait_for_type(node: Node, topic: str, timeout: float = 5.0) -> str:
                      'in this ROS_DOMAIN_ID? (python scripts/topics.py list)')
 
 
-def settle(node, quiet_s: float = 1.0, most_s: float = 5.0) -> None:
+def settle(node, quiet_s: float = 2.0, most_s: float = 5.0) -> None:
     """Spin until discovery has settled: the graph's nodes and topics unchanged for
     ``quiet_s`` (at most ``most_s``). A fixed wait missed the nodes of busy processes,
     which announce their names late on a loaded machine."""
