@@ -67,7 +67,7 @@ def test_the_elbow_reversals_are_counted_until_the_pendulum_balances(tmp_path):
     u2 = [2.0] * 5 + [0.1] + [-2.0] * 5 + [2.0] * 5 + [-2.0] * 5
     rows = [f'{0.01 * k:.2f},0,0,0,0,0,{u}' for k, u in enumerate(u2)]
     (tmp_path / 'optimal_torques.csv').write_text('t,q1,q2,dq1,dq2,u1,u2\n' + '\n'.join(rows))
-    optimum = {'swingup_time_s': 0.16,
+    optimum = {'swingup_time_s': 0.16, 'reversal_threshold_Nm': 0.6,
                'settings': {'torque_limit_Nm': [6.0, 3.0], 'control_period_s': 0.01}}
     assert robot_variants.elbow_reversals(tmp_path, optimum) == 2
     assert robot_variants.elbow_reversals(tmp_path, {**optimum, 'swingup_time_s': None}) == 3

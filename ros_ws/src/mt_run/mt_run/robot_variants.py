@@ -203,18 +203,19 @@ def table_rows(jobs: list[Job], runs: pathlib.Path) -> list[dict]:
 
 def elbow_reversals(folder: pathlib.Path, optimum: dict) -> int | None:
     """Sign changes of the optimum's elbow torque u2 before it balances, counted as the
-    shoulder's are (|u2| above 10 % of its limit); None for one joint. The peak templates
-    give both joints one timing, so a plan can follow few of them."""
+    shoulder's are (|u2| above the same fraction of its limit); None for one joint. The peak
+    templates give both joints one timing, so a plan can follow few of them."""
     import numpy as np
     settings = optimum['settings']
-    if len(settings['torque_limit_Nm']) < 2:
+    limits = settings['torque_limit_Nm']
+    if len(limits) < 2:
         return None
+    fraction = optimum['reversal_threshold_Nm'] / limits[0]
     ticks = np.loadtxt(folder / 'optimal_torques.csv', delimiter=',', skiprows=1)
     dt = settings['control_period_s']
     until = optimum['swingup_time_s']
     u2 = ticks[:len(ticks) if until is None else int(round(until / dt)), 6]
-    return max(0, len(run_folder.push_segments(
-        u2, dt, 0.1 * settings['torque_limit_Nm'][1])) - 1)
+    return max(0, len(run_folder.push_segments(u2, dt, fraction * limits[1])) - 1)
 
 
 def format_table(rows: list[dict]) -> str:
